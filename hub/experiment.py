@@ -108,6 +108,20 @@ def fit(name: str, train: FeatureSet) -> LocationMethod:
                                  groups=train.groups, moves=train.moves)
 
 
+def filter_configs(cfg: HubConfig, train: FeatureSet) -> dict[str, FilterConfig]:
+    """The manipulation filter of each pipeline ("paper", "improved") for a training run."""
+    return {
+        "paper": FilterConfig(max_step=cfg.manipulate.max_step),
+        "improved": FilterConfig(kernel=motion_kernel(train), estimator="local",
+                                 max_step=cfg.manipulate.max_step),
+    }
+
+
+def models_for(train: FeatureSet) -> dict[str, LocationMethod]:
+    """The location model of each pipeline ("paper", "improved"), fitted on ``train``."""
+    return {"paper": fit("paper", train), "improved": fit(IMPROVED_METHOD, train)}
+
+
 def _start_class(cfg: HubConfig, n: int) -> int:
     # seed 000 starts at the grasp (class 0) and first goes to the centre; the GR2 grasps
     # the object in the centre of its range.
@@ -137,12 +151,8 @@ def run_hand(plan: HandPlan, out: Path, stop: StopFlag | None = None) -> dict[st
                 test_files = run_collect(ctx, hand_out / "test", plan.test_sets, stop=stop)
                 timings["collect_s"] = time.monotonic() - t
                 train, _ = load_feature_sets(train_files)
-                models = {"paper": fit("paper", train), "improved": fit(IMPROVED_METHOD, train)}
-                filters = {
-                    "paper": FilterConfig(max_step=cfg.manipulate.max_step),
-                    "improved": FilterConfig(kernel=motion_kernel(train), estimator="local",
-                                             max_step=cfg.manipulate.max_step),
-                }
+                models = models_for(train)
+                filters = filter_configs(cfg, train)
                 targets = make_targets(cfg)
                 n = train.n_classes
                 t = time.monotonic()
