@@ -189,3 +189,20 @@ def test_the_calibrated_tacthumb_has_its_first_row_away_from_the_tip() -> None:
     assert xs.min() == pytest.approx(22.0) and xs.max() == pytest.approx(70.0)
     default = World.from_config(replace(load_twin_config(M2), sensors={}))
     assert default.sensors["thumb"].layout.pins_mm[:, 0].min() == pytest.approx(14.0)
+
+
+def test_alternate_direction_steps_every_second_set_down_and_flips_the_friction() -> None:
+    # Training both ways is what lets a model read the rolling friction's shear of either
+    # direction (manipulation moves both ways); the stored rows stay in capture order.
+    plan = replace(SMALL, direction="alternate")
+    up, down = synth_sets(load_twin_config(GR2), 2, plan)
+    assert (up.extra["direction"], down.extra["direction"]) == ("up", "down")
+    assert np.array_equal(up.classes, np.repeat(np.arange(8), 3))
+    assert np.array_equal(down.classes, np.repeat(np.arange(8)[::-1], 3))
+    assert np.all(np.diff(down.capture_ns[:, 0]) > 0)
+    friction = {ds.extra["direction"]: ds.true_pose[:, ds.true_pose_fields.index("friction")] for ds in (up, down)}
+    assert friction["up"].mean() > 0.5 and friction["down"].mean() < -0.5
+    # the true pose falls through a descending set
+    assert np.all(np.diff(down.truth().reshape(8, 3).mean(axis=1)) < -5.0)
+    with pytest.raises(ValueError, match="direction"):
+        SynthPlan(direction="sideways")

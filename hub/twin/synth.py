@@ -84,6 +84,11 @@ class SynthPlan:
     settle_s: float = setting(0.5, lo=0.0, hi=60.0)
     reference_frames: int = setting(20, lo=1, hi=1000)
     transit_ticks: int = setting(20, lo=1, hi=4095)
+    direction: str = "up"  # "up" or "alternate" (odd-numbered sets step down), as [collect]
+
+    def __post_init__(self) -> None:
+        if self.direction not in ("up", "alternate"):
+            raise ValueError(f"direction must be 'up' or 'alternate', got {self.direction!r}")
 
     def frames_for(self, hand: str) -> int:
         return self.frames_per_class or FRAMES_PER_CLASS[hand]
@@ -209,15 +214,16 @@ class TwinSynth:
             self._frame(pos)
         self._positions = dict(target)
 
-    def _path_to_start(self, route: list[dict[int, int]]) -> list[dict[int, int]]:
-        """From the grasp to the first class: GR2 back through the range positions to the negative end."""
-        if self.hand != "gr2":
-            return [route[0]]
+    def _path_to_start(self, route: list[dict[int, int]], start: int = 0) -> list[dict[int, int]]:
+        """From the grasp to class ``start``: the M2 (grasped at class 0) straight there, the
+        GR2 (grasped in the centre) through the range positions between."""
         grasp = self.plant.grasp_positions()
         ids = self.plant.servo_ids
-        # Classes between the centre and the start, walked down from the centre.
+        if self.hand != "gr2":
+            return [route[k] for k in range(1, start + 1)] or [route[0]]
         centre = min(range(len(route)), key=lambda k: sum(abs(route[k][i] - grasp[i]) for i in ids))
-        return [route[k] for k in range(centre, -1, -1)]
+        step = -1 if start <= centre else 1
+        return [route[k] for k in range(centre, start + step, step)]
 
     def collect_set(self, index: int = 0, progress: Progress | None = None) -> Dataset:
         """One pass: open, grasp, go to the start, K frames at each class, open. ``progress``
@@ -228,10 +234,13 @@ class TwinSynth:
         t0 = time.perf_counter()
         self._go(self.plant.open_positions())
         self._go(self.plant.grasp_positions())
-        for pos in self._path_to_start(route):
+        down = plan.direction == "alternate" and index % 2 == 1
+        order = list(range(len(route)))[::-1] if down else list(range(len(route)))
+        for pos in self._path_to_start(route, order[0]):
             self._go(pos)
         pins, seen, pose, capture, epochs, classes = [], [], [], [], [], []
-        for c, pos in enumerate(route):
+        for c in order:
+            pos = route[c]
             self._go(pos)  # the move itself (slip, backlash); its frames come after it settled
             self._tick(plan.settle_s)
             self.epoch += 1
@@ -262,7 +271,7 @@ class TwinSynth:
             hand=self.hand, object=f"cylinder-{self.cfg.object.diameter_mm:g}mm", rig=self.cfg.rig.name,
             frames_per_move=k_frames, true_pose=np.array(pose, np.float64), true_pose_fields=POSE_FIELDS,
             label_field="pose",
-            extra={"source": "twin-synth", "twin_config": self.source, "set_index": index,
+            extra={"source": "twin-synth", "direction": "down" if down else "up", "twin_config": self.source, "set_index": index,
                    "clock": "simulated", "fps": plan.fps, "settle_s": plan.settle_s,
                    "reference": f"per-pin median of {plan.reference_frames} rest frames at the start",
                    "twin": self.settings},
@@ -317,6 +326,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="cylinder diameter, mm (overrides [object] diameter_mm)")
     parser.add_argument("--frames", type=int, default=0, help="frames per class (default: 15 M2, 10 GR2)")
     parser.add_argument("--classes", type=int, default=40, help="location classes (default 40)")
+    parser.add_argument("--direction", choices=("up", "alternate"), default="up",
+                        help="'up': every set from the first class up (the papers); 'alternate': "
+                             "every second set from the last class down")
     parser.add_argument("--prefix", default="set_", help="file name prefix (default 'set_': set_01.npz ...)")
 
 
@@ -342,7 +354,7 @@ def main(args: argparse.Namespace) -> int:
     if not 3 <= args.classes <= 1000 or not 0 <= args.frames <= 1000:
         raise UsageError("--classes must be in 3..1000 and --frames in 0..1000")
     cfg = config_with(load_twin_config(args.config), args.seed, args.object_mm)
-    plan = SynthPlan(classes=args.classes, frames_per_class=args.frames)
+    plan = SynthPlan(classes=args.classes, frames_per_class=args.frames, direction=args.direction)
     t0 = time.perf_counter()
     progress = Progress(args.sets * frames_per_set(cfg, plan), "synth")
     paths = write_sets(cfg, args.sets, args.out, plan, prefix=args.prefix,
