@@ -15,7 +15,6 @@ Example (on the twin, see ``inhand-hub twin``)::
 from __future__ import annotations
 
 import argparse
-import errno
 import logging
 import time
 from collections.abc import Callable
@@ -29,7 +28,15 @@ from common.errors import InhandError
 from common.progress import Progress
 from common.session import StopFlag, ZenohOptions, add_zenoh_arguments, make_config, open_session
 from hub.config import HubConfig, load_hub_config, load_rig_gripper
-from hub.dataset import Dataset, DatasetError, Sensor, load_dataset, save_dataset
+from hub.dataset import (
+    Dataset,
+    DatasetError,
+    DiskFullError,
+    Sensor,
+    load_dataset,
+    remove_partials,
+    save_dataset,
+)
 from hub.fusion import SensorFusion
 from hub.gripper.base import Gripper
 from hub.truth import WorldTruth
@@ -96,21 +103,28 @@ class _Stop(Protocol):
     def is_set(self) -> bool: ...
 
 
+def set_descends(direction: str, index: int) -> bool:
+    """Whether set ``index`` (0-based) steps down through the classes under ``direction``."""
+    return direction == "alternate" and index % 2 == 1
+
+
 def collect_set(ctx: RigContext, *, progress: Progress | None = None,
-                stop: _Stop | None = None) -> Dataset:
-    """One pass through all classes, from class 0 up; returns the set (not yet saved)."""
+                stop: _Stop | None = None, descending: bool = False) -> Dataset:
+    """One pass through all classes, from class 0 up (``descending``: from the last class
+    down); returns the set (not yet saved)."""
     cfg = ctx.cfg
     g = ctx.gripper
     n = g.state().n_classes
     values = cfg.class_values(n)
     k = cfg.collect.frames_per_class
     rows: dict[str, list[np.ndarray]] = {"pins": [], "seen": [], "cap": [], "epoch": [], "cls": [], "true": []}
-    g.move_to_class(0)
-    for c in range(n):
+    order = range(n - 1, -1, -1) if descending else range(n)
+    g.move_to_class(order[0])
+    for c in order:
         if stop is not None and stop.is_set():
             raise CollectError("collection interrupted; rerun with --resume to continue")
         g.move_to_class(c)
-        pins, seen, cap, epoch = observe(ctx, k, move=1.0 if c else 0.0)
+        pins, seen, cap, epoch = observe(ctx, k, move=0.0 if c == order[0] else (-1.0 if descending else 1.0))
         truth = ctx.truth.row() if ctx.truth is not None else None
         rows["pins"].append(pins)
         rows["seen"].append(seen)
@@ -133,6 +147,7 @@ def collect_set(ctx: RigContext, *, progress: Progress | None = None,
         true_pose=true if has_truth else None,
         true_pose_fields=WorldTruth.FIELDS if has_truth else (),
         label_field="pose" if has_truth else None,
+        extra={"direction": "down" if descending else "up"},
     )
 
 
@@ -171,20 +186,23 @@ def run_collect(ctx: RigContext, out: Path, sets: int, *, resume: bool = False,
         if clash:
             raise CollectError(f"{clash[0]} exists: use --resume to keep it or another --out")
     todo = [i for i in range(sets) if i not in done]
+    for i in todo:
+        remove_partials(set_path(out, i))  # what a killed run was writing: never a complete set
     if done:
         log.info("resuming: %d of %d sets already complete", len(done), sets)
     n = ctx.gripper.state().n_classes
     progress = progress or Progress(len(todo) * n, "collect")
     for i in todo:
-        ds = collect_set(ctx, progress=progress, stop=stop)
+        ds = collect_set(ctx, progress=progress, stop=stop,
+                         descending=set_descends(ctx.cfg.collect.direction, i))
         path = set_path(out, i)
         try:
             save_dataset(ds, path)
-        except OSError as exc:
-            if exc.errno == errno.ENOSPC:
-                raise CollectError(f"disk full writing {path.name} in {out}: free space and collect "
-                                   "again with resume (complete sets are kept)") from None
-            raise
+        except DiskFullError:
+            kept = len(done) + todo.index(i)
+            raise CollectError(f"disk full: {path} could not be written (no space left on its file "
+                               f"system; no partial file is left): free space, then collect again with "
+                               f"--resume ({kept} complete set(s) are kept)") from None
         log.info("set %d/%d written: %s", i + 1, sets, path)
         if on_written is not None:
             on_written(path)

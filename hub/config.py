@@ -9,7 +9,8 @@
     [object]      name, diameter_mm, label_lo, label_hi, units   # what the classes span
     [collect]     frames_per_class, settle_s, gather_timeout_s, online_timeout_s, ground_truth
     [perception]  method, bins
-    [manipulate]  trajectory, hold, moves, fill, estimator, max_step, motion_kernel
+    [manipulate]  trajectory, hold, moves, fill, estimator, max_step, motion_kernel,
+                  on_sensor_lost, sensor_return_timeout_s
 
 Class ``k`` of ``C`` has the nominal location ``label_lo + k (label_hi - label_lo)/(C-1)``
 in ``units``: the M2 classes are rolling steps of ~0.5 mm from the grasp (0..19.5 mm); the
@@ -54,6 +55,10 @@ class CollectSection:
     gather_timeout_s: float = setting(3.0, lo=0.1, hi=60.0)
     online_timeout_s: float = setting(20.0, lo=0.5, hi=600.0)  # sensors up, references fetched
     ground_truth: bool = True  # record the twin's true pose when a world is publishing
+    # "up": every set steps from class 0 up (the papers); "alternate": odd-numbered sets step
+    # down from the last class, so training sees the rolling friction's shear of both
+    # directions, as manipulation does (a model trained one way only misreads the other).
+    direction: Literal["up", "alternate"] = "up"
 
 
 @dataclass(frozen=True)
@@ -75,6 +80,12 @@ class ManipulateSection:
     max_step: int = setting(5, lo=1, hi=40)
     motion_kernel: bool = False
     frames: int | None = None  # frames per decision; None = collect.frames_per_class
+    # A sensor lost mid-run (its liveliness token gone): the hand is held at once, then
+    # "abort" ends the run with an error naming the sensor; "resume" waits up to
+    # sensor_return_timeout_s for it to come back, re-gathers and continues the same move
+    # (and aborts if it does not return in time).
+    on_sensor_lost: Literal["abort", "resume"] = "abort"
+    sensor_return_timeout_s: float = setting(30.0, lo=0.5, hi=3600.0)
 
 
 @dataclass(frozen=True)
@@ -117,5 +128,6 @@ def load_rig_gripper(cfg: HubConfig) -> GripperConfig:
     if g.hand != cfg.rig.hand:
         from common.errors import ConfigError
 
-        raise ConfigError(f"{cfg.gripper}: hand {g.hand!r} does not match rig hand {cfg.rig.hand!r}")
+        raise ConfigError(f"{cfg.gripper}: hand {g.hand!r} does not match rig hand {cfg.rig.hand!r} "
+                          "of the hub config that names it: a gripper file of another rig?")
     return g

@@ -15,6 +15,7 @@ them and verified on load; any unreadable, truncated, altered or foreign file ra
 from __future__ import annotations
 
 import contextlib
+import errno
 import hashlib
 import json
 import logging
@@ -59,6 +60,24 @@ OPTIONAL_ARRAYS: dict[str, tuple[str, tuple[str, ...]]] = {
 
 class DatasetError(InhandError, ValueError):
     """A dataset file is missing, truncated, corrupt, altered or not a dataset; names the file."""
+
+
+class DiskFullError(InhandError, OSError):
+    """No space left (or the quota is used up) writing a file; names it. Nothing partial is left.
+
+    An ``OSError`` with ``errno`` ENOSPC or EDQUOT, so callers that test for those still work.
+    """
+
+    def __init__(self, path: str | Path, code: int = errno.ENOSPC) -> None:
+        self.message = (f"{path}: the disk is full (no space left on its file system) writing this file; "
+                        "nothing was written: free space and write it again")
+        super().__init__(code, self.message, str(path))
+
+    def __str__(self) -> str:
+        return self.message
+
+
+DISK_FULL = (errno.ENOSPC, errno.EDQUOT)
 
 
 @dataclass(frozen=True)
@@ -275,7 +294,12 @@ def write_npz_atomic(path: Path, arrays: Mapping[str, np.ndarray], compressed: b
     """
     path = Path(path)
     members: dict[str, Any] = dict(arrays)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=PARTIAL_SUFFIX)
+    try:
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=PARTIAL_SUFFIX)
+    except OSError as exc:
+        if exc.errno in DISK_FULL:
+            raise DiskFullError(path, exc.errno) from exc
+        raise
     try:
         with os.fdopen(fd, "wb") as f:
             if compressed:
@@ -285,15 +309,34 @@ def write_npz_atomic(path: Path, arrays: Mapping[str, np.ndarray], compressed: b
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
+        if isinstance(exc, OSError) and exc.errno in DISK_FULL:
+            raise DiskFullError(path, exc.errno) from exc
         raise
     dir_fd = os.open(path.parent, os.O_RDONLY)
     try:
         os.fsync(dir_fd)
     finally:
         os.close(dir_fd)
+
+
+def remove_partials(path: str | Path) -> list[Path]:
+    """Delete the leftovers of interrupted writes of ``path`` (``.<name>.*.partial`` beside it).
+
+    A process killed while writing leaves one (never a file under the real name); returns
+    what was deleted.
+    """
+    path = Path(path)
+    gone = []
+    for p in path.parent.glob(f".{path.name}.*{PARTIAL_SUFFIX}"):
+        with contextlib.suppress(FileNotFoundError):
+            p.unlink()
+            gone.append(p)
+    if gone:
+        log.info("removed %d leftover(s) of interrupted writes of %s", len(gone), path)
+    return gone
 
 
 def save_dataset(dataset: Dataset, path: str | Path) -> str:
@@ -322,6 +365,21 @@ def _read_npz(path: Path) -> tuple[bytes, str, dict[str, np.ndarray]]:
         raise DatasetError(f"{path}: no such dataset file")
     if path.name.endswith(PARTIAL_SUFFIX):
         raise DatasetError(f"{path}: this is the leftover of an interrupted write, not a dataset; delete it")
+    # Say what the file is before numpy does: it would call a text file "pickled data" and
+    # fail on a single .npy array with an unrelated error.
+    try:
+        with path.open("rb") as f:
+            magic = f.read(6)
+    except OSError as exc:
+        raise DatasetError(f"{path}: cannot read the dataset file: {exc.strerror or exc}") from None
+    if not magic:
+        raise DatasetError(f"{path}: the dataset file is empty (0 bytes): a write that never completed? "
+                           "collect or copy it again")
+    if magic == b"\x93NUMPY":
+        raise DatasetError(f"{path}: is a single numpy array (.npy), not an inhand dataset (.npz)")
+    if not magic.startswith(b"PK"):
+        raise DatasetError(f"{path}: not an inhand dataset: it is not an .npz (zip) file at all "
+                           f"(it starts with {magic!r}); was another kind of file given?")
     try:
         with np.load(path, allow_pickle=False) as z:
             if not isinstance(z, np.lib.npyio.NpzFile):
@@ -406,6 +464,24 @@ def load_feature_sets(paths: Sequence[str | Path]) -> tuple[FeatureSet, list[Dat
     except ValueError as exc:
         raise DatasetError(f"cannot combine {', '.join(map(str, paths))}: {exc}") from exc
     return joined, datasets
+
+
+def check_rig(datasets: Sequence[Dataset], paths: Sequence[str | Path], *, hand: str,
+              sensors: Sequence[str], units: str) -> None:
+    """Raise :class:`DatasetError` naming the first file that was not recorded on this rig
+    (another hand, other sensors or pin order, other label units): its features would be
+    silently meaningless to this rig's model."""
+    for p, d in zip(paths, datasets, strict=True):
+        problems = []
+        if d.hand and d.hand != hand:
+            problems.append(f"it was recorded on a {d.hand!r} hand, this rig is {hand!r}")
+        if d.sensor_names != tuple(sensors):
+            problems.append(f"its sensors are {list(d.sensor_names)}, this rig's {list(sensors)}")
+        if d.units != units:
+            problems.append(f"its labels are in {d.units}, this rig's in {units}")
+        if problems:
+            raise DatasetError(f"{p}: a dataset of another rig ({'; '.join(problems)}): give sets "
+                               "collected on this rig")
 
 
 def provenance(datasets: Sequence[Dataset], paths: Sequence[str | Path]) -> dict[str, Any]:

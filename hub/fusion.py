@@ -41,10 +41,10 @@ class GatherError(InhandError, TimeoutError):
 class SensorLostError(InhandError, ConnectionError):
     """A sensor's liveliness token disappeared (agent stopped, crashed or cut off)."""
 
-    def __init__(self, sensor: str) -> None:
+    def __init__(self, sensor: str, detail: str = "") -> None:
         super().__init__(
             f"sensor {sensor!r} is gone (its liveliness token disappeared): check its Pi, "
-            "its network link and `systemctl status inhand-edge` there"
+            "its network link and `systemctl status inhand-edge` there" + detail
         )
         self.sensor = sensor
 
@@ -144,11 +144,23 @@ class SensorFusion:
             self._on_liveliness(sensor, alive)
 
     # -------------------------------------------------------------- hub thread API
-    def wait_alive(self, timeout: float) -> None:
-        """Block until every sensor's liveliness token is present, or raise GatherError."""
+    def wait_alive(self, timeout: float, on_wait: Callable[[], None] | None = None) -> None:
+        """Block until every sensor's liveliness token is present, or raise GatherError.
+
+        ``on_wait`` is called at least every 0.2 s while waiting (feed a watchdog; it may
+        raise to give up early, e.g. when the job is cancelled).
+        """
         t_end = time.monotonic() + timeout
         with self._cond:
             while not all(self.alive.values()):
+                if on_wait is not None:
+                    self._cond.release()  # a callback that talks to the servos must not hold the lock
+                    try:
+                        on_wait()
+                    finally:
+                        self._cond.acquire()
+                    if all(self.alive.values()):
+                        break
                 left = t_end - time.monotonic()
                 if left <= 0:
                     missing = [s for s, a in self.alive.items() if not a]
@@ -157,7 +169,7 @@ class SensorFusion:
                         "their edge agents (inhand-edge run) and check --connect endpoints",
                         missing, dict(self.received),
                     )
-                self._cond.wait(left)
+                self._cond.wait(left if on_wait is None else min(left, 0.2))
 
     def publish_epoch(self, move: float = 0.0, note: str = "") -> int:
         """Announce that a move has settled; returns the new epoch number."""

@@ -12,6 +12,8 @@ import argparse
 import json
 import logging
 import time
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -19,7 +21,8 @@ import numpy as np
 from common.session import StopFlag, ZenohOptions, add_zenoh_arguments, make_config, open_session
 from hub.collect import RigContext, attach_sensors, observe
 from hub.config import HubConfig, load_hub_config, load_rig_gripper
-from hub.dataset import load_feature_sets
+from hub.dataset import check_rig, load_feature_sets
+from hub.fusion import GatherError, SensorLostError
 from hub.manipulation.filter import learn_motion_kernel
 from hub.manipulation.loop import FilterConfig, ManipulationRun, manipulate
 from hub.manipulation.trajectories import from_csv, sinusoid, stepped
@@ -28,21 +31,91 @@ from hub.perception.improved import LocationMethod, make_method
 log = logging.getLogger(__name__)
 
 
-class RigEnvironment:
-    """The loop's :class:`~hub.manipulation.loop.Environment` on a live rig."""
+@dataclass
+class SensorOutage:
+    """A sensor lost during a run: before move ``move`` (0-based; moves done so far), lost at
+    ``lost_s`` and back at ``back_s`` (monotonic s; None if it did not come back)."""
 
-    def __init__(self, ctx: RigContext, frames: int) -> None:
+    sensor: str
+    move: int
+    lost_s: float
+    back_s: float | None = None
+
+    def as_dict(self) -> dict[str, object]:
+        return {"sensor": self.sensor, "move": self.move,
+                "seconds": None if self.back_s is None else round(self.back_s - self.lost_s, 3)}
+
+
+class RigEnvironment:
+    """The loop's :class:`~hub.manipulation.loop.Environment` on a live rig.
+
+    A sensor lost while gathering (:class:`~hub.fusion.SensorLostError`) holds the hand at
+    once; then ``[manipulate] on_sensor_lost`` decides: "abort" raises the error (naming the
+    sensor, saying the hand is held), "resume" waits up to ``sensor_return_timeout_s`` for
+    every sensor's liveliness, fetches the rest pins again (a restarted agent may have
+    recalibrated; its pin count must not change) and gathers the same move again. Each
+    outage is recorded in :attr:`outages`. ``should_stop()`` ends such a wait early.
+    """
+
+    def __init__(self, ctx: RigContext, frames: int, *,
+                 should_stop: Callable[[], bool] | None = None) -> None:
         self.ctx = ctx
         self.frames = frames
+        self.should_stop = should_stop
         state = ctx.gripper.state()
         if state.class_position is None:
             raise RuntimeError("the gripper is not grasping: grasp before manipulating")
         self._pos = int(round(state.class_position))
         self.moves = 0
+        self.outages: list[SensorOutage] = []
 
     def observe(self) -> np.ndarray:
-        pins, _seen, _cap, _epoch = observe(self.ctx, self.frames)
-        return (pins - self.ctx.reference[None]).reshape(self.frames, -1)
+        while True:
+            try:
+                pins, _seen, _cap, _epoch = observe(self.ctx, self.frames)
+            except SensorLostError as exc:
+                self._sensor_lost(exc)
+                continue  # the sensors are back: gather this move's frames again
+            return (pins - self.ctx.reference[None]).reshape(self.frames, -1)
+
+    def _sensor_lost(self, exc: SensorLostError) -> None:
+        """Hold, then abort or wait for the sensors as configured (raises on abort)."""
+        ctx, m = self.ctx, self.ctx.cfg.manipulate
+        ctx.gripper.hold()  # no further moves until every sensor is back
+        outage = SensorOutage(exc.sensor, self.moves, time.monotonic())
+        self.outages.append(outage)
+        if m.on_sensor_lost == "abort":
+            log.error("move %d: sensor %s lost; aborting (manipulate.on_sensor_lost = \"abort\"), "
+                      "the hand is held", self.moves, exc.sensor)
+            raise SensorLostError(exc.sensor, f"; manipulation aborted before move {self.moves + 1} "
+                                  "(manipulate.on_sensor_lost = \"abort\"), the hand is held") from None
+        timeout = m.sensor_return_timeout_s
+        log.warning("move %d: sensor %s lost; the hand is held, waiting up to %.1f s for it to return",
+                    self.moves, exc.sensor, timeout)
+        t_end = time.monotonic() + timeout
+
+        def on_wait() -> None:
+            ctx.gripper.feed()  # the loop is alive, only waiting for its sensors
+            if self.should_stop is not None and self.should_stop():
+                raise SensorLostError(exc.sensor, "; stopped while waiting for it to return, the hand is held")
+
+        try:
+            ctx.fusion.wait_alive(timeout, on_wait=on_wait)
+            refs = ctx.fusion.fetch_references(timeout=max(1.0, t_end - time.monotonic()))
+        except GatherError:
+            raise SensorLostError(exc.sensor, f"; it did not return within {timeout:.1f} s "
+                                  "(manipulate.sensor_return_timeout_s): manipulation aborted, the "
+                                  "hand is held") from None
+        for s, ref in refs.items():
+            old = ctx.references[s]
+            if ref.pins.shape != old.shape:
+                raise SensorLostError(s, f"; it came back with {ref.pins.shape[0]} reference pins instead "
+                                      f"of {old.shape[0]}: recollect the training sets after "
+                                      "recalibrating; the hand is held")
+            ctx.references[s] = ref.pins.astype(np.float64)
+        outage.back_s = time.monotonic()
+        log.warning("sensor %s is back after %.2f s: resuming at move %d", exc.sensor,
+                    outage.back_s - outage.lost_s, self.moves + 1)
 
     def move(self, steps: int) -> None:
         if steps:
@@ -83,9 +156,15 @@ def filter_config(cfg: HubConfig, train_truth: tuple[np.ndarray, np.ndarray] | N
     return FilterConfig(fill=m.fill, kernel=kernel, estimator=m.estimator, max_step=m.max_step)
 
 
-def train_method(name: str, train_files: list[str]) -> tuple[LocationMethod, np.ndarray, str]:
-    """Fit method ``name`` on dataset files; returns it, the class values and the units."""
-    fs, _datasets = load_feature_sets(train_files)
+def train_method(name: str, train_files: list[str],
+                 cfg: HubConfig | None = None) -> tuple[LocationMethod, np.ndarray, str]:
+    """Fit method ``name`` on dataset files; returns it, the class values and the units.
+
+    With ``cfg``, files recorded on another rig are refused first (:func:`hub.dataset.check_rig`).
+    """
+    fs, datasets = load_feature_sets(train_files)
+    if cfg is not None:
+        check_rig(datasets, train_files, hand=cfg.rig.hand, sensors=cfg.sensors, units=cfg.object.units)
     method = make_method(name).fit(fs.X, fs.classes, fs.n_classes, class_values=fs.class_values,
                                    groups=fs.groups, moves=fs.moves)
     return method, fs.class_values, fs.units
@@ -118,7 +197,7 @@ def main(args: argparse.Namespace) -> int:
 
     cfg = load_hub_config(args.config)
     method_name = args.method or cfg.perception.method
-    method, values, units = train_method(method_name, args.train)
+    method, values, units = train_method(method_name, args.train, cfg)
     targets = make_targets(cfg, args.trajectory_csv)
     gcfg = load_rig_gripper(cfg).with_overrides(port=args.port, protocol=args.protocol)
     conf = make_config(cfg.zenoh, ZenohOptions.from_args(args))
@@ -128,7 +207,8 @@ def main(args: argparse.Namespace) -> int:
         ctx = attach_sensors(cfg, session, gripper)
         try:
             gripper.grasp()
-            env = RigEnvironment(ctx, cfg.manipulate.frames or cfg.collect.frames_per_class)
+            env = RigEnvironment(ctx, cfg.manipulate.frames or cfg.collect.frames_per_class,
+                                 should_stop=stop.is_set)
             run = manipulate(env, method, targets, values, filter_config(cfg), units=units,
                              should_stop=stop.is_set)
         finally:
@@ -136,7 +216,8 @@ def main(args: argparse.Namespace) -> int:
             if ctx.truth is not None:
                 ctx.truth.close()
     result = {"hand": cfg.rig.hand, "object": cfg.object.name, "method": method_name,
-              "training_sets": len(args.train), **run_summary(run)}
+              "training_sets": len(args.train), **run_summary(run),
+              "sensor_outages": [o.as_dict() for o in env.outages]}
     (out / "results.json").write_text(json.dumps(result, indent=2))
     msg = f"{run.targets.size} moves"
     if "mean_error" in result:

@@ -1,0 +1,83 @@
+"""The training run's order through the classes: up (the papers) or alternating per set."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+import hub.collect as collect
+from common.config import ConfigError
+from hub.config import load_hub_config
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+class _Gripper:
+    """Records where the run sends the hand; four classes."""
+
+    def __init__(self) -> None:
+        self.visits: list[int] = []
+
+    def state(self) -> SimpleNamespace:
+        return SimpleNamespace(n_classes=4)
+
+    def move_to_class(self, c: int) -> None:
+        self.visits.append(c)
+
+    def feed(self) -> None:
+        pass
+
+
+def _run(direction: str, sets: int, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> tuple[_Gripper, list]:
+    cfg = load_hub_config(REPO / "deploy/rigs/gr2/hub.toml")
+    cfg = dataclasses.replace(cfg, collect=dataclasses.replace(cfg.collect, frames_per_class=2, direction=direction))
+    pins = 254  # two 127-pin sensors
+    gripper = _Gripper()
+    moves: list[float] = []
+
+    def fake_observe(ctx: object, k: int, move: float = 0.0) -> tuple:
+        moves.append(move)
+        c = gripper.visits[-1]
+        return (np.full((k, pins, 2), float(c)), np.ones((k, pins), bool),
+                np.full((k, 2), len(moves), np.int64), len(moves))
+
+    monkeypatch.setattr(collect, "observe", fake_observe)
+    ref = {"left": np.zeros((127, 2)), "right": np.zeros((127, 2))}
+    ctx = collect.RigContext(cfg, gripper, None, None, ref)  # type: ignore[arg-type]
+    files = collect.run_collect(ctx, tmp_path, sets, progress=collect.Progress(sets * 4, "t", enabled=False))
+    return gripper, [(collect.load_dataset(f), moves) for f in files]
+
+
+def test_up_steps_every_set_from_the_first_class(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    gripper, sets = _run("up", 2, tmp_path, monkeypatch)
+    assert gripper.visits == [0, 0, 1, 2, 3] * 2
+    for ds, _ in sets:
+        assert ds.extra["direction"] == "up"
+        assert np.array_equal(ds.classes, np.repeat(np.arange(4), 2))
+
+
+def test_alternate_steps_every_second_set_down_in_capture_order(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    gripper, sets = _run("alternate", 3, tmp_path, monkeypatch)
+    assert gripper.visits == [0, 0, 1, 2, 3] + [3, 3, 2, 1, 0] + [0, 0, 1, 2, 3]
+    assert [ds.extra["direction"] for ds, _ in sets] == ["up", "down", "up"]
+    down = sets[1][0]
+    assert np.array_equal(down.classes, np.repeat(np.arange(4)[::-1], 2))
+    # each row's pins are those observed at its class, rows kept in the order they were taken
+    assert np.array_equal(down.pins[:, 0, 0], down.classes.astype(float))
+    assert np.all(np.diff(down.epochs) >= 0)
+    # the epoch announces the move's direction: none for the first class, -1 going down
+    moves = sets[1][1][4:8]
+    assert moves == [0.0, -1.0, -1.0, -1.0]
+
+
+def test_an_unknown_direction_is_a_config_error(tmp_path: Path) -> None:
+    text = (REPO / "deploy/rigs/gr2/hub.toml").read_text().replace(
+        "[collect]\n", '[collect]\ndirection = "sideways"\n')
+    bad = tmp_path / "hub.toml"
+    bad.write_text(text.replace('gripper = "gripper.toml"', f'gripper = "{REPO}/deploy/rigs/gr2/gripper.toml"'))
+    with pytest.raises(ConfigError, match="direction"):
+        load_hub_config(bad)
