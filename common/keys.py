@@ -32,7 +32,7 @@ def check_name(name: str, what: str = "name") -> str:
     Letters, digits, ``_ . -``; at most 64 characters; no ``*``, ``$``, ``/``, ``?``, ``#``,
     spaces or empty parts (they would be wildcards, separators or illegal in Zenoh).
     """
-    if not isinstance(name, str) or not _NAME_RE.match(name):
+    if not isinstance(name, str) or not _NAME_RE.fullmatch(name):  # "$" alone allows a trailing \n
         raise KeyNameError(
             f"{what} {name!r} is not a valid name: use 1-64 letters, digits, '_', '.', '-' "
             "(no '*', '$', '/', spaces or empty names)"

@@ -45,7 +45,7 @@ from common.progress import Progress
 from common.session import StopFlag
 from hub.collect import CollectError, RigContext, existing_sets, run_collect, set_path
 from hub.config import HubConfig
-from hub.dataset import load_feature_sets
+from hub.dataset import Dataset, check_rig, load_feature_sets
 from hub.fusion import SensorFusion
 from hub.gripper.base import Gripper, GripperInterrupted
 from hub.manipulation.loop import manipulate
@@ -56,7 +56,10 @@ from hub.truth import WorldTruth
 
 log = logging.getLogger(__name__)
 
-NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\-]{0,63}$")
+NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.\-]{0,63}")  # whole names only: fullmatch
+#: Who asks (``JobRequest.client``, e.g. ``cli@hostname``): it goes into the daemon's log, so
+#: nothing that could forge a log line (newlines, escapes, NUL).
+CLIENT_RE = re.compile(r"[A-Za-z0-9_.@:\-]{0,64}")
 SET_PATTERN = re.compile(r"^set_\d{2,3}\.npz$")
 MAX_SETS_PER_JOB = 100
 TERMINAL = ("done", "failed", "cancelled")
@@ -92,7 +95,8 @@ class DataRoot:
 
     @staticmethod
     def check_name(value: str, what: str) -> str:
-        if not isinstance(value, str) or not NAME_RE.match(value) or value in (".", ".."):
+        # fullmatch: "$" with re.match also accepts a trailing newline ("train\n")
+        if not isinstance(value, str) or not NAME_RE.fullmatch(value) or value in (".", ".."):
             raise JobRefused(
                 "name", f"{what} {value!r} is not a valid name: give one folder name of 1-64 "
                 "letters, digits, '_', '.', '-' (not starting with '.'; no '/', no paths): it is "
@@ -125,7 +129,7 @@ class DataRoot:
         """Names of folders that hold sets (at most ``limit``, for messages)."""
         out = []
         for p in sorted(self.path.iterdir()):
-            if p.is_dir() and not p.is_symlink() and NAME_RE.match(p.name) and any(
+            if p.is_dir() and not p.is_symlink() and NAME_RE.fullmatch(p.name) and any(
                     SET_PATTERN.match(f.name) for f in p.iterdir()):
                 out.append(p.name)
                 if len(out) >= limit:
@@ -178,7 +182,11 @@ def given_fields(req: wire.JobRequest) -> set[str]:
 
 
 def check_parameters(req: wire.JobRequest) -> None:
-    """Refuse fields that the request's kind does not take."""
+    """Refuse fields that the request's kind does not take, and a client label that is not
+    a plain name (the daemon logs it)."""
+    if not CLIENT_RE.fullmatch(req.client):
+        raise JobRefused("name", f"client {req.client!r} is not a valid label: up to 64 letters, "
+                         "digits, '_', '.', '-', '@', ':' (e.g. cli@hostname)")
     extra = sorted(given_fields(req) - PARAMETERS[req.kind])
     if extra:
         raise JobRefused("parameter", f"a {req.kind} job takes {', '.join(sorted(PARAMETERS[req.kind]))}; "
@@ -469,10 +477,16 @@ def _run_collect(job: Job, spec: CollectSpec, rig: Rig, notify: Callable[[Job], 
     job.message = f"collected {spec.sets} set(s) in {spec.out.name}"
 
 
+def _check_rig(cfg: HubConfig, datasets: Sequence[Dataset], paths: Sequence[Path]) -> None:
+    """Sets of another rig (hand, sensors, units) are refused, naming the file."""
+    check_rig(datasets, paths, hand=cfg.rig.hand, sensors=cfg.sensors, units=cfg.object.units)
+
+
 def _run_validate(job: Job, spec: ValidateSpec, rig: Rig, notify: Callable[[Job], None]) -> None:
     job.total = 3
-    train, _ = load_feature_sets(spec.train)
-    test, _ = load_feature_sets(spec.test)
+    train, train_ds = load_feature_sets(spec.train)
+    test, test_ds = load_feature_sets(spec.test)
+    _check_rig(rig.cfg, train_ds + test_ds, spec.train + spec.test)
     if train.X.shape[1] != test.X.shape[1]:
         raise JobFailed(f"train has {train.X.shape[1]} features, test {test.X.shape[1]}: sets of "
                         "different sensors")
@@ -499,6 +513,7 @@ def _run_validate(job: Job, spec: ValidateSpec, rig: Rig, notify: Callable[[Job]
 def _run_manipulate(job: Job, spec: ManipulateSpec, rig: Rig, notify: Callable[[Job], None]) -> None:
     cfg = _frames(rig, spec.frames)
     train, datasets = load_feature_sets(spec.train)
+    _check_rig(rig.cfg, datasets, spec.train)
     if datasets[0].sensor_names != rig.cfg.sensors:
         raise JobFailed(f"the training sets are of sensors {list(datasets[0].sensor_names)}, this rig "
                         f"has {list(rig.cfg.sensors)}")
@@ -520,7 +535,8 @@ def _run_manipulate(job: Job, spec: ManipulateSpec, rig: Rig, notify: Callable[[
     job.total = int(targets.size)
     _ensure_grasped(rig.gripper)
     rig.gripper.home()
-    env = RigEnvironment(ctx, cfg.manipulate.frames or cfg.collect.frames_per_class)
+    env = RigEnvironment(ctx, cfg.manipulate.frames or cfg.collect.frames_per_class,
+                         should_stop=job.stop.is_set)
 
     def on_move(t: int, posterior: np.ndarray, est: float, target: float) -> None:
         job.done, job.message = t + 1, f"move {t + 1}/{targets.size}: estimate {est:.2f}, target {target:.2f}"

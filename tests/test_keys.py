@@ -28,3 +28,9 @@ def test_sensor_of() -> None:
     assert keys.sensor_of("inhand/gr2/sensor/left") == "left"
     assert keys.sensor_of("inhand/gr2/hub/epoch") is None
     assert keys.sensor_of("other/gr2/sensor/left") is None
+
+
+def test_a_trailing_newline_is_not_part_of_a_valid_name() -> None:
+    # re's "$" also matches before a final "\n": names are checked whole.
+    with pytest.raises(KeyNameError):
+        keys.check_name("left\n")
