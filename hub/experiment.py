@@ -20,6 +20,7 @@ import logging
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 
@@ -55,6 +56,11 @@ class HandPlan:
     moves: int | None = None  # override trajectory length (sinusoid) / hold (stepped)
     iterations: int = 1000
     paper: dict[str, float] = field(default_factory=dict)
+    # Training sets step up and down in turn: manipulation rolls the object both ways, and the
+    # rolling friction's shear differs with direction; trained one way only, both pipelines
+    # misread the other (on the GR2 twin by 3-4 deg; see docs/results.md). Both train on the
+    # same sets.
+    direction: Literal["up", "alternate"] = "alternate"
 
 
 def plans(quick: bool) -> list[HandPlan]:
@@ -84,6 +90,7 @@ def plans(quick: bool) -> list[HandPlan]:
 
 def _configure(plan: HandPlan) -> HubConfig:
     cfg = load_hub_config(plan.hub)
+    cfg = dataclasses.replace(cfg, collect=dataclasses.replace(cfg.collect, direction=plan.direction))
     if plan.frames is not None:
         cfg = dataclasses.replace(cfg, collect=dataclasses.replace(cfg.collect, frames_per_class=plan.frames))
     if plan.moves is not None:

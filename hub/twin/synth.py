@@ -194,24 +194,24 @@ class TwinSynth:
                             name, len(ref), self.world.sensors[name].count)
         self.sensors = tuple(Sensor(n, int(len(self.references[n]))) for n in self.names)
 
-    def _tick(self, seconds: float) -> None:
+    def tick(self, seconds: float) -> None:
         self.clock_ns += int(round(seconds * 1e9))
 
-    def _frame(self, positions: Mapping[int, int]) -> tuple[Any, np.ndarray, np.ndarray]:
+    def frame(self, positions: Mapping[int, int]) -> tuple[Any, np.ndarray, np.ndarray]:
         """One camera frame of every sensor at ``positions``: (WorldState, pins (P, 2), seen (P,))."""
         state, contacts = self.world.step(positions, self.clock_ns)
         out = [self.pipelines[n].frame(contacts[n].pins) for n in self.names]
-        self._tick(1.0 / self.plan.fps)
+        self.tick(1.0 / self.plan.fps)
         return state, np.concatenate([p for p, _ in out]), np.concatenate([s for _, s in out])
 
-    def _go(self, target: Mapping[int, int]) -> None:
+    def go(self, target: Mapping[int, int]) -> None:
         """Move to ``target`` in slices of at most ``transit_ticks``, one frame per slice."""
         start = dict(self._positions)
         span = max(abs(int(target[i]) - int(start[i])) for i in self.plant.servo_ids)
         n = max(1, math.ceil(span / self.plan.transit_ticks))
         for k in range(1, n + 1):
             pos = {i: int(round(start[i] + (target[i] - start[i]) * k / n)) for i in self.plant.servo_ids}
-            self._frame(pos)
+            self.frame(pos)
         self._positions = dict(target)
 
     def _path_to_start(self, route: list[dict[int, int]], start: int = 0) -> list[dict[int, int]]:
@@ -232,21 +232,21 @@ class TwinSynth:
         k_frames = self.frames_per_class
         route = self.plant.range_positions(plan.classes)
         t0 = time.perf_counter()
-        self._go(self.plant.open_positions())
-        self._go(self.plant.grasp_positions())
+        self.go(self.plant.open_positions())
+        self.go(self.plant.grasp_positions())
         down = plan.direction == "alternate" and index % 2 == 1
         order = list(range(len(route)))[::-1] if down else list(range(len(route)))
         for pos in self._path_to_start(route, order[0]):
-            self._go(pos)
+            self.go(pos)
         pins, seen, pose, capture, epochs, classes = [], [], [], [], [], []
         for c in order:
             pos = route[c]
-            self._go(pos)  # the move itself (slip, backlash); its frames come after it settled
-            self._tick(plan.settle_s)
+            self.go(pos)  # the move itself (slip, backlash); its frames come after it settled
+            self.tick(plan.settle_s)
             self.epoch += 1
             for _ in range(k_frames):
                 t = self.clock_ns
-                state, p, s = self._frame(pos)
+                state, p, s = self.frame(pos)
                 ps = self.plant.state()
                 pins.append(p)
                 seen.append(s)
@@ -257,7 +257,7 @@ class TwinSynth:
                 classes.append(c)
             if progress is not None:
                 progress.advance(k_frames, note=f"set {index + 1} class {c + 1}/{plan.classes}")
-        self._go(self.plant.open_positions())
+        self.go(self.plant.open_positions())
         seen_arr = np.array(seen)
         elapsed = time.perf_counter() - t0
         log.info("set %d: %d frames in %.1f s (%.1f ms/frame, all sensors), %.2f%% of pins seen",

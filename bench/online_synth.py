@@ -1,0 +1,120 @@
+"""Online manipulation error of the papers' pipeline and the improved one, in one process.
+
+For each seed and training direction: one twin session (``hub.twin.synth.TwinSynth``: the
+twin's physics and the real renderer, detector and tracker on every frame, simulated clock)
+collects the largest number of training sets asked for, stepping every set up (the papers) or
+up and down in turn (``--direction alternate``); then for each number of sets (the first N)
+both pipelines follow the GR2 sinusoid (or the M2 stepped trajectory) online from a fresh
+grasp (``hub.twin.synth_env.SynthEnvironment``), and the error |target - true pose| is
+measured against the twin's truth.
+
+- paper: histogram model, MAP decision, shifted prior with uniform fill (the baseline);
+- improved: ``hub.experiment.models_for`` / ``filter_configs`` (the improved model, the motion
+  kernel learnt from the training runs' truth, the local continuous estimate).
+
+No Zenoh, processes or servo bus: the over-Zenoh figures come from ``inhand-hub demo`` and
+``inhand-hub experiment``; this is the quick way to compare protocols and filters.
+
+    .venv/bin/python bench/online_synth.py [--hand gr2] [--seeds 0] [--sets 1,5]
+        [--frames 5] [--moves 200] [--direction up,alternate]
+
+The default takes about 3 minutes here. Prints a table, then one JSON object on the last line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from common.logs import setup_logging  # noqa: E402
+from hub.config import load_hub_config  # noqa: E402
+from hub.experiment import filter_configs, models_for  # noqa: E402
+from hub.manipulation.loop import manipulate  # noqa: E402
+from hub.manipulation.online import make_targets  # noqa: E402
+from hub.perception.features import FeatureSet  # noqa: E402
+from hub.twin.config import load_twin_config  # noqa: E402
+from hub.twin.synth import SynthPlan, TwinSynth  # noqa: E402
+from hub.twin.synth_env import SynthEnvironment  # noqa: E402
+
+PIPELINES = ("paper", "improved")
+
+
+def ints(text: str) -> list[int]:
+    return [int(x) for x in text.split(",") if x]
+
+
+def run_seed(hand: str, seed: int, direction: str, sets: list[int], frames: int, moves: int) -> dict:
+    twin = load_twin_config(REPO / f"deploy/rigs/{hand}/twin.toml")
+    hub = load_hub_config(REPO / f"deploy/rigs/{hand}/hub.toml")
+    m = hub.manipulate
+    m = dataclasses.replace(m, moves=moves) if m.trajectory == "sinusoid" else m
+    hub = dataclasses.replace(hub, manipulate=m)
+    synth = TwinSynth(dataclasses.replace(twin, seed=seed),
+                      SynthPlan(frames_per_class=frames, direction=direction))
+    collected = [synth.collect_set(i).feature_set(group=i) for i in range(max(sets))]
+    out: dict[int, dict[str, dict[str, float]]] = {}
+    for n in sets:
+        train = FeatureSet.concat(collected[:n])
+        models, filters = models_for(train), filter_configs(hub, train)
+        targets = make_targets(hub)
+        start = train.n_classes // 2 if hand == "gr2" else 0
+        out[n] = {}
+        for name in PIPELINES:
+            env = SynthEnvironment(synth, frames, start)
+            run = manipulate(env, models[name], targets, train.class_values, filters[name], units=train.units)
+            out[n][name] = run.summary()
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--hand", choices=("gr2", "m2"), default="gr2")
+    ap.add_argument("--seeds", type=ints, default=[0], help="comma-separated twin seeds (one session each)")
+    ap.add_argument("--sets", type=ints, default=[1, 5], help="comma-separated numbers of training sets")
+    ap.add_argument("--frames", type=int, default=5, help="frames per class and per move (K)")
+    ap.add_argument("--moves", type=int, default=200, help="length of the sinusoid (GR2)")
+    ap.add_argument("--direction", default="up,alternate", help="'up', 'alternate' or both")
+    a = ap.parse_args()
+    setup_logging("ERROR")
+    directions = [d for d in a.direction.split(",") if d]
+    t0 = time.perf_counter()
+    results: dict[str, dict[int, dict[str, list[dict[str, float]]]]] = {}
+    for d in directions:
+        for seed in a.seeds:
+            for n, by in run_seed(a.hand, seed, d, a.sets, a.frames, a.moves).items():
+                for name, summary in by.items():
+                    results.setdefault(d, {}).setdefault(n, {}).setdefault(name, []).append(summary)
+            print(f"  {d} seed {seed} done ({time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)
+    units = "deg" if a.hand == "gr2" else "mm"
+    print(f"online error |target - true| ({units}), mean over {len(a.seeds)} seed(s); per seed in brackets")
+    print(f"{'direction':10s} {'sets':>4s} {'pipeline':9s} {'mean':>6s} {'first30':>8s} {'last30':>7s} {'belief':>7s}  per seed")
+    figures: dict[str, dict[str, dict[str, object]]] = {}
+    for d, by_n in results.items():
+        for n, by_name in by_n.items():
+            row: dict[str, object] = {}
+            for name, runs in by_name.items():
+                mean = {k: float(np.mean([r[k] for r in runs])) for k in runs[0]}
+                per = [round(r["mean_error"], 3) for r in runs]
+                row[name] = {**{k: round(v, 4) for k, v in mean.items()}, "per_seed": per}
+                print(f"{d:10s} {n:4d} {name:9s} {mean['mean_error']:6.2f} {mean['first30_error']:8.2f} "
+                      f"{mean['last30_error']:7.2f} {mean['estimate_error']:7.2f}  {per}")
+            paper = row["paper"]["mean_error"]  # type: ignore[index]
+            improved = row["improved"]["mean_error"]  # type: ignore[index]
+            row["ratio_improved_to_paper"] = round(improved / paper, 3) if paper else None
+            print(f"{'':10s} {'':4s} improved / paper: {row['ratio_improved_to_paper']}")
+            figures.setdefault(d, {})[str(n)] = row
+    print(json.dumps({"hand": a.hand, "units": units, "seeds": a.seeds, "frames": a.frames, "moves": a.moves,
+                      "elapsed_s": round(time.perf_counter() - t0, 1), "results": figures}))
+
+
+if __name__ == "__main__":
+    main()
