@@ -37,10 +37,10 @@ sys.path.insert(0, str(REPO))
 
 from common.logs import setup_logging  # noqa: E402
 from hub.config import load_hub_config  # noqa: E402
+from hub.dataset import join_feature_sets  # noqa: E402
 from hub.experiment import filter_configs, models_for  # noqa: E402
 from hub.manipulation.loop import manipulate  # noqa: E402
 from hub.manipulation.online import make_targets  # noqa: E402
-from hub.perception.features import FeatureSet  # noqa: E402
 from hub.twin.config import load_twin_config  # noqa: E402
 from hub.twin.synth import SynthPlan, TwinSynth  # noqa: E402
 from hub.twin.synth_env import SynthEnvironment  # noqa: E402
@@ -60,10 +60,10 @@ def run_seed(hand: str, seed: int, direction: str, sets: list[int], frames: int,
     hub = dataclasses.replace(hub, manipulate=m)
     synth = TwinSynth(dataclasses.replace(twin, seed=seed),
                       SynthPlan(frames_per_class=frames, direction=direction))
-    collected = [synth.collect_set(i).feature_set(group=i) for i in range(max(sets))]
+    collected = [synth.collect_set(i) for i in range(max(sets))]
     out: dict[int, dict[str, dict[str, float]]] = {}
     for n in sets:
-        train = FeatureSet.concat(collected[:n])
+        train = join_feature_sets(collected[:n])
         models, filters = models_for(train), filter_configs(hub, train)
         targets = make_targets(hub)
         start = train.n_classes // 2 if hand == "gr2" else 0

@@ -15,6 +15,7 @@ them and verified on load; any unreadable, truncated, altered or foreign file ra
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import errno
 import hashlib
 import json
@@ -449,8 +450,35 @@ def load_dataset(path: str | Path) -> Dataset:
         raise DatasetError(f"{path}: inconsistent dataset: {exc}") from exc
 
 
+def calibration_groups(directions: Sequence[str | None]) -> list[int]:
+    """The cross-validation group of each set, given the direction each was collected in.
+
+    Each set is its own group, except that sets stepped up and sets stepped down
+    (``[collect] direction = "alternate"``) are paired, one of each per group: a fold that held
+    out a set of one direction while the rest held mostly the other would judge the model on
+    a direction it never saw, and calibrate it far too flat. Sets of one direction only (the
+    papers' protocol, or files without the field) keep one group each.
+    """
+    ups = [i for i, d in enumerate(directions) if d == "up"]
+    downs = [i for i, d in enumerate(directions) if d == "down"]
+    group = list(range(len(directions)))
+    if not ups or not downs:
+        return group
+    next_id = 0
+    for k in range(max(len(ups), len(downs))):
+        for i in (ups[k:k + 1] + downs[k:k + 1]):
+            group[i] = next_id
+        next_id += 1
+    for i, d in enumerate(directions):
+        if d not in ("up", "down"):
+            group[i] = next_id
+            next_id += 1
+    return group
+
+
 def load_feature_sets(paths: Sequence[str | Path]) -> tuple[FeatureSet, list[Dataset]]:
-    """Load several set files and join them; each file is its own cross-validation group."""
+    """Load several set files and join them; each file is its own cross-validation group
+    (sets of alternating directions in pairs, see :func:`calibration_groups`)."""
     datasets = [load_dataset(p) for p in paths]
     if not datasets:
         raise DatasetError("no dataset files given")
@@ -460,10 +488,19 @@ def load_feature_sets(paths: Sequence[str | Path]) -> tuple[FeatureSet, list[Dat
             raise DatasetError(f"{p}: sensors {d.sensor_names} {d.pin_counts} differ from "
                                f"{paths[0]}: {first.sensor_names} {first.pin_counts}")
     try:
-        joined = FeatureSet.concat([d.feature_set(group=i) for i, d in enumerate(datasets)])
+        joined = join_feature_sets(datasets)
     except ValueError as exc:
         raise DatasetError(f"cannot combine {', '.join(map(str, paths))}: {exc}") from exc
     return joined, datasets
+
+
+def join_feature_sets(datasets: Sequence[Dataset]) -> FeatureSet:
+    """The sets' frames as one :class:`FeatureSet`, cross-validation groups per
+    :func:`calibration_groups`; ``ValueError`` when they describe different features or ranges."""
+    joined = FeatureSet.concat([d.feature_set(group=i) for i, d in enumerate(datasets)])
+    groups = calibration_groups([d.extra.get("direction") for d in datasets])
+    # concat numbers the parts' groups apart: pair them afterwards
+    return dataclasses.replace(joined, groups=np.asarray(groups, np.int64)[joined.groups])
 
 
 def check_rig(datasets: Sequence[Dataset], paths: Sequence[str | Path], *, hand: str,

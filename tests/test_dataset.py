@@ -24,7 +24,8 @@ from hub.dataset import (
 from tests.conftest import REPO
 
 
-def make_dataset(rng: np.random.Generator, frames_per_move: int = 3, n_classes: int = 4) -> Dataset:
+def make_dataset(rng: np.random.Generator, frames_per_move: int = 3, n_classes: int = 4,
+                 extra: dict | None = None) -> Dataset:
     sensors = (Sensor("left", 5), Sensor("right", 3))
     s = frames_per_move * n_classes
     ref = rng.uniform(0, 640, size=(8, 2))
@@ -38,7 +39,7 @@ def make_dataset(rng: np.random.Generator, frames_per_move: int = 3, n_classes: 
         capture_ns=rng.integers(0, 2**60, size=(s, 2)),
         hand="m2", object="cylinder-25mm", rig="bench", frames_per_move=frames_per_move,
         true_pose=true_pose, true_pose_fields=("y_mm", "roll_deg"), label_field="y_mm",
-        extra={"set": 3},
+        extra={"set": 3} if extra is None else extra,
     )
 
 
@@ -216,3 +217,27 @@ def test_export_mat_round_trip(tmp_path, rng):
     assert [str(x[0]) for x in m["sensor_names"].ravel()] == ["left", "right"]
     assert str(m["meta"]["units"][0, 0][0]) == "mm"
     assert '"hand": "m2"' in str(m["header_json"][0])
+
+
+@pytest.mark.parametrize(("directions", "groups"), [
+    (["up", "up", "up"], [0, 1, 2]),  # the papers' protocol: one group per set
+    ([None, None], [0, 1]),  # files without the field
+    (["up", "down"], [0, 0]),  # one pair: no honest fold (the model stays uncalibrated)
+    (["up", "down", "up", "down", "up"], [0, 0, 1, 1, 2]),
+    (["down", "up", "up"], [0, 0, 1]),
+])
+def test_alternating_sets_are_grouped_in_up_down_pairs(directions, groups):
+    from hub.dataset import calibration_groups
+
+    assert calibration_groups(directions) == groups
+
+
+def test_load_feature_sets_pairs_alternating_directions(tmp_path, rng):
+    paths = []
+    for i, d in enumerate(["up", "down", "up"]):
+        ds = make_dataset(rng, extra={"direction": d})
+        paths.append(tmp_path / f"set_{i + 1:02d}.npz")
+        save_dataset(ds, paths[-1])
+    fs, _ = load_feature_sets(paths)
+    n = len(fs.groups) // 3
+    assert fs.groups.tolist() == [0] * (2 * n) + [1] * n
