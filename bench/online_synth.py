@@ -52,8 +52,9 @@ def ints(text: str) -> list[int]:
     return [int(x) for x in text.split(",") if x]
 
 
-def run_seed(hand: str, seed: int, direction: str, sets: list[int], frames: int, moves: int) -> dict:
-    twin = load_twin_config(REPO / f"deploy/rigs/{hand}/twin.toml")
+def run_seed(hand: str, seed: int, direction: str, sets: list[int], frames: int, moves: int,
+             pipelines: tuple[str, ...] = PIPELINES, twin_file: str | None = None) -> dict:
+    twin = load_twin_config(twin_file or REPO / f"deploy/rigs/{hand}/twin.toml")
     hub = load_hub_config(REPO / f"deploy/rigs/{hand}/hub.toml")
     m = hub.manipulate
     m = dataclasses.replace(m, moves=moves) if m.trajectory == "sinusoid" else m
@@ -68,7 +69,7 @@ def run_seed(hand: str, seed: int, direction: str, sets: list[int], frames: int,
         targets = make_targets(hub)
         start = train.n_classes // 2 if hand == "gr2" else 0
         out[n] = {}
-        for name in PIPELINES:
+        for name in pipelines:
             env = SynthEnvironment(synth, frames, start)
             run = manipulate(env, models[name], targets, train.class_values, filters[name], units=train.units)
             out[n][name] = run.summary()
@@ -83,6 +84,8 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=5, help="frames per class and per move (K)")
     ap.add_argument("--moves", type=int, default=200, help="length of the sinusoid (GR2)")
     ap.add_argument("--direction", default="up,alternate", help="'up', 'alternate' or both")
+    ap.add_argument("--pipelines", default=",".join(PIPELINES), help="'paper', 'improved' or both")
+    ap.add_argument("--twin", default=None, help="twin TOML (default: the rig's deploy/rigs/HAND/twin.toml)")
     a = ap.parse_args()
     setup_logging("ERROR")
     directions = [d for d in a.direction.split(",") if d]
@@ -90,7 +93,8 @@ def main() -> None:
     results: dict[str, dict[int, dict[str, list[dict[str, float]]]]] = {}
     for d in directions:
         for seed in a.seeds:
-            for n, by in run_seed(a.hand, seed, d, a.sets, a.frames, a.moves).items():
+            pipelines = tuple(p for p in a.pipelines.split(",") if p in PIPELINES)
+            for n, by in run_seed(a.hand, seed, d, a.sets, a.frames, a.moves, pipelines, a.twin).items():
                 for name, summary in by.items():
                     results.setdefault(d, {}).setdefault(n, {}).setdefault(name, []).append(summary)
             print(f"  {d} seed {seed} done ({time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)
@@ -107,12 +111,13 @@ def main() -> None:
                 row[name] = {**{k: round(v, 4) for k, v in mean.items()}, "per_seed": per}
                 print(f"{d:10s} {n:4d} {name:9s} {mean['mean_error']:6.2f} {mean['first30_error']:8.2f} "
                       f"{mean['last30_error']:7.2f} {mean['estimate_error']:7.2f}  {per}")
-            paper = row["paper"]["mean_error"]  # type: ignore[index]
-            improved = row["improved"]["mean_error"]  # type: ignore[index]
-            row["ratio_improved_to_paper"] = round(improved / paper, 3) if paper else None
-            print(f"{'':10s} {'':4s} improved / paper: {row['ratio_improved_to_paper']}")
+            if "paper" in row and "improved" in row:
+                paper = row["paper"]["mean_error"]  # type: ignore[index]
+                improved = row["improved"]["mean_error"]  # type: ignore[index]
+                row["ratio_improved_to_paper"] = round(improved / paper, 3) if paper else None
+                print(f"{'':10s} {'':4s} improved / paper: {row['ratio_improved_to_paper']}")
             figures.setdefault(d, {})[str(n)] = row
-    print(json.dumps({"hand": a.hand, "units": units, "seeds": a.seeds, "frames": a.frames, "moves": a.moves,
+    print(json.dumps({"hand": a.hand, "twin": a.twin or f"deploy/rigs/{a.hand}/twin.toml", "units": units, "seeds": a.seeds, "frames": a.frames, "moves": a.moves,
                       "elapsed_s": round(time.perf_counter() - t0, 1), "results": figures}))
 
 

@@ -54,6 +54,7 @@ class HandPlan:
     test_sets: int
     frames: int | None = None  # override frames per class (None: the config's)
     moves: int | None = None  # override trajectory length (sinusoid) / hold (stepped)
+    run_moves: int | None = None  # follow only the first N targets (the trajectory's pace kept)
     iterations: int = 1000
     paper: dict[str, float] = field(default_factory=dict)
     # Training sets step up and down in turn: manipulation rolls the object both ways, and the
@@ -69,7 +70,7 @@ def plans(quick: bool) -> list[HandPlan]:
         hand="m2", twin="deploy/rigs/m2/twin.toml", edges=("deploy/rigs/m2/edge-thumb.toml",),
         # two training sets: the improved model's calibration needs held-out sets
         hub="deploy/rigs/m2/hub.toml", train_sets=2, test_sets=1,
-        frames=5 if quick else None, moves=4 if quick else None,
+        frames=3 if quick else None, moves=4 if quick else None,
         iterations=200 if quick else 1000,
         # seed 000: e ~ 0.1 mm over 5-20 mm, online errors typically below 1 mm
         paper={"passive_5_20mm": 0.1, "active_online": 1.0},
@@ -78,7 +79,9 @@ def plans(quick: bool) -> list[HandPlan]:
         hand="gr2", twin="deploy/rigs/gr2/twin.toml",
         edges=("deploy/rigs/gr2/edge-left.toml", "deploy/rigs/gr2/edge-right.toml"),
         hub="deploy/rigs/gr2/hub.toml", train_sets=2 if quick else 5, test_sets=1,
-        frames=5 if quick else None, moves=60 if quick else None,
+        # quick: the first 40 moves of the paper's 200-move sinusoid, at its pace (a shorter
+        # sinusoid would be faster than the per-move bound and measure only that bound)
+        frames=3 if quick else None, run_moves=40 if quick else None,
         iterations=200 if quick else 1000,
         # seed 001, 20 mm cylinder: passive 2.1 / 0.7 / 0.2 deg and active 5.0 / 3.8 / 3.4 deg
         # for 1 / 5 / 10 training sets
@@ -160,7 +163,7 @@ def run_hand(plan: HandPlan, out: Path, stop: StopFlag | None = None) -> dict[st
                 train, _ = load_feature_sets(train_files)
                 models = models_for(train)
                 filters = filter_configs(cfg, train)
-                targets = make_targets(cfg)
+                targets = make_targets(cfg)[:plan.run_moves]
                 n = train.n_classes
                 t = time.monotonic()
                 for name in ("paper", "improved"):

@@ -119,7 +119,9 @@ class RigEnvironment:
 
     def move(self, steps: int) -> None:
         if steps:
-            self.ctx.gripper.step(steps)
+            # move_to_class splits a move longer than the gripper's per-move bound into
+            # settled segments (seed 000 moves a 5 mm step of the M2, 10 classes, at once).
+            self.ctx.gripper.move_to_class(self._pos + steps)
             self._pos += steps
         self.moves += 1
         self.ctx.gripper.feed()
