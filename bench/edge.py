@@ -24,10 +24,10 @@ Accuracy, against the renderer's ground truth: detection recall, precision and c
 pin-frames reported at their true pin (within 0.5 px: "right"), at another pin's or a
 wrong blob ("wrong": identity lost), or not seen.
 
-    .venv/bin/python bench/edge_pins.py [--repeats 5]
+    .venv/bin/python bench/edge.py [--repeats 5]
 
-(Not bench/edge.py: a script of that name would shadow the edge package for every script
-in bench/, which Python runs with bench/ first on sys.path.)
+(Python runs a script with its folder first on ``sys.path``, where this file would shadow the
+``edge`` package; every script in bench/ puts the repository first.)
 
 Prints a table, then one JSON object on the last line.
 """
@@ -36,21 +36,26 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import cv2
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 from scipy.spatial import cKDTree
 
-from edge.baseline import BaselineDetector, BaselineParams, BaselineTracker
-from edge.detect import PinDetector
-from edge.render import TACTIP331_640, TACTIP_640, FrameRenderer, RenderParams
-from edge.track import PinTracker, reference_from_frames
-from hub.twin.contact import ContactState
-from hub.twin.layouts import tactip_layout
-from hub.twin.optics import tactip_model
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from edge.baseline import BaselineDetector, BaselineParams, BaselineTracker  # noqa: E402
+from edge.detect import PinDetector  # noqa: E402
+from edge.render import TACTIP331_640, TACTIP_640, FrameRenderer, RenderParams  # noqa: E402
+from edge.track import PinTracker, reference_from_frames  # noqa: E402
+from hub.twin.contact import ContactState  # noqa: E402
+from hub.twin.layouts import tactip_layout  # noqa: E402
+from hub.twin.optics import tactip_model  # noqa: E402
 
 SCENES = {
     "640x480, 127 pins": (127, 640, 480, TACTIP_640),

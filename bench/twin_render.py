@@ -13,12 +13,17 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
-from edge.render import TACTIP331_640, TACTIP_640, FrameRenderer, RenderParams
-from hub.twin.config import SensorSection, build_sensor
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))  # before bench/, where bench/edge.py would shadow the edge package
+
+from edge.render import TACTIP331_640, TACTIP_640, FrameRenderer, RenderParams  # noqa: E402
+from hub.twin.config import SensorSection, build_sensor  # noqa: E402
 
 
 def _time(fn, n: int) -> tuple[float, float]:
