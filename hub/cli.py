@@ -12,6 +12,7 @@ COMMANDS = [
     Command("collect", "hub.collect", "training runs: step through the classes, K frames per sensor each"),
     Command("manipulate", "hub.manipulation.online", "move the object along a trajectory by touch alone"),
     Command("demo", "hub.demo", "the main job: run the largest end-to-end path on the twin"),
+    Command("experiment", "hub.experiments.cli", "one of the papers' experiments on the twin: results.json, tables, figures"),
     Command("import-images", "hub.import_images", "build a dataset from recorded sensor images and a labels CSV"),
     Command("synth", "hub.twin.synth", "training/test sets from the digital twin, in-process (fast path)"),
     Command("validate", "hub.validate_cmd", "Monte Carlo validation of location methods, report and figures"),

@@ -1,0 +1,90 @@
+"""``inhand-hub experiment NAME [--quick] [--runs N] [--out DIR]``: one of the papers' experiments.
+
+NAME is one of ``seed000-tracking`` (seed 000 Figs. 9-11), ``seed001-training-sets`` (seed 001
+Figs. 9-10, Table II), ``seed001-placement`` (seed 001 Table III, and training over several
+placements) and ``identify`` (which cylinder and where, while manipulating). Everything runs on
+the twin, the edge agents and the twin as separate processes, over real Zenoh. Writes
+``OUT/results.json`` (docs/results.md, docs/experiments.md), ``OUT/report.md`` with the tables
+and figures, and the datasets and logs of each twin session under ``OUT/``. Progress goes to
+stderr; Ctrl-C stops cleanly and writes what finished. Durations: docs/experiments.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import shutil
+from pathlib import Path
+
+from common.errors import UsageError
+from common.session import StopFlag
+from hub.collect import CollectError
+from hub.experiments import EXPERIMENTS
+from hub.experiments.rig import Interrupted
+from hub.experiments.runner import Experiment, fmt
+
+log = logging.getLogger(__name__)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("name", choices=sorted(EXPERIMENTS), metavar="NAME",
+                        help="; ".join(f"{k}: {h}" for k, (_m, h) in EXPERIMENTS.items()))
+    parser.add_argument("--quick", action="store_true", help="fewer sets, frames and runs, shorter trajectories")
+    parser.add_argument("--runs", type=int, default=None,
+                        help="online runs per condition (default: the paper's, see docs/experiments.md)")
+    parser.add_argument("--out", default=None, help="output folder (default out/experiments/NAME)")
+
+
+def _prepare_out(out: Path) -> None:
+    """A rerun replaces the previous run of an experiment, never an unrelated folder."""
+    if out.exists() and any(out.iterdir()):
+        if not (out / "results.json").exists():
+            raise UsageError(f"--out {out} exists and holds no experiment results: choose another folder")
+        shutil.rmtree(out)
+    out.mkdir(parents=True, exist_ok=True)
+
+
+def run_experiment(name: str, out: Path, *, quick: bool = False, runs: int | None = None,
+                   plan: object | None = None, stop: StopFlag | None = None) -> Experiment:
+    """Run experiment ``name`` into ``out`` (with its ``plan(quick, runs)`` unless ``plan`` is
+    given) and write its results, partial ones too if interrupted or failed."""
+    module = importlib.import_module(EXPERIMENTS[name][0])
+    p = plan if plan is not None else module.plan(quick, runs)
+    _prepare_out(out)
+    ex = Experiment(name, out, quick, stop, plan=p)
+    try:
+        module.run(ex, p)
+    except (Interrupted, CollectError) as exc:
+        if stop is None or not stop.is_set():
+            _write_failed(ex, exc)
+            raise
+        ex.interrupted = True
+        ex.say(f"stopped by a signal ({type(exc).__name__}); writing what finished")
+    except BaseException as exc:
+        _write_failed(ex, exc)
+        raise
+    ex.write()
+    return ex
+
+
+def _write_failed(ex: Experiment, exc: BaseException) -> None:
+    ex.interrupted = True
+    ex.extra["error"] = f"{type(exc).__name__}: {exc}"
+    ex.write()
+
+
+def main(args: argparse.Namespace) -> int:
+    if args.runs is not None and not 1 <= args.runs <= 100:
+        raise UsageError(f"--runs must be 1..100, got {args.runs}")
+    out = Path(args.out or f"out/experiments/{args.name}")
+    with StopFlag() as stop:
+        ex = run_experiment(args.name, out, quick=args.quick, runs=args.runs, stop=stop)
+    for r in ex.runs:
+        print(f"{args.name}: {r['hand'].upper()} {r['object']} {r['method']:<8} sets {r['training_sets']:>2} "
+              + " ".join(f"{k}={v}" for k, v in (r.get("condition") or {}).items())
+              + f" passive {fmt(r.get('passive_mean_error'))} online {fmt(r.get('active_mean_error'))} {r['units']}",
+              flush=True)
+    print(f"{args.name}: {'interrupted' if ex.interrupted else 'done'} in {ex.elapsed_s:.0f} s; wrote "
+          f"{out / 'report.md'} and {out / 'results.json'}")
+    return 1 if ex.interrupted else 0

@@ -1,0 +1,226 @@
+"""One twin session of an experiment: the rig as separate processes, this process the hub.
+
+:class:`RigSession` brings up :class:`hub.twinrig.TwinRig` (the twin's servo bus and world,
+one edge agent per sensor), opens the hub's Zenoh session and the real gripper driver on the
+emulated bus, and attaches the sensors. It then collects training/test sets (a new grasp per
+set, as the papers' sets were separate runs) and runs online manipulation (a new grasp per
+run, as the papers' five runs were), measuring against the twin's true pose.
+
+Twin configs that differ from the shipped ones (another placement, another seed) are written
+next to the results by :func:`write_twin_config`, so every run can be repeated from the files.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import logging
+import re
+from collections.abc import Callable
+from pathlib import Path
+from types import TracebackType
+from typing import Literal, TypeVar
+
+import numpy as np
+
+from common.errors import InhandError
+from common.progress import Progress
+from common.session import StopFlag, open_session
+from hub.collect import RigContext, attach_sensors, run_collect
+from hub.config import HubConfig, load_hub_config, load_rig_gripper
+from hub.fusion import GatherError, SensorLostError
+from hub.gripper.base import GripperCommError, GripperMotionError
+from hub.manipulation.loop import FilterConfig, ManipulationRun, manipulate
+from hub.manipulation.online import RigEnvironment
+from hub.perception.improved import LocationMethod
+from hub.twin.config import load_twin_config
+from hub.twinrig import REPO, TwinRig
+
+log = logging.getLogger(__name__)
+
+T = TypeVar("T")
+
+#: What a loaded shared machine does to a twin session now and then (a process starved for a
+#: second: a missed status packet, a sensor's liveliness lapsing). A set or run that hits one is
+#: redone from a new grasp, at most this many times; anything else is raised at once.
+TRANSIENT = (GripperCommError, GripperMotionError, GatherError, SensorLostError)
+ATTEMPTS = 3
+
+RIGS = REPO / "deploy" / "rigs"
+EDGES: dict[str, tuple[Path, ...]] = {
+    "m2": (RIGS / "m2" / "edge-thumb.toml",),
+    "gr2": (RIGS / "gr2" / "edge-left.toml", RIGS / "gr2" / "edge-right.toml"),
+}
+
+
+class ExperimentError(InhandError, RuntimeError):
+    """An experiment cannot go on; the message says which session and what to do."""
+
+
+class Interrupted(InhandError):
+    """Ctrl-C / SIGTERM during an experiment: what finished is still written."""
+
+
+def hub_config(path: Path, *, frames: int | None = None, moves: int | None = None,
+               object_name: str | None = None, diameter_mm: float | None = None,
+               direction: Literal["up", "alternate"] | None = None) -> HubConfig:
+    """A hub config with the experiment's overrides: frames per class (and per decision), the
+    trajectory length (sinusoid moves / stepped hold), the training sets' direction ("up", or
+    "alternate" up and down) and, for the M2 whose classes do not depend on the cylinder, the
+    object's name and diameter."""
+    cfg = load_hub_config(path)
+    if direction is not None:
+        cfg = dataclasses.replace(cfg, collect=dataclasses.replace(cfg.collect, direction=direction))
+    if frames is not None:
+        cfg = dataclasses.replace(cfg, collect=dataclasses.replace(cfg.collect, frames_per_class=frames))
+    if moves is not None:
+        m = cfg.manipulate
+        m = (dataclasses.replace(m, hold=moves) if m.trajectory == "stepped"
+             else dataclasses.replace(m, moves=moves))
+        cfg = dataclasses.replace(cfg, manipulate=m)
+    if object_name is not None or diameter_mm is not None:
+        o = cfg.object
+        cfg = dataclasses.replace(cfg, object=dataclasses.replace(
+            o, name=object_name or o.name, diameter_mm=o.diameter_mm if diameter_mm is None else diameter_mm))
+    return cfg
+
+
+def write_twin_config(base: Path, out: Path, *, placement_mm: float | None = None,
+                      seed: int | None = None) -> Path:
+    """Copy twin config ``base`` to ``out`` with another ``[object] placement_mm`` and/or
+    top-level ``seed`` (comments kept), and check that it loads with those values."""
+    text = base.read_text()
+    subs = []
+    if seed is not None:
+        subs.append((r"(?m)^seed\s*=\s*[^#\n]*", f"seed = {int(seed)}"))
+    if placement_mm is not None:
+        subs.append((r"(?m)^placement_mm\s*=\s*[^#\n]*", f"placement_mm = {float(placement_mm)!r}  "))
+    for pattern, repl in subs:
+        text, n = re.subn(pattern, repl, text, count=1)
+        if n != 1:
+            raise ExperimentError(f"{base}: no line {pattern!r} to replace; give the file a top-level "
+                                  "`seed =` and an `[object] placement_mm =` line")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(text)
+    cfg = load_twin_config(out)
+    if (placement_mm is not None and cfg.object.placement_mm != float(placement_mm)) or (
+            seed is not None and cfg.seed != int(seed)):
+        raise ExperimentError(f"{out}: written, but it loads as placement {cfg.object.placement_mm} mm, "
+                              f"seed {cfg.seed}; check {base}")
+    return out
+
+
+class RigSession:
+    """``with RigSession(cfg, twin_toml, logdir, stop) as rs: rs.collect(...); rs.online(...)``."""
+
+    def __init__(self, cfg: HubConfig, twin: Path, logdir: Path, stop: StopFlag | None = None,
+                 on_retry: Callable[[str], None] | None = None) -> None:
+        self.cfg = cfg
+        self.twin = Path(twin)
+        self.logdir = Path(logdir)
+        self.stop = stop
+        self._stack = contextlib.ExitStack()
+        self.rig: TwinRig | None = None
+        self.ctx: RigContext | None = None
+        self.retries = 0  # sets or runs redone after a transient failure
+        self.on_retry = on_retry
+
+    def __enter__(self) -> RigSession:
+        try:
+            self.rig = self._stack.enter_context(TwinRig(self.twin, EDGES[self.cfg.rig.hand], self.logdir))
+            gcfg = self.rig.gripper_config(load_rig_gripper(self.cfg))
+            session = self._stack.enter_context(open_session(self.rig.zenoh_config()))
+            from hub.gripper import make_gripper
+
+            gripper = self._stack.enter_context(make_gripper(gcfg))
+            ctx = attach_sensors(self.cfg, session, gripper)
+            self._stack.callback(ctx.fusion.close)
+            if ctx.truth is not None:
+                self._stack.callback(ctx.truth.close)
+            if ctx.truth is None:
+                raise ExperimentError(f"{self.twin}: the twin publishes no ground truth; the experiments "
+                                      "score against the twin's true pose")
+            self.ctx = ctx
+        except BaseException:
+            self._stack.close()
+            raise
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        rig = self.rig
+        self._stack.close()  # sensors, gripper, session, then the processes
+        self.ctx = None
+        if exc is None and rig is not None and rig.procs:
+            rig.check()
+
+    def _context(self) -> RigContext:
+        if self.ctx is None:
+            raise RuntimeError("RigSession used outside its with-block")
+        return self.ctx
+
+    def _check_stop(self) -> None:
+        if self.stop is not None and self.stop.is_set():
+            raise Interrupted("interrupted")
+
+    def attempt(self, label: str, fn: Callable[[], T]) -> T:
+        """``fn()``, redone from a new grasp after a transient failure (:data:`TRANSIENT`)."""
+        for k in range(1, ATTEMPTS + 1):
+            self._check_stop()
+            try:
+                return fn()
+            except TRANSIENT as exc:
+                if k == ATTEMPTS:
+                    raise ExperimentError(
+                        f"{label}: failed {ATTEMPTS} times ({exc}); the machine may be overloaded: see the "
+                        f"logs in {self.logdir} and rerun when it is quieter") from exc
+                self.retries += 1
+                if self.on_retry is not None:
+                    self.on_retry(f"{label}: {exc}")
+                log.warning("%s: %s; redoing it (attempt %d of %d)", label, exc, k + 1, ATTEMPTS)
+                ctx = self._context()
+                ctx.fusion.wait_alive(self.cfg.collect.online_timeout_s)
+        raise AssertionError("unreachable")
+
+    def regrasp(self) -> None:
+        """Release and grasp again: a new placement of the object, as a new run on the hand."""
+        g = self._context().gripper
+        g.release()
+        g.grasp()
+
+    def collect(self, out: Path, sets: int, label: str) -> list[Path]:
+        """``sets`` sets into ``out`` (set_01.npz ...), a new grasp before each."""
+        ctx = self._context()
+        n = ctx.gripper.state().n_classes
+        progress = Progress(sets * n, label)
+        files: list[Path] = []
+        for i in range(sets):
+            def one(i: int = i) -> list[Path]:
+                self.regrasp()
+                return run_collect(ctx, out, i + 1, resume=True, stop=self.stop, progress=progress)
+
+            files = self.attempt(f"{label} set {i + 1}", one)
+        return files
+
+    def online(self, model: LocationMethod, filt: FilterConfig, targets: np.ndarray,
+               class_values: np.ndarray, start_class: int, label: str) -> ManipulationRun:
+        """One online run from a new grasp, starting at ``start_class``; raises
+        :class:`Interrupted` if stopped (a partial run is never scored)."""
+        ctx = self._context()
+
+        def one() -> ManipulationRun:
+            self.regrasp()
+            ctx.gripper.move_to_class(start_class)
+            progress = Progress(len(targets), label)
+            env = RigEnvironment(ctx, self.cfg.manipulate.frames or self.cfg.collect.frames_per_class)
+            return manipulate(env, model, targets, class_values, filt, units=self.cfg.object.units,
+                              on_move=lambda t, *_: progress.advance(),
+                              should_stop=self.stop.is_set if self.stop is not None else None)
+
+        run = self.attempt(label, one)
+        if run.targets.size < len(targets):
+            raise Interrupted(f"interrupted after {run.targets.size} of {len(targets)} moves")
+        if not np.isfinite(run.true).all():
+            raise ExperimentError(f"{label}: the twin's true pose was missing for some moves; see "
+                                  f"{self.logdir}/twin.log")
+        return run

@@ -1,0 +1,172 @@
+"""``seed001-placement``: seed 001 Table III, and training over several placements (beyond it).
+
+GR2 with the 20 mm cylinder. The object's placement along the axis from the palm is the twin's
+``[object] placement_mm`` (negative: towards the palm); a twin config per placement is written
+to ``OUT/twin/``. Two training regimes, the same number of training sets each:
+
+- **placement 0** (the paper): every set collected at 0 mm;
+- **pooled** (what seed 001 Sec. V proposes): the sets spread over several placements
+  (e.g. -3, 0, +3 mm) and pooled into one model.
+
+Pass 1 collects the training sets (one twin session per training placement); pass 2 runs, at
+each test placement, one test set (passive error there) and ``runs`` online runs per regime and
+pipeline, each from a new grasp, along the sinusoid. Table III: mean ± spread over runs per
+placement, both regimes side by side.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+from hub.dataset import load_feature_sets
+from hub.experiment import _start_class, filter_configs, models_for
+from hub.experiments.figures import plot_errors_by, plot_mean_trajectories
+from hub.experiments.paper_values import GR2_TABLE_III, TABLE_III_SOURCE, with_source
+from hub.experiments.rig import RIGS, hub_config, write_twin_config
+from hub.experiments.runner import Experiment, fmt, ideal_error, paper_pm, pm, run_entry, table
+from hub.manipulation.loop import ManipulationRun
+from hub.manipulation.online import make_targets
+from hub.perception.validate import monte_carlo
+
+NAME = "seed001-placement"
+DEFAULT_RUNS = 5  # seed 001: "the experiment is run 5 times at each initial placement"
+REGIMES = ("placement 0", "pooled")
+
+
+@dataclass(frozen=True)
+class Plan:
+    placements: tuple[float, ...] = (-3.0, -1.5, 0.0, 1.5, 3.0)
+    training_sets: int = 10  # per regime
+    pooled_from: tuple[float, ...] = (-3.0, 0.0, 3.0)
+    test_sets: int = 1  # per test placement
+    frames: int | None = None
+    moves: int | None = None
+    runs: int = DEFAULT_RUNS
+    iterations: int = 1000
+    methods: tuple[str, ...] = ("paper", "improved")
+    # Training sets step up and down in turn, as the demo's (hub/experiment.py HandPlan): the
+    # hand rolls the object both ways online, and a model trained one way misreads the other.
+    direction: Literal["up", "alternate"] = "alternate"
+
+    def pooled_counts(self) -> dict[float, int]:
+        """Sets per training placement of the pooled regime: ``training_sets`` split as evenly
+        as possible, the remainder to placement 0 (the one both regimes share)."""
+        k = len(self.pooled_from)
+        base, extra = divmod(self.training_sets, k)
+        counts = {pl: base for pl in self.pooled_from}
+        first = 0.0 if 0.0 in counts else self.pooled_from[0]
+        counts[first] += extra
+        return counts
+
+
+def plan(quick: bool, runs: int | None) -> Plan:
+    if quick:
+        return Plan(placements=(-3.0, 0.0, 3.0), training_sets=3, frames=3, moves=60, iterations=200,
+                    runs=runs or 1, methods=("paper",))
+    return Plan(runs=runs or DEFAULT_RUNS)
+
+
+def _twin(ex: Experiment, placement: float, seed: int) -> Path:
+    return write_twin_config(RIGS / "gr2" / "twin.toml", ex.out / "twin" / f"twin-{placement:+g}mm.toml",
+                             placement_mm=placement, seed=seed)
+
+
+def run(ex: Experiment, p: Plan) -> None:
+    ex.title = "seed 001, Table III: placement offset, and training over several placements (GR2)"
+    pooled = p.pooled_counts()
+    ex.intro = (f"20 mm cylinder. *placement 0*: {p.training_sets} training sets at 0 mm (the paper); *pooled*: "
+                f"the same number spread over {', '.join(f'{k:+g} mm ({v})' for k, v in pooled.items())}. "
+                f"{p.runs} online run(s) per placement, regime and pipeline, each from a new grasp. Degrees.")
+    cfg = hub_config(RIGS / "gr2" / "hub.toml", frames=p.frames, moves=p.moves, direction=p.direction)
+    need = {pl: max(pooled.get(pl, 0), p.training_sets if pl == 0.0 else 0) for pl in {0.0, *pooled}}
+    files: dict[float, list] = {}
+    # Each twin session gets its own seed: no two sessions draw the same grasp placements.
+    seeds = iter(range(100, 1000))
+    for pl in sorted(need):
+        ex.say(f"training at {pl:+g} mm: {need[pl]} set(s) over Zenoh")
+        out = ex.out / f"train{pl:+g}mm"
+        with ex.session(cfg, _twin(ex, pl, next(seeds)), out / "logs") as rs, ex.timed("collect_s"):
+            files[pl] = rs.collect(out / "sets", need[pl], f"train {pl:+g} mm")
+    regimes = {"placement 0": files[0.0][:p.training_sets],
+               "pooled": [f for pl, n in pooled.items() for f in files[pl][:n]]}
+    fitted = {}
+    for reg, fl in regimes.items():
+        train, _ = load_feature_sets(fl)
+        fitted[reg] = (train, models_for(train), filter_configs(cfg, train))
+    targets = make_targets(cfg)
+    runs_by: dict[tuple[float, str, str], list[ManipulationRun]] = {}
+    rows = []
+    for pl in p.placements:
+        out = ex.out / f"test{pl:+g}mm"
+        ex.say(f"placement {pl:+g} mm: {p.test_sets} test set(s), then {p.runs} run(s) per regime and method")
+        with ex.session(cfg, _twin(ex, pl, next(seeds)), out / "logs") as rs:
+            with ex.timed("collect_s"):
+                test_files = rs.collect(out / "test", p.test_sets, f"test {pl:+g} mm")
+            with ex.timed("online_s"):
+                for r in range(p.runs):
+                    for reg in REGIMES:
+                        train, models, filters = fitted[reg]
+                        for m in p.methods:
+                            run_ = rs.online(models[m], filters[m], targets, train.class_values,
+                                             _start_class(cfg, train.n_classes), f"{pl:+g} mm {reg} {m} run {r + 1}")
+                            runs_by.setdefault((pl, reg, m), []).append(run_)
+                            ex.say(f"placement {pl:+g} mm, {reg}, {m}, run {r + 1}: "
+                                   f"{run_.summary()['mean_error']:.2f} deg")
+        test, _ = load_feature_sets(test_files)
+        with ex.timed("validate_s"):
+            for reg in REGIMES:
+                train, models, _f = fitted[reg]
+                for m in p.methods:
+                    passive = monte_carlo(models[m], test, iterations=p.iterations, seed=1)
+                    paper = (with_source(GR2_TABLE_III.get(pl), TABLE_III_SOURCE)
+                             if m == "paper" and reg == "placement 0" else {})
+                    row = run_entry(hand="gr2", obj=cfg.object.name, method=m, training_sets=p.training_sets,
+                                    units="deg", passive=passive, online=runs_by.get((pl, reg, m), []),
+                                    paper=paper, placement_mm=pl, training=reg,
+                                    training_placements_mm=[0.0] if reg == "placement 0" else sorted(pooled),
+                                    condition={"placement_mm": pl, "training": reg},
+                                    frames_per_class=cfg.collect.frames_per_class, test_sets=p.test_sets,
+                                    active_ideal_error=ideal_error(targets, test.class_values,
+                                                                   _start_class(cfg, test.n_classes),
+                                                                   cfg.manipulate.max_step))
+                    ex.runs.append(row)
+                    rows.append(row)
+    _report(ex, p, rows, runs_by)
+
+
+def _report(ex: Experiment, p: Plan, rows: list[dict], runs_by: dict) -> None:
+    series = {}
+    for reg in REGIMES:
+        for m in p.methods:
+            sel = [next((r for r in rows if r["placement_mm"] == pl and r["training"] == reg and r["method"] == m),
+                        None) for pl in p.placements]
+            if all(s is not None and s["active_mean_error"] is not None for s in sel):
+                series[f"{reg}, {m}"] = ([s["active_mean_error"] for s in sel],  # type: ignore[index]
+                                         [s["active_mean_error_spread"] for s in sel])  # type: ignore[index]
+    paper_pl = [pl for pl in p.placements if pl in GR2_TABLE_III]
+    if paper_pl and len(paper_pl) == len(p.placements):
+        series["paper (Table III)"] = ([GR2_TABLE_III[pl]["active_mean_error"] for pl in paper_pl],
+                                       [GR2_TABLE_III[pl]["active_mean_error_spread"] for pl in paper_pl])
+    fig = plot_errors_by(p.placements, series, ex.out / "table3_placement.png", units="deg",
+                         xlabel="placement along the axis from the palm (mm)",
+                         title="GR2 20 mm: online error vs placement (seed 001 Table III)")
+    trajs = plot_mean_trajectories(
+        {f"{pl:+g} mm, {reg}, paper": runs_by[(pl, reg, "paper")] for pl in (0.0, 3.0) for reg in REGIMES
+         if (pl, reg, "paper") in runs_by},
+        ex.out / "fig11_placement.png", units="deg",
+        title="GR2 20 mm at 0 and +3 mm placement, papers' pipeline (seed 001 Fig. 11)")
+    f1, f2 = ex.figure("table3", fig), ex.figure("fig11", trajs)
+    ex.sections += [
+        "## Table III: online error by placement", "",
+        table(["placement", "training", "method", "online", "first 30", "last 30", "passive there", "paper"],
+              [[f"{r['placement_mm']:+g} mm", r["training"], r["method"], pm(r, "active_mean_error"),
+                pm(r, "active_first30_error"), pm(r, "active_last30_error"), fmt(r["passive_mean_error"]),
+                paper_pm(r, "active_mean_error")] for r in rows]),
+        "", "*passive there*: Monte Carlo on a test set collected at that placement.", "",
+        "*ideal* (the error of a hand that always knows the true class, with the same controller: "
+        "its lag where the target moves faster than 5 classes per move, and the quantisation to classes): "
+        + ", ".join(sorted({f"{r['object']} {fmt(r['active_ideal_error'])}" for r in rows})) + ".",
+        f"![Table III]({f1})", "", f"![Fig. 11]({f2})", "",
+    ]

@@ -1,0 +1,171 @@
+"""``seed001-training-sets``: seed 001 Figs. 9-10 and Table II on the GR2 with two TacTips.
+
+20 mm cylinder: one twin session collects the largest number of training sets once (10, a new
+grasp each) and a test set; models trained on the first 1, 5 and 10 sets each follow seed 001's
+sinusoid ``runs`` times (5 by default, as the paper) per pipeline, each run from a new grasp
+(Fig. 9). Then the 25, 30 and 35 mm cylinders (``deploy/rigs/gr2/hub-<d>mm.toml``: their Table I
+ranges; ``twin-<d>mm.toml``), 10 sets each, the same runs (Fig. 10). Table II: per cylinder the
+error over the full trajectory, its first 30 and last 30 moves, mean ± spread over runs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+from hub.dataset import load_feature_sets
+from hub.experiment import _start_class, filter_configs, models_for
+from hub.experiments.figures import plot_mean_trajectories
+from hub.experiments.paper_values import (
+    GR2_TABLE_II,
+    GR2_TRAINING_SETS,
+    SEED001,
+    TABLE_II_SOURCE,
+    with_source,
+)
+from hub.experiments.rig import RIGS, hub_config
+from hub.experiments.runner import Experiment, fmt, ideal_error, paper_pm, pm, run_entry, table
+from hub.manipulation.loop import ManipulationRun
+from hub.manipulation.online import make_targets
+from hub.perception.validate import PAPER_REGIONS, monte_carlo
+
+NAME = "seed001-training-sets"
+DEFAULT_RUNS = 5  # seed 001: "The experiment is performed 5 times for each cylinder"
+
+
+def rig_files(d: float) -> tuple[Path, Path]:
+    """(hub, twin) config of the GR2 with a ``d`` mm cylinder."""
+    if d == 20.0:
+        return RIGS / "gr2" / "hub.toml", RIGS / "gr2" / "twin.toml"
+    return RIGS / "gr2" / f"hub-{d:g}mm.toml", RIGS / "gr2" / f"twin-{d:g}mm.toml"
+
+
+@dataclass(frozen=True)
+class Plan:
+    training_sets: tuple[int, ...] = (1, 5, 10)  # 20 mm cylinder (Fig. 9)
+    cylinders: tuple[float, ...] = (20.0, 25.0, 30.0, 35.0)  # with max(training_sets) (Fig. 10, Table II)
+    test_sets: int = 5  # seed 001 Sec. IV-B: 10 training and 5 test sets
+    frames: int | None = None  # None: the config's 10 (seed 001)
+    moves: int | None = None  # None: the config's 200-move sinusoid
+    runs: int = DEFAULT_RUNS
+    iterations: int = 1000
+    methods: tuple[str, ...] = ("paper", "improved")
+    # Training sets step up and down in turn, as the demo's (hub/experiment.py HandPlan): the
+    # hand rolls the object both ways online, and a model trained one way misreads the other.
+    direction: Literal["up", "alternate"] = "alternate"
+
+
+def plan(quick: bool, runs: int | None) -> Plan:
+    if quick:
+        return Plan(training_sets=(1, 3), cylinders=(20.0, 35.0), test_sets=1, frames=3, moves=60,
+                    iterations=200, runs=runs or 2)
+    return Plan(runs=runs or DEFAULT_RUNS)
+
+
+def _paper(d: float, n_sets: int, top: int) -> dict:
+    vals: dict = {}
+    if d == 20.0 and n_sets in GR2_TRAINING_SETS:
+        vals.update(with_source(GR2_TRAINING_SETS[n_sets], SEED001))
+    if n_sets == top == 10 and d in GR2_TABLE_II:
+        # Table II's 20 mm row (3.9 deg; Table I: 0.4 deg passive) and the text's Figs. 9 and 7
+        # (3.4 and 0.2 deg) differ; both are given.
+        t2 = with_source(GR2_TABLE_II[d], TABLE_II_SOURCE)
+        if vals:
+            t2["active_mean_error_fig9"] = vals["active_mean_error"]
+            t2["passive_mean_error_fig7"] = vals["passive_mean_error"]
+            t2["source"] = f"{t2['source']}; {vals['source']}"
+        vals = {**vals, **t2}
+    return vals
+
+
+def run(ex: Experiment, p: Plan) -> None:
+    ex.title = "seed 001, Figs. 9-10 and Table II: training sets and cylinders (GR2, two TacTips)"
+    top = max(p.training_sets)
+    ex.intro = (f"Training sets collected over Zenoh, a new grasp each; {p.runs} online run(s) per condition "
+                f"and pipeline, each from a new grasp, along the {p.moves or 200}-move sinusoid. Errors in degrees, "
+                "mean ± spread (standard deviation) over runs.")
+    runs_by: dict[tuple[float, int, str], list[ManipulationRun]] = {}
+    rows: list[dict] = []
+    for d in p.cylinders:
+        hub_toml, twin_toml = rig_files(d)
+        cfg = hub_config(hub_toml, frames=p.frames, moves=p.moves, direction=p.direction)
+        name = cfg.object.name
+        out = ex.out / f"gr2-{d:g}mm"
+        conds = p.training_sets if d == 20.0 else (top,)
+        ex.say(f"{name}: {top} training + {p.test_sets} test set(s) over Zenoh, then {p.runs} run(s) per "
+               f"method for {', '.join(map(str, conds))} training set(s)")
+        with ex.session(cfg, twin_toml, out / "logs") as rs:
+            with ex.timed("collect_s"):
+                train_files = rs.collect(out / "train", top, f"{name} train")
+                test_files = rs.collect(out / "test", p.test_sets, f"{name} test")
+            targets = make_targets(cfg)
+            fitted = {}
+            for n_sets in conds:
+                train, _ = load_feature_sets(train_files[:n_sets])
+                fitted[n_sets] = (train, models_for(train), filter_configs(cfg, train))
+            with ex.timed("online_s"):
+                for r in range(p.runs):
+                    for n_sets in conds:
+                        train, models, filters = fitted[n_sets]
+                        for m in p.methods:
+                            key = (d, n_sets, m)
+                            run_ = rs.online(models[m], filters[m], targets, train.class_values,
+                                             _start_class(cfg, train.n_classes),
+                                             f"{name} {n_sets} set(s) {m} run {r + 1}")
+                            runs_by.setdefault(key, []).append(run_)
+                            ex.say(f"{name} {n_sets} set(s) {m} run {r + 1}: {run_.summary()['mean_error']:.2f} deg")
+        test, _ = load_feature_sets(test_files)
+        with ex.timed("validate_s"):
+            for n_sets in conds:
+                train, models, _f = fitted[n_sets]
+                for m in p.methods:
+                    passive = monte_carlo(models[m], test, iterations=p.iterations, seed=1,
+                                          regions=PAPER_REGIONS["gr2"] if d == 20.0 else None)
+                    row = run_entry(hand="gr2", obj=name, method=m, training_sets=n_sets, units="deg",
+                                    passive=passive, online=runs_by.get((d, n_sets, m), []),
+                                    paper=_paper(d, n_sets, top) if m == "paper" else {}, diameter_mm=d,
+                                    test_sets=p.test_sets, frames_per_class=cfg.collect.frames_per_class,
+                                    active_ideal_error=ideal_error(targets, test.class_values,
+                                                                   _start_class(cfg, test.n_classes),
+                                                                   cfg.manipulate.max_step))
+                    ex.runs.append(row)
+                    rows.append(row)
+    _report(ex, p, rows, runs_by, top)
+
+
+def _report(ex: Experiment, p: Plan, rows: list[dict], runs_by: dict, top: int) -> None:
+    fig9 = plot_mean_trajectories(
+        {f"20 mm, {n} training set(s), {m}": runs_by.get((20.0, n, m), []) for n in p.training_sets
+         for m in p.methods if (20.0, n, m) in runs_by},
+        ex.out / "fig9_training_sets.png", units="deg",
+        title="GR2 20 mm cylinder: training sets (seed 001 Fig. 9); mean of runs, bars: spread")
+    fig10 = plot_mean_trajectories(
+        {f"{d:g} mm, {top} sets, {m}": runs_by.get((d, top, m), []) for d in p.cylinders for m in p.methods
+         if (d, top, m) in runs_by},
+        ex.out / "fig10_cylinders.png", units="deg",
+        title=f"GR2, four cylinders, {top} training sets (seed 001 Fig. 10); mean of runs, bars: spread")
+    f9, f10 = ex.figure("fig9", fig9), ex.figure("fig10", fig10)
+    sets_rows = [r for r in rows if r["diameter_mm"] == 20.0]
+    t2_rows = [r for r in rows if r["training_sets"] == top]
+    ex.sections += [
+        "## Training sets, 20 mm cylinder (Fig. 9)", "",
+        table(["training sets", "method", "passive", "online (full)", "paper passive", "paper online"],
+              [[str(r["training_sets"]), r["method"], fmt(r["passive_mean_error"]), pm(r, "active_mean_error"),
+                paper_pm(r, "passive_mean_error_fig7") or paper_pm(r, "passive_mean_error"), paper_pm(r, "active_mean_error_fig9") or paper_pm(
+                    r, "active_mean_error")] for r in sets_rows]),
+        "", f"![Fig. 9]({f9})", "",
+        f"## Table II: cylinders, {top} training sets", "",
+        table(["cylinder", "method", "full range", "first 30", "last 30", "paper full", "paper first 30",
+               "paper last 30", "passive", "paper passive (Table I)"],
+              [[r["object"], r["method"], pm(r, "active_mean_error"), pm(r, "active_first30_error"),
+                pm(r, "active_last30_error"), paper_pm(r, "active_mean_error"), paper_pm(r, "active_first30_error"),
+                paper_pm(r, "active_last30_error"), fmt(r["passive_mean_error"]),
+                paper_pm(r, "passive_mean_error")] for r in t2_rows]),
+        "", "The paper's column is its Table II (five runs each); with fewer training sets than ten "
+        "(--quick) the paper has no matching row.", "",
+        f"![Fig. 10]({f10})", "",
+        "*ideal* (the error of a hand that always knows the true class, with the same controller: "
+        "its lag where the target moves faster than 5 classes per move, and the quantisation to classes): "
+        + ", ".join(sorted({f"{r['object']} {fmt(r['active_ideal_error'])}" for r in rows})) + ".",
+    ]

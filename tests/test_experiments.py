@@ -1,0 +1,170 @@
+"""The experiments: one tiny plan end to end on the twin (separate twin and edge processes, real
+Zenoh on loopback, the real gripper driver on the emulated bus), the identification loop on
+twin-synthesised sets, and the runner's files and refusals."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from common.errors import UsageError
+from hub.cli import main as hub_main
+from hub.experiments import EXPERIMENTS
+from hub.experiments.cli import run_experiment
+from hub.experiments.identification import fit_joint, identify_manipulate
+from hub.experiments.rig import ExperimentError, write_twin_config
+from hub.experiments.runner import ideal_error
+from hub.experiments.seed000_tracking import TWINS, Plan
+from hub.manipulation.loop import FilterConfig, TestSetEnvironment
+from hub.manipulation.trajectories import stepped
+from hub.perception.features import FeatureSet
+from hub.twin.config import load_twin_config
+from hub.twin.synth import SynthPlan, config_with, synth_sets
+
+REQUIRED = ("hand", "object", "method", "training_sets", "units", "passive_mean_error", "active_mean_error",
+            "active_first30_error", "active_last30_error", "paper")
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(150)
+def test_seed000_tiny_plan_end_to_end_on_the_twin(tmp_path: Path) -> None:
+    """One cylinder, one training and one test set of 2 frames per class, a 14-move stepped
+    trajectory, one online run per pipeline: results.json, report.md and figures written."""
+    plan = Plan(cylinders=(25.0,), train_sets=1, test_sets=1, frames=2, hold=2, runs=1, iterations=50)
+    out = tmp_path / "exp"
+    ex = run_experiment("seed000-tracking", out, plan=plan)
+    res = json.loads((out / "results.json").read_text())
+    assert res["schema"] == "inhand.results/1" and res["experiment"] == "seed000-tracking"
+    assert res["interrupted"] is False
+    assert [r["method"] for r in res["runs"]] == ["paper", "improved"]
+    for r in res["runs"]:
+        for key in REQUIRED:
+            assert key in r, key
+        assert (r["hand"], r["object"], r["units"], r["training_sets"]) == ("m2", "cylinder-25mm", "mm", 1)
+        for key in ("passive_mean_error", "active_mean_error", "active_first30_error", "active_last30_error",
+                    "offline_mean_error", "active_estimate_error"):
+            assert isinstance(r[key], float) and math.isfinite(r[key]) and 0.0 <= r[key] < 20.0, (key, r[key])
+        assert r["n_runs"] == 1 and r["moves"] == 14 and len(r["online_runs"]) == 1
+    # the paper's values are given with the papers' pipeline only, with their source
+    assert res["runs"][0]["paper"]["active_mean_error"] == 1.0 and "source" in res["runs"][0]["paper"]
+    assert res["runs"][1]["paper"] == {}
+    report = (out / "report.md").read_text()
+    assert "| cylinder-25mm | paper |" in report
+    for rel in res["figures"].values():
+        assert (out / rel).stat().st_size > 1000
+    assert (out / "m2-25mm" / "train" / "set_01.npz").exists()
+    assert ex.timings["collect_s"] > 0 and ex.timings["online_s"] > 0
+
+
+def _m2_sets(diameter: float, seed: int) -> tuple[FeatureSet, FeatureSet]:
+    cfg = config_with(load_twin_config(TWINS[diameter]), seed=seed)
+    train, test = synth_sets(cfg, 2, SynthPlan(frames_per_class=3))
+    return train.feature_set(0), test.feature_set(1)
+
+
+@pytest.mark.timeout(120)
+def test_identification_loop_names_the_cylinder_and_tracks_it() -> None:
+    """Twin-synthesised sets of the 20 and 30 mm cylinders (real renderer, detector, tracker):
+    the joint filter, driven through the papers' virtual environment on each cylinder's test
+    set, identifies the cylinder and follows the stepped trajectory."""
+    sets = {d: _m2_sets(d, seed) for d, seed in ((20.0, 11), (30.0, 12))}
+    trains = [sets[d][0] for d in sorted(sets)]
+    model = fit_joint("paper", trains)
+    values = trains[0].class_values
+    targets = stepped(values[0], values[-1], step=5.0, hold=4)
+    for truth, d in enumerate(sorted(sets)):
+        env = TestSetEnvironment(sets[d][1], start=0, seed=3)
+        res = identify_manipulate(env, model, 2, targets, values, FilterConfig(max_step=5), units="mm")
+        assert res.object_probs.shape == (targets.size, 2)
+        np.testing.assert_allclose(res.object_probs.sum(axis=1), 1.0)
+        assert int(res.identified[-1]) == truth, res.object_probs[-1]
+        assert res.object_probs[-1, truth] > 0.95
+        settled = res.location.errors[np.r_[False, False, targets[2:] == targets[:-2]]]
+        assert settled.mean() < 1.0, settled.mean()
+
+
+def test_twin_config_per_placement_and_seed(tmp_path: Path) -> None:
+    base = TWINS[25.0]
+    out = write_twin_config(base, tmp_path / "t.toml", placement_mm=-1.5, seed=42)
+    cfg = load_twin_config(out)
+    assert (cfg.object.placement_mm, cfg.seed, cfg.object.diameter_mm) == (-1.5, 42, 25.0)
+    assert load_twin_config(base).object == type(cfg.object)(diameter_mm=25.0, placement_mm=0.0)
+    bare = tmp_path / "bare.toml"
+    bare.write_text('[rig]\nname = "m2"\nhand = "m2"\n')
+    with pytest.raises(ExperimentError, match="placement_mm"):
+        write_twin_config(bare, tmp_path / "x.toml", placement_mm=1.0)
+
+
+def test_cli_lists_the_experiments_and_refuses_a_foreign_out_folder(tmp_path: Path,
+                                                                    capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as e:
+        hub_main(["experiment", "--help"])
+    assert e.value.code == 0
+    text = capsys.readouterr().out
+    for name in EXPERIMENTS:
+        assert name in text
+    with pytest.raises(SystemExit):
+        hub_main(["experiment", "no-such-thing"])
+    foreign = tmp_path / "mine"
+    foreign.mkdir()
+    (foreign / "notes.txt").write_text("keep me")
+    with pytest.raises(UsageError, match="holds no experiment results"):
+        run_experiment("seed000-tracking", foreign, quick=True)
+    assert (foreign / "notes.txt").read_text() == "keep me"
+
+
+def test_ideal_error_is_the_lag_and_quantisation_of_a_hand_that_knows_where_it_is() -> None:
+    values = np.arange(40) * 0.5  # the M2's classes, mm
+    # start at class 0, target 10 mm = class 20, 5 classes per move: 7.5, 5, 2.5 mm off, then on target
+    assert ideal_error(np.full(6, 10.0), values, 0, 5) == pytest.approx((7.5 + 5.0 + 2.5) / 6)
+    # a target between two classes costs half a class however well the hand knows its place
+    assert ideal_error(np.full(4, 9.75), values, 19, 5) == pytest.approx(0.25)
+    assert ideal_error(np.full(4, 9.75), values, 19, 5) <= ideal_error(np.full(4, 9.75), values, 0, 5)
+
+
+@pytest.mark.parametrize("name", sorted(EXPERIMENTS))
+def test_every_experiment_has_a_full_and_a_quick_plan(name: str) -> None:
+    """Each module loads, and --quick is a smaller plan than the full one (fewer online moves)."""
+    import dataclasses
+    import importlib
+
+    module = importlib.import_module(EXPERIMENTS[name][0])
+    full, quick = module.plan(False, None), module.plan(True, None)
+    assert callable(module.run) and dataclasses.is_dataclass(full)
+    assert quick != full and quick.runs <= full.runs
+    assert module.plan(False, 7).runs == 7
+
+
+def test_a_transient_failure_is_redone_a_bounded_number_of_times(tmp_path: Path) -> None:
+    from types import SimpleNamespace
+
+    from hub.experiments.rig import ATTEMPTS, RIGS, RigSession, hub_config
+    from hub.fusion import GatherError
+
+    seen: list[str] = []
+    rs = RigSession(hub_config(RIGS / "m2" / "hub.toml"), TWINS[25.0], tmp_path, on_retry=seen.append)
+    waits: list[float] = []
+    rs.ctx = SimpleNamespace(fusion=SimpleNamespace(wait_alive=waits.append))  # type: ignore[assignment]
+    calls = iter([GatherError("thumb: 2 of 5 frames in 3 s", ["thumb"], {"thumb": 2}), "done"])
+
+    def flaky() -> str:
+        v = next(calls)
+        if isinstance(v, Exception):
+            raise v
+        return v
+
+    assert rs.attempt("run 1", flaky) == "done"
+    assert rs.retries == 1 and len(seen) == 1 and "run 1" in seen[0] and len(waits) == 1
+
+    def broken() -> str:
+        raise GatherError("thumb: no frames", ["thumb"], {"thumb": 0})
+
+    with pytest.raises(ExperimentError, match=f"failed {ATTEMPTS} times"):
+        rs.attempt("run 2", broken)
+    with pytest.raises(ValueError):  # anything else is not retried
+        rs.attempt("run 3", lambda: int("x"))
+    assert rs.retries == ATTEMPTS
