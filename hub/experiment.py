@@ -205,6 +205,7 @@ def run_hand(plan: HandPlan, out: Path, stop: StopFlag | None = None) -> dict[st
             "hand": plan.hand, "object": cfg.object.name, "method": name,
             "perception": "paper" if name == "paper" else IMPROVED_METHOD,
             "training_sets": plan.train_sets, "test_sets": plan.test_sets, "units": units,
+            "training_direction": plan.direction,
             "frames_per_class": cfg.collect.frames_per_class,
             # error of the estimate against the twin's true pose, the same for both methods;
             # the papers' e(y) (decided class value vs the nominal class value) beside it
