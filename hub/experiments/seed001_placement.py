@@ -43,6 +43,7 @@ class Plan:
     test_sets: int = 1  # per test placement
     frames: int | None = None
     moves: int | None = None
+    run_moves: int | None = None  # only the first N targets of the sinusoid, at its pace
     runs: int = DEFAULT_RUNS
     iterations: int = 1000
     methods: tuple[str, ...] = ("paper", "improved")
@@ -63,7 +64,7 @@ class Plan:
 
 def plan(quick: bool, runs: int | None) -> Plan:
     if quick:
-        return Plan(placements=(-3.0, 0.0, 3.0), training_sets=3, frames=3, moves=60, iterations=200,
+        return Plan(placements=(-3.0, 0.0, 3.0), training_sets=3, frames=3, run_moves=60, iterations=200,
                     runs=runs or 1, methods=("paper",))
     return Plan(runs=runs or DEFAULT_RUNS)
 
@@ -95,7 +96,7 @@ def run(ex: Experiment, p: Plan) -> None:
     for reg, fl in regimes.items():
         train, _ = load_feature_sets(fl)
         fitted[reg] = (train, models_for(train), filter_configs(cfg, train))
-    targets = make_targets(cfg)
+    targets = make_targets(cfg)[:p.run_moves]
     runs_by: dict[tuple[float, str, str], list[ManipulationRun]] = {}
     rows = []
     for pl in p.placements:

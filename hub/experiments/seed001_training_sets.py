@@ -48,6 +48,9 @@ class Plan:
     test_sets: int = 5  # seed 001 Sec. IV-B: 10 training and 5 test sets
     frames: int | None = None  # None: the config's 10 (seed 001)
     moves: int | None = None  # None: the config's 200-move sinusoid
+    # follow only its first N targets, at the paper's pace (a shorter sinusoid outruns the
+    # per-move bound and then measures only the bound)
+    run_moves: int | None = None
     runs: int = DEFAULT_RUNS
     iterations: int = 1000
     methods: tuple[str, ...] = ("paper", "improved")
@@ -58,7 +61,7 @@ class Plan:
 
 def plan(quick: bool, runs: int | None) -> Plan:
     if quick:
-        return Plan(training_sets=(1, 3), cylinders=(20.0, 35.0), test_sets=1, frames=3, moves=60,
+        return Plan(training_sets=(1, 3), cylinders=(20.0, 35.0), test_sets=1, frames=3, run_moves=60,
                     iterations=200, runs=runs or 2)
     return Plan(runs=runs or DEFAULT_RUNS)
 
@@ -83,7 +86,8 @@ def run(ex: Experiment, p: Plan) -> None:
     ex.title = "seed 001, Figs. 9-10 and Table II: training sets and cylinders (GR2, two TacTips)"
     top = max(p.training_sets)
     ex.intro = (f"Training sets collected over Zenoh, a new grasp each; {p.runs} online run(s) per condition "
-                f"and pipeline, each from a new grasp, along the {p.moves or 200}-move sinusoid. Errors in degrees, "
+                f"and pipeline, each from a new grasp, along {f'the first {p.run_moves} moves of ' if p.run_moves else ''}"
+                f"the {p.moves or 200}-move sinusoid. Errors in degrees, "
                 "mean ± spread (standard deviation) over runs.")
     runs_by: dict[tuple[float, int, str], list[ManipulationRun]] = {}
     rows: list[dict] = []
@@ -99,7 +103,7 @@ def run(ex: Experiment, p: Plan) -> None:
             with ex.timed("collect_s"):
                 train_files = rs.collect(out / "train", top, f"{name} train")
                 test_files = rs.collect(out / "test", p.test_sets, f"{name} test")
-            targets = make_targets(cfg)
+            targets = make_targets(cfg)[:p.run_moves]
             fitted = {}
             for n_sets in conds:
                 train, _ = load_feature_sets(train_files[:n_sets])
