@@ -19,16 +19,14 @@ Example::
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import logging
-import os
-import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
+from common.atomic import write_text_atomic
 from common.errors import InhandError
 from common.session import ZenohOptions, add_zenoh_arguments, make_config, open_session
 from common.wire import Reference
@@ -101,28 +99,11 @@ def write_reference_file(path: str | Path, ref: Reference) -> None:
         "pins": [[round(float(x), 4), round(float(y), 4)] for x, y in np.asarray(ref.pins, np.float64)],
     }
     text = json.dumps(doc, indent=1) + "\n"
-    folder = path.parent if str(path.parent) else Path(".")
     try:
-        folder.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_text_atomic(path, text)
     except OSError as exc:
         raise ReferencePinsError(f"{path}: cannot write the reference file: {exc.strerror}") from None
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except OSError as exc:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise ReferencePinsError(f"{path}: cannot write the reference file: {exc.strerror}") from None
-    with contextlib.suppress(OSError):  # make the rename itself durable
-        dfd = os.open(folder, os.O_RDONLY)
-        try:
-            os.fsync(dfd)
-        finally:
-            os.close(dfd)
 
 
 def read_reference_file(path: str | Path, *, rig: str | None = None, sensor: str | None = None) -> Reference:

@@ -20,8 +20,6 @@ import errno
 import hashlib
 import json
 import logging
-import os
-import tempfile
 import zipfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -32,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from common import __version__
+from common.atomic import atomic_file
 from common.errors import InhandError
 from hub.perception.features import FeatureSet, feature_names
 
@@ -296,31 +295,15 @@ def write_npz_atomic(path: Path, arrays: Mapping[str, np.ndarray], compressed: b
     path = Path(path)
     members: dict[str, Any] = dict(arrays)
     try:
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=PARTIAL_SUFFIX)
-    except OSError as exc:
-        if exc.errno in DISK_FULL:
-            raise DiskFullError(path, exc.errno) from exc
-        raise
-    try:
-        with os.fdopen(fd, "wb") as f:
+        with atomic_file(path, "wb", suffix=PARTIAL_SUFFIX) as f:
             if compressed:
                 np.savez_compressed(f, **members)
             else:
                 np.savez(f, **members)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException as exc:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        if isinstance(exc, OSError) and exc.errno in DISK_FULL:
+    except OSError as exc:
+        if exc.errno in DISK_FULL:
             raise DiskFullError(path, exc.errno) from exc
         raise
-    dir_fd = os.open(path.parent, os.O_RDONLY)
-    try:
-        os.fsync(dir_fd)
-    finally:
-        os.close(dir_fd)
 
 
 def remove_partials(path: str | Path) -> list[Path]:
@@ -557,15 +540,6 @@ def export_mat(dataset: Dataset, path: str | Path) -> None:
         "meta": {k: ("" if header[k] is None else header[k])
                  for k in ("units", "label_name", "hand", "object", "rig", "software_version", "created_utc")},
     }
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=PARTIAL_SUFFIX)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            savemat(f, mdict, do_compression=True, oned_as="column")
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
+    with atomic_file(path, "wb", suffix=PARTIAL_SUFFIX) as f:
+        savemat(f, mdict, do_compression=True, oned_as="column")
     log.info("exported %s to MATLAB file %s", dataset.sensor_names, path)

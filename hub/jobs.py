@@ -24,13 +24,10 @@ kept), a manipulation before its next move, a validation between its stages.
 from __future__ import annotations
 
 import collections
-import contextlib
 import dataclasses
 import json
 import logging
-import os
 import re
-import tempfile
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -40,6 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from common import wire
+from common.atomic import write_text_atomic
 from common.errors import InhandError
 from common.progress import Progress
 from common.session import StopFlag
@@ -438,17 +436,7 @@ def _ensure_grasped(gripper: Gripper) -> None:
 
 def _write_json(path: Path, data: object) -> None:
     """Atomically: a crash leaves the old file or none, never half of one."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(json.dumps(data, indent=2) + "\n")
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
+    write_text_atomic(path, json.dumps(data, indent=2) + "\n")
 
 
 def _run_collect(job: Job, spec: CollectSpec, rig: Rig, notify: Callable[[Job], None]) -> None:

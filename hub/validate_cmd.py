@@ -31,8 +31,6 @@ import argparse
 import json
 import logging
 import math
-import os
-import tempfile
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
@@ -41,6 +39,7 @@ from typing import Any
 
 import numpy as np
 
+from common.atomic import write_text_atomic
 from common.errors import InhandError, UsageError
 from common.progress import Progress
 from hub.dataset import Dataset, load_feature_sets, provenance
@@ -318,17 +317,6 @@ def markdown_per_location(results: Sequence[ValidationResult]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _write_text_atomic(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".partial")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def write_outputs(out: Path, results: Sequence[ValidationResult], inputs: Mapping[str, Any],
                   settings: Mapping[str, Any], compare: Sequence[CompareRow] = (),
                   figures: Sequence[Path] = ()) -> dict[str, Any]:
@@ -340,7 +328,7 @@ def write_outputs(out: Path, results: Sequence[ValidationResult], inputs: Mappin
     doc["settings"] = dict(settings)
     doc["compare"] = [r.to_dict() for r in compare]
     doc["figures"] = [p.name for p in figures]
-    _write_text_atomic(out / "results.json", json.dumps(doc, indent=2, allow_nan=False) + "\n")
+    write_text_atomic(out / "results.json", json.dumps(doc, indent=2, allow_nan=False) + "\n", suffix=".partial")
     units = first.units
     md = [f"# Validation: {inputs.get('hand', '')} {inputs.get('object', '')}".rstrip(), ""]
     md.append(f"Training files: {', '.join(f['path'] for f in inputs['train']['files'])}  ")
@@ -355,7 +343,7 @@ def write_outputs(out: Path, results: Sequence[ValidationResult], inputs: Mappin
     md += ["## Per location", "", markdown_per_location(results)]
     if figures:
         md += ["## Figures", ""] + [f"![{p.stem}]({p.name})" for p in figures] + [""]
-    _write_text_atomic(out / "report.md", "\n".join(md))
+    write_text_atomic(out / "report.md", "\n".join(md), suffix=".partial")
     return doc
 
 

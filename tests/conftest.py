@@ -19,6 +19,28 @@ REAL_DATA = next(
 )
 
 
+def m2_twin_hub_config(tmp: Path, frames_per_class: int | None = None) -> Path:
+    """The shipped M2 hub config in ``tmp``, pointing at a copy of its gripper file that waits
+    longer for the emulated bus (a process on a loaded 2-core machine, not a servo: see
+    hub/twinrig.py); optionally with another number of frames per class."""
+    m2 = REPO / "deploy" / "rigs" / "m2"
+    g = (m2 / "gripper.toml").read_text()
+    for old, new in (("retries = 2 ", "retries = 3 "),
+                     ("timeout_ms = 34.0", "timeout_ms = 150.0\ncall_timeout_s = 5.0")):
+        assert old in g, old
+        g = g.replace(old, new)
+    (tmp / "gripper.toml").write_text(g)
+    h = (m2 / "hub.toml").read_text()
+    edits = [('gripper = "gripper.toml"', f'gripper = "{tmp / "gripper.toml"}"')]
+    if frames_per_class is not None:
+        edits.append(("frames_per_class = 15", f"frames_per_class = {frames_per_class}"))
+    for old, new in edits:
+        assert old in h, old
+        h = h.replace(old, new)
+    (tmp / "hub.toml").write_text(h)
+    return tmp / "hub.toml"
+
+
 def free_port() -> int:
     """A TCP port on 127.0.0.1 that is free right now."""
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:

@@ -29,27 +29,13 @@ from common.session import make_config, open_session
 from hub.client import request, request_raw, wait_for
 from hub.dataset import load_dataset
 from hub.twinrig import TwinRig
+from tests.conftest import m2_twin_hub_config
 
 REPO = Path(__file__).resolve().parents[1]
 M2 = REPO / "deploy" / "rigs" / "m2"
 RIG = "m2"
 
 pytestmark = pytest.mark.timeout(60)
-
-
-def _twin_configs(tmp: Path) -> Path:
-    """The shipped M2 hub config pointing at a gripper file that waits longer for the emulated
-    bus (a process on a loaded 2-core machine, not a servo: see hub/experiment.py)."""
-    g = (M2 / "gripper.toml").read_text()
-    for old, new in (("retries = 2 ", "retries = 3 "),
-                     ("timeout_ms = 34.0", "timeout_ms = 150.0\ncall_timeout_s = 5.0")):
-        assert old in g, old
-        g = g.replace(old, new)
-    (tmp / "gripper.toml").write_text(g)
-    h = (M2 / "hub.toml").read_text()
-    assert 'gripper = "gripper.toml"' in h
-    (tmp / "hub.toml").write_text(h.replace('gripper = "gripper.toml"', f'gripper = "{tmp / "gripper.toml"}"'))
-    return tmp / "hub.toml"
 
 
 @dataclass
@@ -118,7 +104,7 @@ class Hub:
 @pytest.fixture(scope="module")
 def hub(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Hub]:
     tmp = tmp_path_factory.mktemp("daemon")
-    hub_toml = _twin_configs(tmp)
+    hub_toml = m2_twin_hub_config(tmp)
     root = tmp / "data"
     root.mkdir()
     with TwinRig(M2 / "twin.toml", [M2 / "edge-thumb.toml"], tmp / "logs") as rig:

@@ -26,30 +26,13 @@ import pytest
 
 from hub.dataset import PARTIAL_SUFFIX, DatasetError, DiskFullError, load_dataset, save_dataset
 from hub.twinrig import TwinRig
+from tests.conftest import m2_twin_hub_config
 
 REPO = Path(__file__).resolve().parents[1]
 M2 = REPO / "deploy" / "rigs" / "m2"
 SETS = 2
 
 pytestmark = pytest.mark.timeout(60)
-
-
-def twin_hub_config(tmp: Path) -> Path:
-    """The shipped M2 hub config with 1 frame per class and a gripper file that waits longer
-    for the emulated bus (a process on a loaded machine, not a servo; see hub/twinrig.py)."""
-    g = (M2 / "gripper.toml").read_text()
-    for old, new in (("retries = 2 ", "retries = 3 "),
-                     ("timeout_ms = 34.0", "timeout_ms = 150.0\ncall_timeout_s = 5.0")):
-        assert old in g, old
-        g = g.replace(old, new)
-    (tmp / "gripper.toml").write_text(g)
-    h = (M2 / "hub.toml").read_text()
-    for old, new in (('gripper = "gripper.toml"', f'gripper = "{tmp / "gripper.toml"}"'),
-                     ("frames_per_class = 15", "frames_per_class = 1")):
-        assert old in h, old
-        h = h.replace(old, new)
-    (tmp / "hub.toml").write_text(h)
-    return tmp / "hub.toml"
 
 
 class Collect:
@@ -85,7 +68,7 @@ class Collect:
 @pytest.fixture(scope="module")
 def collect(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Collect]:
     tmp = tmp_path_factory.mktemp("faults-collect")
-    hub_toml = twin_hub_config(tmp)
+    hub_toml = m2_twin_hub_config(tmp, frames_per_class=1)
     with TwinRig(M2 / "twin.toml", [M2 / "edge-thumb.toml"], tmp / "logs") as rig:
         yield Collect(rig, hub_toml, tmp / "logs")
 
@@ -213,7 +196,7 @@ def test_a_full_disk_in_the_lowest_write_is_reported_the_same_way(tmp_path: Path
     real_fdopen = os.fdopen
 
     class FullFile:
-        """The dataset file as opened by write_npz_atomic, on a device with no space left."""
+        """The dataset file as the atomic writer opens it, on a device with no space left."""
 
         def __init__(self, f) -> None:  # type: ignore[no-untyped-def]
             self._f = f
@@ -234,7 +217,7 @@ def test_a_full_disk_in_the_lowest_write_is_reported_the_same_way(tmp_path: Path
         f = real_fdopen(fd, mode, *a, **k)
         return FullFile(f) if "w" in mode else f
 
-    monkeypatch.setattr("hub.dataset.os.fdopen", fdopen)
+    monkeypatch.setattr("common.atomic.os.fdopen", fdopen)
     target = tmp_path / "set_01.npz"
     with pytest.raises(DiskFullError, match="the disk is full") as info:
         save_dataset(big_dataset(np.random.default_rng(4)), target)

@@ -43,12 +43,12 @@ import datetime
 import logging
 import math
 import os
-import tempfile
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Literal
 
+from common.atomic import write_text_atomic
 from common.config import ConfigError, load, setting
 from hub.gripper.base import ROLES, CalibrationError, GripperConfig
 
@@ -224,16 +224,7 @@ def save_calibration(cal: Calibration, path: str | Path) -> Path:
         "# Written by `inhand-hub gripper calibrate` / `grasp`; edit with care.\n"
         + dump_toml(dataclasses.asdict(cal))
     )
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_text_atomic(path, text)
     log.info("calibration written to %s", path)
     return path
 

@@ -18,11 +18,10 @@ from __future__ import annotations
 
 import argparse
 import logging
-import os
-import tempfile
 from dataclasses import replace
 from pathlib import Path
 
+from common.atomic import write_text_atomic
 from common.session import StopFlag, ZenohOptions, add_zenoh_arguments, make_config, open_session
 from hub.twin.config import TwinConfig, load_twin_config
 from hub.twin.servo_emulator import ServoEmulator
@@ -77,13 +76,6 @@ class Twin:
         self.close()
 
 
-def _write_atomic(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent or ".", prefix=f".{path.name}.")
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
-    os.replace(tmp, path)
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", required=True, help="twin TOML file, e.g. deploy/rigs/m2/twin.toml")
     parser.add_argument("--port-file", help="also write the servo bus's pty path to this file")
@@ -98,7 +90,7 @@ def main(args: argparse.Namespace) -> int:
         twin.start(session)
         print(f"servo bus: {twin.port_path}", flush=True)
         if args.port_file:
-            _write_atomic(Path(args.port_file), twin.port_path + "\n")
+            write_text_atomic(Path(args.port_file), twin.port_path + "\n")
         log.info("twin %s (%s, %.0f mm cylinder) running; SIGTERM or Ctrl-C stops it",
                  cfg.rig.name, cfg.rig.hand, cfg.object.diameter_mm)
         stop.wait(args.duration)
