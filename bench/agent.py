@@ -44,7 +44,7 @@ from common import keys, wire  # noqa: E402
 from common.session import loopback_config, open_session  # noqa: E402
 from edge.fake import hex_layout  # noqa: E402
 from edge.render import TACTIP331_640, TACTIP_640, FrameRenderer  # noqa: E402
-from tests.conftest import free_port  # noqa: E402
+from tests.conftest import free_loopback_port  # noqa: E402
 
 RIG = "bench"
 WARMUP_S = 1.5
@@ -182,7 +182,7 @@ def main() -> None:
         renderer.render(pins)
     render_ms = (time.perf_counter() - t0) / 50 * 1e3
     render_toml = "\n".join(f"{k} = {json.dumps(getattr(params, k))}" for k in ("window", "pin_radius", "glints"))
-    port = free_port()
+    port = free_loopback_port()
     results: dict[str, dict[str, float]] = {}
     with tempfile.TemporaryDirectory() as d, open_session(loopback_config(port)) as session:
         tmp = Path(d)

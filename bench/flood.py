@@ -28,7 +28,6 @@ import argparse
 import functools
 import json
 import logging
-import socket
 import sys
 import threading
 import time
@@ -49,7 +48,7 @@ if str(REPO) not in sys.path:
 
 from common import keys, wire  # noqa: E402
 from common.errors import WireError  # noqa: E402
-from common.session import loopback_config, open_session  # noqa: E402
+from common.session import free_loopback_port, loopback_config, open_session  # noqa: E402
 from edge.agent import EdgeAgent  # noqa: E402
 from edge.config import (  # noqa: E402
     CalibrateSection,
@@ -513,10 +512,6 @@ class System:
         return {k: f.stop() for k, f in self.feeders.items()}
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def wait_for(cond: Callable[[], bool], timeout: float, what: str) -> None:
@@ -701,7 +696,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     logging.basicConfig(level=logging.ERROR, format="%(levelname)s %(name)s: %(message)s")
     for h in logging.getLogger().handlers:  # the subscribers' lines are counted, not shown
         h.setLevel(logging.ERROR)
-    res = run(args.per_kind, args.seed, free_port()).figures
+    res = run(args.per_kind, args.seed, free_loopback_port()).figures
     res["decode_us"] = decode_costs(2000, np.random.default_rng(args.seed))
     print(f"{'key':<34} {'subscriber':<8} {'bad sent':>8} {'refused':>8} {'expected':>8} "
           f"{'valid sent':>10} {'delivered':>9}")

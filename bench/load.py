@@ -53,7 +53,7 @@ if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
 from common import keys, wire  # noqa: E402
-from common.session import close_bounded  # noqa: E402
+from common.session import close_bounded, free_loopback_port  # noqa: E402
 
 RIG = "gr2"  # the shipped ACL's rig with two sensors; more are added like a lab would add them
 SENSORS = ("left", "right", "third", "fourth")
@@ -68,12 +68,6 @@ FIGURES = ("rate_min_hz", "loss_pct", "latency_p50_ms", "latency_p99_ms", "decod
            "decode_p99_us", "cpu_us_per_msg")
 
 
-def free_port() -> int:
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 # ----------------------------------------------------------------------------- the hub process
@@ -270,7 +264,7 @@ def _reap(procs: Sequence[subprocess.Popen[Any]]) -> None:
 def run_mode(mode: str, seconds: float, rate: float, pins: int, sensors: Sequence[str], tmp: Path,
              pki: Path | None) -> dict[str, Any]:
     """One run: the hub process, then the edges; returns the figures."""
-    port = free_port()
+    port = free_loopback_port()
     scheme = "tls" if mode == "tls" else "tcp"
     env = {**os.environ, "ZENOH_CONFIG": "", "INHAND_LOG": "INFO", "PYTHONUNBUFFERED": "1"}
     logs = tmp / mode

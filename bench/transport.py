@@ -30,14 +30,8 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from common import keys, wire  # noqa: E402
-from common.session import loopback_config, open_session  # noqa: E402
+from common.session import free_loopback_port, loopback_config, open_session  # noqa: E402
 from edge.fake import FakePins  # noqa: E402
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 class Recorder:
@@ -82,7 +76,7 @@ class Recorder:
 
 
 def run_zenoh(seconds: float, rate: float, pins: int) -> dict[str, float]:
-    port = free_port()
+    port = free_loopback_port()
     rec = Recorder()
     env = {**os.environ, "ZENOH_CONFIG": "", "INHAND_LOG": "WARNING"}
     procs = [

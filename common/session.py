@@ -18,6 +18,7 @@ import json
 import logging
 import os
 import signal
+import socket
 import threading
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
@@ -112,6 +113,13 @@ def _insert(conf: zenoh.Config, key: str, value: object) -> None:
         conf.insert_json5(key, json.dumps(value))
     except Exception as exc:
         raise ConfigError(f"zenoh config: cannot set {key} = {value!r}: {exc}") from None
+
+
+def free_loopback_port() -> int:
+    """A TCP port on 127.0.0.1 that is free right now (for loopback tests, benches, the twin)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
 
 
 def loopback_config(listen_port: int | None = None, connect_ports: Sequence[int] = ()) -> zenoh.Config:

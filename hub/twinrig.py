@@ -15,7 +15,6 @@ import dataclasses
 import logging
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -26,7 +25,7 @@ import zenoh
 
 from common.config import ZenohSection
 from common.errors import InhandError
-from common.session import make_config
+from common.session import free_loopback_port, make_config
 from hub.gripper.base import GripperConfig
 
 log = logging.getLogger(__name__)
@@ -38,10 +37,6 @@ class TwinRigError(InhandError, RuntimeError):
     """A twin or edge process failed to start; the message holds the tail of its log."""
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 class TwinRig:
@@ -54,7 +49,7 @@ class TwinRig:
         self.logdir = Path(logdir)
         self.start_timeout_s = start_timeout_s
         self.twin_args = list(twin_args)
-        self.zport = free_port()
+        self.zport = free_loopback_port()
         self.port = ""
         self.procs: list[tuple[str, subprocess.Popen[bytes], Path]] = []
 

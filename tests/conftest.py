@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import os
-import socket
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+
+from common.session import free_loopback_port
 
 REPO = Path(__file__).resolve().parents[1]
 _SHARED = [Path(os.environ["INHAND_SHARED"])] if os.environ.get("INHAND_SHARED") else []
@@ -41,16 +42,11 @@ def m2_twin_hub_config(tmp: Path, frames_per_class: int | None = None) -> Path:
     return tmp / "hub.toml"
 
 
-def free_port() -> int:
-    """A TCP port on 127.0.0.1 that is free right now."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.fixture
 def port() -> int:
-    return free_port()
+    return free_loopback_port()
 
 
 @pytest.fixture

@@ -34,7 +34,7 @@ from edge.config import (
 from edge.render import FrameRenderer, RenderParams
 from edge.sources import Frame, FrameSource, FrameTimeout, SourceError
 from edge.track import ReferencePinsError
-from tests.conftest import REPO, free_port
+from tests.conftest import REPO, free_loopback_port
 
 RIG, SENSOR = "gr2", "left"
 RENDER = RenderParams(width=320, height=240, pin_radius=3.0, surround=False, glints=0)
@@ -159,7 +159,7 @@ class Hub:
 
 @pytest.fixture
 def hub() -> Iterator[tuple[Hub, int]]:
-    port = free_port()
+    port = free_loopback_port()
     with open_session(loopback_config(port)) as session:
         h = Hub(session)
         try:
@@ -226,7 +226,7 @@ def test_agent_process_publishes_tracked_pins_stamped_with_epochs_and_stops_on_s
 def test_agent_process_config_errors_exit_2_naming_file_and_key(
     tmp_path: Path, python: str, extra: str, words: list[str]
 ) -> None:
-    proc, log = spawn(["run", "--config", str(agent_config(tmp_path, free_port(), extra))], tmp_path, python)
+    proc, log = spawn(["run", "--config", str(agent_config(tmp_path, free_loopback_port(), extra))], tmp_path, python)
     assert proc.wait(timeout=30.0) == 2
     text = log.read_text()
     assert "inhand-edge: error:" in text and "Traceback" not in text
@@ -235,7 +235,7 @@ def test_agent_process_config_errors_exit_2_naming_file_and_key(
 
 
 def test_agent_process_missing_reference_file_says_to_calibrate(tmp_path: Path, python: str) -> None:
-    cfg = agent_config(tmp_path, free_port(), extra="")
+    cfg = agent_config(tmp_path, free_loopback_port(), extra="")
     cfg.write_text(cfg.read_text().replace('health_period_s', 'reference_file = "absent.json"\nhealth_period_s'))
     proc, log = spawn(["run", "--config", str(cfg)], tmp_path, python)
     assert proc.wait(timeout=30.0) == 2
@@ -245,7 +245,7 @@ def test_agent_process_missing_reference_file_says_to_calibrate(tmp_path: Path, 
 
 # ----------------------------------------------------------------------------- real frames, end to end
 def test_calibrate_then_run_on_the_real_tactip_frames(real_data: Path, tmp_path: Path, python: str) -> None:
-    port = free_port()
+    port = free_loopback_port()
     ref_file = tmp_path / "ref.json"
     cfg = tmp_path / "real.toml"
     cfg.write_text(f"""
@@ -367,7 +367,7 @@ def run_agent_in_thread(source: FrameSource, edge: zenoh.Session, **over: Any) -
 
 @pytest.fixture
 def two_sessions() -> Iterator[tuple[zenoh.Session, zenoh.Session]]:
-    port = free_port()
+    port = free_loopback_port()
     with open_session(loopback_config(port)) as hub_s, open_session(loopback_config(connect_ports=[port])) as edge_s:
         time.sleep(0.2)
         yield hub_s, edge_s

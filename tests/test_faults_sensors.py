@@ -42,7 +42,7 @@ from hub.manipulation.loop import FilterConfig, manipulate
 from hub.manipulation.online import RigEnvironment
 from hub.perception.improved import LocationMethod, make_method
 from hub.twinrig import TwinRig
-from tests.conftest import free_port
+from tests.conftest import free_loopback_port
 
 REPO = Path(__file__).resolve().parents[1]
 M2 = REPO / "deploy" / "rigs" / "m2"
@@ -73,7 +73,7 @@ def test_a_frozen_agent_is_noticed_within_the_shipped_lease_and_seen_again_after
         tmp_path: Path) -> None:
     hub_lease, edge_lease = shipped_lease_s("hub-router.json5"), shipped_lease_s("edge-client.json5")
     assert hub_lease == edge_lease == 2.0  # the figure; the assertions below use the files
-    port = free_port()
+    port = free_loopback_port()
     conf = make_config(ZenohSection(config_file=str(ZENOH / "hub-router.json5"),
                                     listen=(f"tcp/127.0.0.1:{port}",)), env={})
     with open_session(conf) as session:

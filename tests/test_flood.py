@@ -29,7 +29,7 @@ from common import keys, wire
 from common.errors import WireError
 from common.session import loopback_config, open_session
 from hub.truth import WorldTruth
-from tests.conftest import free_port
+from tests.conftest import free_loopback_port
 
 PER_KIND = 1000
 #: Bound on the distinct problem kinds (log lines) one subscriber may produce, whatever the
@@ -39,7 +39,7 @@ MAX_KINDS = 40
 
 @pytest.fixture(scope="module")
 def run() -> Iterator[flood.FloodResult]:
-    result = flood.run(PER_KIND, seed=20240611, port=free_port())
+    result = flood.run(PER_KIND, seed=20240611, port=free_loopback_port())
     f = result.figures
     print()
     print(f"{'key':<34} {'subscriber':<8} {'bad sent':>8} {'refused':>8} {'expected':>8} "
@@ -190,7 +190,7 @@ def _world(rig: str, seq: int) -> wire.WorldState:
 
 
 def test_truth_is_not_frozen_by_one_world_state_with_a_huge_seq() -> None:
-    port = free_port()
+    port = free_loopback_port()
     with open_session(loopback_config(port)) as hub_s, open_session(loopback_config(connect_ports=[port])) as twin:
         time.sleep(0.2)
         truth = WorldTruth(hub_s, "r")
@@ -214,7 +214,7 @@ def test_truth_is_not_frozen_by_one_world_state_with_a_huge_seq() -> None:
 
 
 def test_synthetic_camera_survives_contacts_of_another_image_size() -> None:
-    with flood.system(free_port()) as s:
+    with flood.system(free_loopback_port()) as s:
         flood.wait_for(lambda: len(s.agent_frames) >= 5, 15.0, "the agent's first frames")
         pub = s.attacker.declare_publisher(keys.sim_contact(flood.EDGE_RIG, flood.CAM))
         stop = threading.Event()

@@ -46,7 +46,7 @@ from hub.gripper import M2Gripper
 from hub.jobs import CLIENT_RE, DataRoot
 from hub.twin.config import load_twin_config
 from hub.twin.synth import SynthPlan, write_sets
-from tests.conftest import REPO, free_port
+from tests.conftest import REPO, free_loopback_port
 from tests.gripper_rig import twin_rig
 
 pytestmark = pytest.mark.timeout(60)
@@ -112,7 +112,7 @@ def hub(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Daemon]:
     (root / "linkset").mkdir()
     (root / "linkset" / "set_01.npz").symlink_to(root / "train-ok" / "set_01.npz")
     cfg = load_hub_config(REPO / "deploy/rigs/m2/hub.toml")
-    port = free_port()
+    port = free_loopback_port()
     records: list[logging.LogRecord] = []
     handler = _Recorder(records)
     loggers = [logging.getLogger(n) for n in ("hub.daemon", "hub.jobs")]

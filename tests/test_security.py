@@ -26,7 +26,7 @@ import zenoh
 
 from common import keys, wire
 from common.session import close_bounded
-from tests.conftest import REPO, free_port
+from tests.conftest import REPO, free_loopback_port
 
 SCRIPT = REPO / "deploy" / "make-certs.sh"
 TLS_CONF = REPO / "deploy" / "zenoh" / "tls"
@@ -106,7 +106,7 @@ def client_config(pki: Pki, port: int, stem: str, *, certs: Path | None = None, 
 
 @pytest.fixture
 def router(pki: Pki) -> Iterator[tuple[zenoh.Session, int]]:
-    port = free_port()
+    port = free_loopback_port()
     session = zenoh.open(router_config(pki, port))
     try:
         yield session, port
@@ -294,7 +294,7 @@ def test_clients_with_another_ca_no_certificate_or_a_wrong_password_are_refused(
 
 def test_an_edge_refuses_a_hub_whose_certificate_another_ca_signed(pki: Pki) -> None:
     """Mutual: the Pi authenticates the router as well (a rogue hub gets no frames)."""
-    port = free_port()
+    port = free_loopback_port()
     rogue_hub = zenoh.open(router_config(pki, port, folder=pki.rogue, dictionary=pki.lab / "usrpwd.txt"))
     try:
         assert refused(client_config(pki, port, "edge-gr2-left"))
@@ -307,7 +307,7 @@ def test_a_device_removed_from_the_password_file_is_refused(pki: Pki, tmp_path: 
     dictionary = tmp_path / "usrpwd.txt"
     dictionary.write_text("".join(line + "\n" for line in (pki.lab / "usrpwd.txt").read_text().split()
                                   if not line.startswith("edge-gr2-left:")))
-    port = free_port()
+    port = free_loopback_port()
     hub = zenoh.open(router_config(pki, port, dictionary=dictionary))
     try:
         assert refused(client_config(pki, port, "edge-gr2-left"))

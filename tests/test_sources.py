@@ -38,7 +38,7 @@ from edge.sources.files import ImageFolderSource, VideoFileSource, natural_key
 from edge.sources.opencv_camera import OpenCVCamera
 from edge.sources.picamera import PicameraSource
 from edge.sources.synthetic import SyntheticCamera
-from tests.conftest import free_port
+from tests.conftest import free_loopback_port
 
 W, H, N_FRAMES, STEP = 64, 48, 30, 8  # frame i is a flat grey image of level STEP * i
 
@@ -325,7 +325,7 @@ def test_picamera_source_reports_a_failing_camera(fake_picamera2: type[FakePicam
 # ----------------------------------------------------------------------------- synthetic
 @pytest.fixture
 def sessions() -> Any:
-    port = free_port()
+    port = free_loopback_port()
     with open_session(loopback_config(port)) as world, open_session(loopback_config(connect_ports=[port])) as edge:
         time.sleep(0.2)  # let the two peers connect
         yield world, edge
