@@ -7,9 +7,8 @@ kinds of bad input, while valid traffic and gathers go on from other sessions, t
 liveliness flood and frames of unknown sensors. It runs once per module (~10 s); the tests
 below read its figures and log records.
 
-Cases where a subscriber in another module mishandles bad input are kept as strict xfails
-whose assertion message names the module and the defect (reported to the lead, not fixed
-here): when the module is fixed, the test XPASSes, fails as strict, and the mark goes.
+The defects this flood found first (docs/security.md) are fixed; the tests that caught them
+stay as plain tests.
 """
 
 from __future__ import annotations
