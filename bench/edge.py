@@ -144,7 +144,7 @@ def run_scene(name: str, repeats: int) -> dict:
         blobs, tracked = [], []
         for im in images:
             det = detector.detect(im)
-            res = tracker.update(det.centres)
+            res = tracker.update(det)
             blobs.append(det.centres)
             tracked.append((res.pins, res.seen))
         return blobs, tracked

@@ -48,7 +48,7 @@ from common.session import StopFlag, ZenohOptions, add_zenoh_arguments, make_con
 from common.wire import Epoch, PinFrame, Reference, SensorHealth, decode, encode
 from edge.calibrate import read_reference_file
 from edge.config import EdgeConfig, load_edge_config
-from edge.detect import Detection, PinDetector
+from edge.detect import PinDetector
 from edge.sources import (
     EndOfStream,
     Frame,
@@ -243,7 +243,7 @@ class EdgeAgent:
         self.detector = PinDetector(cfg.detect)
         self.reference: Reference | None = None
         self.tracker: PinTracker | None = None
-        self._calib: list[Detection] | None = None
+        self._calib: list[np.ndarray] | None = None
         self._bad = OncePerKind(log)
         self._frame_errors = 0
         self._problem = ""  # the camera problem last logged
@@ -412,7 +412,7 @@ class EdgeAgent:
             )
         t0 = time.perf_counter_ns()
         det = self.detector.detect(image)
-        res = self.tracker.update(det.centres)
+        res = self.tracker.update(det)
         proc_ns = time.perf_counter_ns() - t0
         hist, floor = self._epochs
         msg = PinFrame(
@@ -437,7 +437,7 @@ class EdgeAgent:
         if not self._calib:
             log.info("%s: no reference_file: taking the reference pins from the first %d frames "
                      "(do not touch the sensor)", self.sensor, n)
-        self._calib.append(self.detector.detect(frame.image))
+        self._calib.append(self.detector.detect(frame.image).centres)  # not the label image
         self._last_capture_ns = frame.capture_ns
         self.stats.message = f"calibrating ({len(self._calib)}/{n} frames)"
         if len(self._calib) < n:

@@ -31,7 +31,7 @@ from common.errors import InhandError
 from common.session import ZenohOptions, add_zenoh_arguments, make_config, open_session
 from common.wire import Reference
 from edge.config import EdgeConfig, load_edge_config
-from edge.detect import Detection, PinDetector
+from edge.detect import PinDetector
 from edge.sources import FrameSource, FrameTimeout, make_source
 from edge.track import ReferencePinsError, TrackParams, load_reference, reference_from_frames
 
@@ -64,7 +64,7 @@ def collect_reference(
     Raises :class:`ReferencePinsError` when the frames do not agree on a layout and
     :class:`edge.sources.SourceError` when the camera fails.
     """
-    dets: list[Detection] = []
+    dets: list[np.ndarray] = []
     size: tuple[int, int] | None = None
     last = time.monotonic()
     while len(dets) < frames:
@@ -80,7 +80,8 @@ def collect_reference(
             size = (w, h)
         elif size != (w, h):
             raise ReferencePinsError(f"frame size changed from {size[0]}x{size[1]} to {w}x{h} during calibration")
-        dets.append(detector.detect(frame.image))
+        # Centres only: a Detection also holds its frame's label image.
+        dets.append(detector.detect(frame.image).centres)
     assert size is not None
     pins = reference_from_frames(dets, track)
     counts = [len(d) for d in dets]

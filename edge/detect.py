@@ -126,12 +126,20 @@ class Detection:
     """The pins found in one frame.
 
     ``centres``: (M, 2) float32 px (x, y), in no particular order; ``areas``: (M,) int32 px²;
-    ``stats``: detector statistics.
+    ``stats``: detector statistics. ``labels``: the connected-component label image of the
+    region searched, (h, w) uint16 or int32, whose pixel (row i, column j) is the image's
+    (x, y) = (j + origin[0], i + origin[1]); ``blob_of_label``: (labels' count,) int32, the
+    row in ``centres`` of each label's blob, -1 for background and rejected components. Both
+    None when the centres did not come from a label image (the tracker then finds blobs by
+    their centres alone).
     """
 
     centres: np.ndarray
     areas: np.ndarray
     stats: DetectStats = field(default_factory=lambda: DetectStats(0.0, 0, 0, None))
+    labels: np.ndarray | None = None
+    blob_of_label: np.ndarray | None = None
+    origin: tuple[int, int] = (0, 0)
 
     def __len__(self) -> int:
         return int(self.centres.shape[0])
@@ -276,8 +284,9 @@ class _Setup:
                           borderType=cv2.BORDER_CONSTANT, borderValue=0)
         self.edge = np.flatnonzero(inside & (inner == 0))
         ch, cw = self.y1 - self.y0, self.x1 - self.x0
-        self.xs = np.tile(np.arange(cw, dtype=np.float64), ch)
-        self.ys = np.repeat(np.arange(ch, dtype=np.float64), cw)
+        # Pixel coordinates as x + iy: one gather fetches both (the real and imaginary parts
+        # are views), cheaper than two.
+        self.xy = np.tile(np.arange(cw, dtype=np.float64), ch) + 1j * np.repeat(np.arange(ch, dtype=np.float64), cw)
         # 16-bit labels are cheaper; they cannot overflow when even one component every
         # other row and column (the most 8-connected components there can be) fits.
         self.label_type = cv2.CV_16U if -(-ch // 2) * -(-cw // 2) < 65535 else cv2.CV_32S
@@ -370,19 +379,22 @@ class PinDetector:
         flat, t = s.flatten(p, crop)
         _, binary = cv2.threshold(flat, t, 1, cv2.THRESH_BINARY)
         n, labels = cv2.connectedComponentsWithAlgorithm(binary, 8, s.label_type, cv2.CCL_SPAGHETTI)
-        centres, areas = self._blobs(s, flat, binary, labels, n, float(t))
+        centres, areas, keep = self._blobs(s, flat, binary, labels, n, float(t))
         det_stats = DetectStats(float(t), n - 1, n - 1 - len(areas), s.window)
         if s.x0 or s.y0:
             centres += np.array([s.x0, s.y0], np.float32)
-        return Detection(centres, areas, det_stats)
+        blob_of_label = np.full(max(n, 1), -1, np.int32)
+        blob_of_label[keep] = np.arange(len(keep), dtype=np.int32)
+        return Detection(centres, areas, det_stats, labels, blob_of_label, (s.x0, s.y0))
 
     def _blobs(
         self, s: _Setup, flat: np.ndarray, binary: np.ndarray, labels: np.ndarray, n: int, t: float
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Centres (K, 2) float32 (crop px) and areas (K,) of the components that are pins."""
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Centres (K, 2) float32 (crop px), areas (K,) and labels (K,) of the components
+        that are pins."""
         p = self.params
         if n <= 1:
-            return np.zeros((0, 2), np.float32), np.zeros(0, np.int32)
+            return np.zeros((0, 2), np.float32), np.zeros(0, np.int32), np.zeros(0, np.intp)
         idx = np.flatnonzero(binary.view(bool))
         lab = labels.ravel()[idx].astype(np.intp)
         area = np.bincount(lab, minlength=n)
@@ -393,7 +405,8 @@ class PinDetector:
         # Weights fall to 0 at the threshold: edge pixels that flicker in and out of a blob
         # move its centre by (almost) nothing. Moments are intensity-weighted throughout.
         w = flat.ravel()[idx] - (t - 0.5)
-        xs, ys = s.xs[idx], s.ys[idx]
+        xy = s.xy[idx]
+        xs, ys = xy.real, xy.imag
         wx, wy = w * xs, w * ys
         sw = np.bincount(lab, w, n)
         sw[0] = 1.0
@@ -415,4 +428,4 @@ class PinDetector:
         centres = np.empty((keep.size, 2), np.float32)
         centres[:, 0] = mx[keep]
         centres[:, 1] = my[keep]
-        return centres, area[keep].astype(np.int32)
+        return centres, area[keep].astype(np.int32), keep

@@ -18,7 +18,9 @@ Identities are the rows of the reference pins (N, 2) px. Each frame, coarse to f
 
 Most frames need none of that: when every pin's nearest blob is within 0.2 pitch of its
 prediction and no other blob within 0.6 pitch, the nearest blob is the match and the frame
-costs one nearest-neighbour query. And identities heal: a frame at rest that matches the
+costs one nearest-neighbour query; given the detector's label image, when each pin's
+predicted position lies inside its own blob (one blob per pin) whose centre is within 0.2
+pitch, it costs one gather. And identities heal: a frame at rest that matches the
 reference beyond doubt, while some tracked pin sits a pitch from its rest position (motion
 beyond the gate earlier), re-anchors every pin to the reference.
 
@@ -182,16 +184,21 @@ class PinTracker:
 
     def update(self, centres: np.ndarray | Detection) -> TrackResult:
         """Identify this frame's blobs ``centres`` (M, 2) px; see the module docstring."""
-        c = centres.centres if isinstance(centres, Detection) else centres
+        det = centres if isinstance(centres, Detection) else None
+        c = det.centres if det is not None else centres
         c = np.asarray(c, np.float64).reshape(-1, 2)
         n = len(self.reference)
         if len(c) < 2:
             # Too few blobs to be a frame of this sensor (and to build a useful search tree).
             return TrackResult(self._pins.copy(), np.zeros(n, bool), 0, np.full(n, -1, np.int64))
-        tree = cKDTree(c)
         pred = self._pred
-        match = self._sure_matches(tree, pred, len(c))
+        tree: cKDTree | None = None
+        match = self._label_matches(det, c, pred) if det is not None else None
         if match is None:
+            tree = cKDTree(c)
+            match = self._sure_matches(tree, pred, len(c))
+        if match is None:
+            assert tree is not None
             match = assign(pred, c, float(self.gates[0]), tree)
             for gate in self.gates[1:]:
                 pred = pred + self._field(c, pred, match)
@@ -209,7 +216,7 @@ class PinTracker:
             defl = ((found - self.reference[seen]) ** 2).sum(axis=1)
             pitch2 = self.pitch**2
             if defl.max() > 0.25 * pitch2 and np.count_nonzero(defl > 0.01 * pitch2) < 0.5 * len(defl):
-                at_rest = self._sure_matches(tree, self.reference, len(c))
+                at_rest = self._sure_matches(tree if tree is not None else cKDTree(c), self.reference, len(c))
                 if at_rest is not None:
                     log.info("pin identities re-anchored to the reference at rest")
                     match, pred = at_rest, self.reference
@@ -219,6 +226,30 @@ class PinTracker:
         self._pred[seen] = found
         self._pins[seen] = found
         return TrackResult(self._pins.copy(), seen, len(found), match)
+
+    def _label_matches(self, det: Detection, c: np.ndarray, pred: np.ndarray) -> np.ndarray | None:
+        """The matches read off the detection's label image, when beyond doubt, else None.
+
+        Beyond doubt: the frame holds exactly one blob per pin, each pin's predicted position
+        lies inside a different blob (so every blob is claimed once), and each blob's centre
+        is within ``_sure_near`` of the prediction. The blob is then the pin's by its pixels,
+        not only by the nearness of its centre, and no search tree is needed: the common
+        frame of a slow deformation costs one gather.
+        """
+        labels, lut = det.labels, det.blob_of_label
+        if labels is None or lut is None or len(c) != len(pred):
+            return None
+        col = np.rint(pred[:, 0]).astype(np.intp) - det.origin[0]
+        row = np.rint(pred[:, 1]).astype(np.intp) - det.origin[1]
+        h, w = labels.shape
+        if col.min() < 0 or row.min() < 0 or col.max() >= w or row.max() >= h:
+            return None
+        blob = lut[labels[row, col]].astype(np.int64)
+        if blob.min() < 0 or np.bincount(blob, minlength=len(c)).max() > 1:
+            return None
+        if ((c[blob] - pred) ** 2).sum(axis=1).max() > self._sure_near**2:
+            return None
+        return blob
 
     def _sure_matches(self, tree: cKDTree, pred: np.ndarray, m: int) -> np.ndarray | None:
         """The matches when every pin's is beyond doubt (small motion), else None.

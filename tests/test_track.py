@@ -244,3 +244,43 @@ def test_detect_and_track_a_training_run_of_rendered_frames(params, rng: np.rand
             assert res.seen.mean() >= 0.995
             err = np.linalg.norm(res.pins[res.seen] - truth[res.seen], axis=1)
             assert err.max() < 0.5, f"step {step}: a pin was given another's blob"
+
+
+def test_label_image_shortcut_matches_like_the_centres_alone(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The tracker reads a frame's matches off the detector's label image when each pin's
+    prediction lies in its own blob; through taps (slow and half-pitch steps, rendered and
+    detected) and frames with a blob removed, it decides exactly as from the centres alone."""
+    params = TACTIP_640
+    rest = layout_for(params, 127)
+    renderer = FrameRenderer(params, seed=9)
+    detector = PinDetector()
+    ref = reference_from_frames([detector.detect(renderer.render(rest).image) for _ in range(3)])
+    by_labels, by_centres = PinTracker(ref), PinTracker(ref)
+    shortcut = {"tried": 0, "taken": 0}
+    real = PinTracker._label_matches
+
+    def counted(self, det, c, pred):  # type: ignore[no-untyped-def]
+        out = real(self, det, c, pred)
+        shortcut["tried"] += 1
+        shortcut["taken"] += out is not None
+        return out
+
+    monkeypatch.setattr(PinTracker, "_label_matches", counted)
+    rng = np.random.default_rng(3)
+    frames = 0
+    for max_step in (0.1, 0.45):
+        for k, pos in enumerate(taps(rest, by_labels.pitch, rng, 2, max_step)):
+            det = detector.detect(renderer.render(pos).image)
+            if k % 7 == 3:
+                # One blob gone (a pin hidden): the shortcut must not apply.
+                keep = np.arange(len(det)) != 5
+                det = type(det)(det.centres[keep], det.areas[keep], det.stats, det.labels,
+                                np.where(det.blob_of_label == 5, -1, det.blob_of_label - (det.blob_of_label > 5)),
+                                det.origin)
+            a, b = by_labels.update(det), by_centres.update(det.centres)
+            np.testing.assert_array_equal(a.detection, b.detection)
+            np.testing.assert_array_equal(a.pins, b.pins)
+            frames += 1
+    assert shortcut["tried"] == frames
+    # Slow steps keep every prediction inside its blob: most frames take the shortcut.
+    assert 0.3 * frames < shortcut["taken"] < frames
