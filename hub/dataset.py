@@ -40,6 +40,8 @@ FORMAT = "inhand-dataset"
 FORMAT_VERSION = 1
 UNITS = ("mm", "deg")
 PARTIAL_SUFFIX = ".partial"
+# ``extra["direction"]`` of a set (written by collect) as FeatureSet.directions' sign.
+DIRECTION_SIGN = {"up": 1, "down": -1}
 
 # name -> (dtype, shape template); S frames, P pins (all sensors), C classes, Q sensors, D pose fields.
 ARRAYS: dict[str, tuple[str, tuple[str, ...]]] = {
@@ -212,6 +214,7 @@ class Dataset:
             X=self.features(), classes=self.classes.astype(np.int64), labels=self.truth(),
             moves=self.epochs, groups=np.full(self.n_frames, group, np.int64),
             class_values=self.class_values, units=self.units,
+            directions=np.full(self.n_frames, DIRECTION_SIGN.get(str(self.extra.get("direction")), 0), np.int8),
         )
 
     def header(self) -> dict[str, Any]:

@@ -114,8 +114,7 @@ def motion_kernel(train: FeatureSet) -> tuple[float, ...] | None:
 
 
 def fit(name: str, train: FeatureSet) -> LocationMethod:
-    return make_method(name).fit(train.X, train.classes, train.n_classes, class_values=train.class_values,
-                                 groups=train.groups, moves=train.moves)
+    return make_method(name).fit_set(train)
 
 
 def filter_configs(cfg: HubConfig, train: FeatureSet) -> dict[str, FilterConfig]:

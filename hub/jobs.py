@@ -480,9 +480,7 @@ def _run_validate(job: Job, spec: ValidateSpec, rig: Rig, notify: Callable[[Job]
                         "different sensors")
     job.done, job.message = 1, f"fitting {spec.method} on {len(spec.train)} set(s)"
     notify(job)
-    method = make_method(spec.method).fit(train.X, train.classes, train.n_classes,
-                                          class_values=train.class_values, groups=train.groups,
-                                          moves=train.moves)
+    method = make_method(spec.method).fit_set(train)
     if job.stop.is_set():
         return
     job.done, job.message = 2, f"Monte Carlo, {spec.iterations} decisions per class"
@@ -514,9 +512,7 @@ def _run_manipulate(job: Job, spec: ManipulateSpec, rig: Rig, notify: Callable[[
                         f"{train.X.shape[1] // 2}: recollect after recalibrating")
     job.message = f"fitting {spec.method}"
     notify(job)
-    method = make_method(spec.method).fit(train.X, train.classes, train.n_classes,
-                                          class_values=train.class_values, groups=train.groups,
-                                          moves=train.moves)
+    method = make_method(spec.method).fit_set(train)
     targets = make_targets(cfg)
     if spec.moves is not None:
         targets = targets[:spec.moves]

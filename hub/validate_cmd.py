@@ -159,7 +159,7 @@ def _fit_and_validate(name: str, train: FeatureSet, test: FeatureSet, *, iterati
     values = train.class_values if class_values == "nominal" else measured_class_values(train)
     t0 = time.perf_counter()
     method.fit(train.X, train.classes, train.n_classes, class_values=values,
-               groups=train.groups, moves=train.moves)
+               groups=train.groups, moves=train.moves, directions=train.directions)
     fit_s = time.perf_counter() - t0
     t1 = time.perf_counter()
     result = monte_carlo(method, test, iterations=iterations, frames=frames, seed=seed, regions=regions,

@@ -3,9 +3,12 @@ method on a synthetic problem whose pin features share correlated nuisances."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
+from hub.dataset import join_feature_sets
 from hub.perception.features import FeatureSet
 from hub.perception.improved import (
     METHODS,
@@ -19,24 +22,31 @@ from hub.perception.improved import (
     softmax,
 )
 from hub.perception.validate import validate
+from hub.twin.config import load_twin_config
+from hub.twin.synth import SynthPlan, TwinSynth, config_with
+from tests.conftest import REPO
 
 
 def synthetic_sets(n_sets: int, seed: int, *, n_classes: int = 40, n_pins: int = 60, frames: int = 10,
                    shear: float = 0.3, force: float = 0.1, noise: float = 0.05, drift: float = 0.05,
-                   jitter: float = 0.05, spread: float = 0.0) -> FeatureSet:
+                   jitter: float = 0.05, spread: float = 0.0, travel_shear: float = 0.0,
+                   directions: tuple[int, ...] = ()) -> FeatureSet:
     """Pins along a 30 mm pad pushed by a contact at 0.5 mm class spacing (like seed 000).
 
     The signal is a bump of deflection around the contact. Each move adds a shear common to
     every pin (px), a grip-force gain and a small location jitter (mm); each set a drift per
     pin; each frame independent noise. ``spread`` moves test contacts uniformly within
-    +-spread mm of the class, and ``labels`` hold the true contact location.
+    +-spread mm of the class, and ``labels`` hold the true contact location. Set i is stepped
+    in direction ``directions[i]`` (+1 up, -1 down; default up), and rolling friction adds a
+    shear of ``travel_shear`` px along the pad, its sign the direction's, under the contact.
     """
     rng = np.random.default_rng(seed)
     u = np.linspace(-5, 25, n_pins)
     v = np.tile([-1.0, 0.0, 1.0], n_pins // 3 + 1)[:n_pins]
     cv = 0.5 * np.arange(n_classes)
     parts = []
-    for _ in range(n_sets):
+    for i in range(n_sets):
+        way = directions[i] if directions else 1
         off = rng.normal(0, drift, (n_pins, 2))
         X, y, lab, mv = [], [], [], []
         for c in range(n_classes):
@@ -45,14 +55,14 @@ def synthetic_sets(n_sets: int, seed: int, *, n_classes: int = 40, n_pins: int =
             yy = cv[c] + jitter * rng.normal() + spread * rng.uniform(-1, 1)
             d = (u - yy) / 4.0
             g = np.exp(-0.5 * d**2)
-            base = np.stack([3 * f * g * v, -3 * f * d * g], axis=1) + sh + off
+            base = np.stack([3 * f * g * v, -3 * f * d * g + way * travel_shear * g], axis=1) + sh + off
             fr = base[None] + noise * rng.normal(size=(frames, n_pins, 2))
             X.append(fr.reshape(frames, -1))
             y += [c] * frames
             lab += [yy] * frames
             mv += [c] * frames
         parts.append(FeatureSet(np.concatenate(X), np.array(y), np.array(lab), np.array(mv),
-                                np.zeros(len(y), np.int64), cv, "mm"))
+                                np.zeros(len(y), np.int64), cv, "mm", np.full(len(y), way, np.int8)))
     return FeatureSet.concat(parts)
 
 
@@ -121,6 +131,28 @@ def test_gaussian_log_likelihood_matches_the_formula(rng, covariance):
             assert m.frame_log_likelihood(t[k:k + 1])[0, c] == pytest.approx(-0.5 * d @ inv @ d)
 
 
+def test_direction_mixture_matches_the_formula(rng):
+    """Frames of two directions: one mean per (class, direction), the covariance about those,
+    and a likelihood that is the equal mixture of the two directions' Gaussians."""
+    y = np.tile(np.repeat(np.arange(3), 20), 2)
+    way = np.repeat([1, -1], 60)
+    X = rng.normal(size=(120, 4)) + y[:, None] * np.array([1.0, -2, 0.5, 0]) \
+        + way[:, None] * np.array([0.0, 0.7, 0, 1.5])
+    m = GaussianMethod(var_floor=0.0).fit(X, y, 3, directions=way)
+    mu = {(c, w): X[(y == c) & (way == w)].mean(0) for c in range(3) for w in (1, -1)}
+    R = X - np.stack([mu[c, w] for c, w in zip(y, way, strict=True)])
+    var = (R * R).sum(0) / (120 - 6)
+    t = rng.normal(size=(5, 4))
+    for k in range(5):
+        for c in range(3):
+            dens = [np.exp(-0.5 * (((t[k] - mu[c, w]) ** 2) / var).sum()) for w in (1, -1)]
+            assert m.frame_log_likelihood(t[k:k + 1])[0, c] == pytest.approx(np.log(np.mean(dens)))
+    # One direction only: the same model as without directions.
+    one = GaussianMethod(var_floor=0.0).fit(X[:60], y[:60], 3, directions=way[:60])
+    plain = GaussianMethod(var_floor=0.0).fit(X[:60], y[:60], 3)
+    np.testing.assert_allclose(one.frame_log_likelihood(t), plain.frame_log_likelihood(t))
+
+
 def test_per_frame_covariance_K_M_plus_N_equals_the_mean_of_K_frames(rng):
     """Summing K frames' log likelihoods under K*M + N equals the log likelihood of their mean
     under M + N/K, up to terms that do not depend on the class."""
@@ -177,6 +209,27 @@ def test_improved_method_at_least_halves_the_papers_error(hard):
     best = run("improved", train, test)
     assert best.mean_error < 0.5 * paper.mean_error
     assert best.mean_decision_error < 0.5 * paper.mean_decision_error
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_improved_halves_the_papers_error_on_twin_sets_stepped_both_ways(seed):
+    """The M2 twin trained on one set stepped up and one stepped down (the demo's protocol),
+    tested on a set stepped up: rolling friction makes a class look unlike itself reached
+    from the other side. One mean per class sits between the two looks and loses even to the
+    papers' histograms (which hold both); a mean per direction halves the papers' error
+    (decided vs nominal class, as the papers score it)."""
+    synth = TwinSynth(config_with(load_twin_config(REPO / "deploy/rigs/m2/twin.toml"), seed=seed),
+                      SynthPlan(frames_per_class=5, reference_frames=5, direction="alternate"))
+    sets = [synth.collect_set(i) for i in range(3)]
+    assert [s.extra["direction"] for s in sets] == ["up", "down", "up"]
+    train, test = join_feature_sets(sets[:2]), join_feature_sets(sets[2:])
+    paper = validate(make_method("paper"), train, test, iterations=200, seed=1)
+    blind = validate(make_method("improved"), dataclasses.replace(train, directions=None), test,
+                     iterations=200, seed=1)
+    aware = validate(make_method("improved"), train, test, iterations=200, seed=1)
+    assert blind.mean_decision_error > paper.mean_decision_error
+    assert aware.mean_decision_error < 0.5 * paper.mean_decision_error
+    assert aware.mean_error < paper.mean_error
 
 
 def test_improved_beats_paper_with_one_training_set():

@@ -98,7 +98,7 @@ def fit_joint(name: str, trains: Sequence[FeatureSet]) -> LocationMethod:
     values = np.concatenate([t.class_values for t in trains])
     method = make_method(name, smooth_means=0) if name == "improved" else make_method(name)
     return method.fit(X, y, len(trains) * c, class_values=values, groups=np.concatenate(groups),
-                      moves=np.concatenate(moves))
+                      moves=np.concatenate(moves), directions=np.concatenate([t.directions for t in trains]))
 
 
 @dataclass

@@ -167,8 +167,7 @@ def train_method(name: str, train_files: list[str],
     fs, datasets = load_feature_sets(train_files)
     if cfg is not None:
         check_rig(datasets, train_files, hand=cfg.rig.hand, sensors=cfg.sensors, units=cfg.object.units)
-    method = make_method(name).fit(fs.X, fs.classes, fs.n_classes, class_values=fs.class_values,
-                                   groups=fs.groups, moves=fs.moves)
+    method = make_method(name).fit_set(fs)
     return method, fs.class_values, fs.units
 
 

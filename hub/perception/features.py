@@ -101,7 +101,10 @@ class FeatureSet:
     ``moves`` (S,) an id shared by the frames of one move (one settled position of one training
     set), the unit the papers sample for a decision; ``groups`` (S,) the training set each frame
     came from (for cross-validation that never splits a set); ``class_values`` (C,) the nominal
-    location of each class in label units; ``units`` "mm" or "deg".
+    location of each class in label units; ``units`` "mm" or "deg"; ``directions`` (S,) int8,
+    the direction the training run was stepping in when the frame was taken: +1 up the
+    classes, -1 down, 0 unknown (None: all unknown). Rolling friction's shear flips with the
+    direction of travel, so a class looks different reached from below and from above.
     """
 
     X: np.ndarray
@@ -111,12 +114,15 @@ class FeatureSet:
     groups: np.ndarray
     class_values: np.ndarray
     units: str
+    directions: np.ndarray = None  # type: ignore[assignment]  # None -> zeros in __post_init__
 
     def __post_init__(self) -> None:
         s = self.X.shape[0]
         if self.X.ndim != 2:
             raise ValueError(f"X must be (S, F), got {self.X.shape}")
-        for name in ("classes", "labels", "moves", "groups"):
+        if self.directions is None:
+            object.__setattr__(self, "directions", np.zeros(s, np.int8))
+        for name in ("classes", "labels", "moves", "groups", "directions"):
             a = getattr(self, name)
             if a.shape != (s,):
                 raise ValueError(f"{name} must have shape ({s},), got {a.shape}")
@@ -155,6 +161,7 @@ class FeatureSet:
             groups=np.concatenate(groups),
             class_values=first.class_values,
             units=first.units,
+            directions=np.concatenate([p.directions for p in parts]),
         )
 
     def subset(self, index: np.ndarray) -> FeatureSet:
@@ -162,5 +169,5 @@ class FeatureSet:
         return FeatureSet(
             X=self.X[index], classes=self.classes[index], labels=self.labels[index],
             moves=self.moves[index], groups=self.groups[index],
-            class_values=self.class_values, units=self.units,
+            class_values=self.class_values, units=self.units, directions=self.directions[index],
         )

@@ -28,6 +28,11 @@ switched on alone, so its effect is measurable on its own:
     ``calibration_frames`` frames (None: whole moves), so that ``softmax(log_likelihood)`` is
     calibrated for such decisions. ``log_likelihood`` and ``frame_log_likelihood`` return the
     tempered values (divided by T).
+(e) direction of travel: given each training frame's direction (``fit(directions=...)``,
+    from the sets' metadata), :class:`GaussianMethod` learns each class's mean per direction
+    (rolling friction's shear flips with it, so a class reached from below looks unlike the
+    same class reached from above) and its likelihood is the equal mixture of the two; one
+    mean between the two looks fits neither (a histogram holds both modes by itself).
 
 :data:`METHODS` maps names to constructors (an explicit table, filled by nobody's import).
 """
@@ -45,6 +50,7 @@ from scipy.optimize import minimize_scalar
 from scipy.signal import fftconvolve, savgol_filter
 from scipy.special import logsumexp
 
+from hub.perception.features import FeatureSet
 from hub.perception.histogram import (
     DEFAULT_BINS,
     DEFAULT_FLOOR,
@@ -72,8 +78,10 @@ class LocationMethod(Protocol):
     def fit(
         self, X: np.ndarray, y: np.ndarray, n_classes: int, *,
         class_values: np.ndarray | None = None, groups: np.ndarray | None = None,
-        moves: np.ndarray | None = None,
+        moves: np.ndarray | None = None, directions: np.ndarray | None = None,
     ) -> LocationMethod: ...
+
+    def fit_set(self, fs: FeatureSet) -> LocationMethod: ...
 
     def frame_log_likelihood(self, X: np.ndarray) -> np.ndarray: ...
 
@@ -185,7 +193,8 @@ class _Method(abc.ABC):
         return {}
 
     @abc.abstractmethod
-    def _fit(self, X: np.ndarray, y: np.ndarray, n_classes: int, moves: np.ndarray | None = None) -> None:
+    def _fit(self, X: np.ndarray, y: np.ndarray, n_classes: int, moves: np.ndarray | None = None,
+             modes: np.ndarray | None = None) -> None:
         ...
 
     @abc.abstractmethod
@@ -214,14 +223,18 @@ class _Method(abc.ABC):
 
     def fit(self, X: np.ndarray, y: np.ndarray, n_classes: int, *,
             class_values: np.ndarray | None = None, groups: np.ndarray | None = None,
-            moves: np.ndarray | None = None) -> _Method:
+            moves: np.ndarray | None = None, directions: np.ndarray | None = None) -> _Method:
         """Fit on ``X`` (S, F) px, ``y`` (S,) classes; ``class_values`` (C,) label units.
 
         ``groups`` (S,) training-set ids and ``moves`` (S,) move ids set the folds of any
         cross-validation (temperature, smoothing window) and, for ``move_covariance``, which
-        frames share a move. Returns self.
+        frames share a move. ``directions`` (S,): the direction of travel each frame was
+        taken in (any labels; see :attr:`FeatureSet.directions`); with more than one, models
+        that need it (:class:`GaussianMethod`) learn each class's look per direction.
+        Returns self.
         """
         X, y = check_training(X, y, n_classes)
+        modes = _modes(directions, y.size)
         cv = np.arange(n_classes, dtype=np.float64) if class_values is None else np.asarray(class_values, float)
         if cv.shape != (n_classes,):
             raise ValueError(f"class_values must have shape ({n_classes},), got {cv.shape}")
@@ -229,13 +242,18 @@ class _Method(abc.ABC):
         self.temperature = 1.0
         moves = None if moves is None else np.asarray(moves)
         groups = None if groups is None else np.asarray(groups)
-        self._prepare(X, y, n_classes, groups, moves)
+        self._prepare(X, y, n_classes, groups, moves, modes)
         if self.calibrate:
-            self.temperature = self._cross_validated_temperature(X, y, n_classes, groups, moves)
-        self._fit(X, y, n_classes, moves)
+            self.temperature = self._cross_validated_temperature(X, y, n_classes, groups, moves, modes)
+        self._fit(X, y, n_classes, moves, modes)
         log.debug("fitted %s on %d frames, %d features, %d classes (T=%.3g)",
                   self.name, X.shape[0], X.shape[1], n_classes, self.temperature)
         return self
+
+    def fit_set(self, fs: FeatureSet) -> _Method:
+        """:meth:`fit` on a :class:`FeatureSet`: its classes, values, groups, moves and directions."""
+        return self.fit(fs.X, fs.classes, fs.n_classes, class_values=fs.class_values, groups=fs.groups,
+                        moves=fs.moves, directions=fs.directions)
 
     def _check_frames(self, X: np.ndarray) -> np.ndarray:
         X = np.asarray(X, dtype=np.float64)
@@ -300,7 +318,7 @@ class _Method(abc.ABC):
         return folds
 
     def _prepare(self, X: np.ndarray, y: np.ndarray, n_classes: int,  # noqa: B027 - optional hook
-                 groups: np.ndarray | None, moves: np.ndarray | None) -> None:
+                 groups: np.ndarray | None, moves: np.ndarray | None, modes: np.ndarray | None) -> None:
         """Hook run once per fit before any cross-validation (e.g. choices made by CV)."""
 
     def _inner(self, **overrides: Any) -> _Method:
@@ -310,7 +328,8 @@ class _Method(abc.ABC):
         return inner
 
     def held_out(self, X: np.ndarray, y: np.ndarray, n_classes: int, groups: np.ndarray | None,
-                 moves: np.ndarray | None, make: Callable[[], _Method] | None = None,
+                 moves: np.ndarray | None, modes: np.ndarray | None = None,
+                 make: Callable[[], _Method] | None = None,
                  ) -> tuple[np.ndarray, np.ndarray] | None:
         """Cross-validated log likelihoods of decisions: ``(N, C)`` untempered and true classes ``(N,)``.
 
@@ -330,7 +349,8 @@ class _Method(abc.ABC):
             if np.unique(y[train]).size < n_classes:
                 continue
             inner = (make or self._inner)()
-            inner._fit(X[train], y[train], n_classes, None if moves is None else mv[train])
+            inner._fit(X[train], y[train], n_classes, None if moves is None else mv[train],
+                       None if modes is None else modes[train])
             ll_b, y_b = _decision_blocks(inner._raw_frame_ll(X[test]), y[test], mv[test],
                                          self.calibration_frames, rng)
             blocks_ll.append(ll_b)
@@ -340,8 +360,9 @@ class _Method(abc.ABC):
         return np.concatenate(blocks_ll), np.concatenate(blocks_y)
 
     def _cross_validated_temperature(self, X: np.ndarray, y: np.ndarray, n_classes: int,
-                                     groups: np.ndarray | None, moves: np.ndarray | None) -> float:
-        out = self.held_out(X, y, n_classes, groups, moves)
+                                     groups: np.ndarray | None, moves: np.ndarray | None,
+                                     modes: np.ndarray | None) -> float:
+        out = self.held_out(X, y, n_classes, groups, moves, modes)
         if out is None:
             log.warning("%s: cannot calibrate: no honest cross-validation folds (a single training "
                         "set of multi-frame moves, or too few frames per class); temperature left at 1",
@@ -351,6 +372,18 @@ class _Method(abc.ABC):
         log.info("%s: cross-validated temperature %.4g for %s-frame decisions", self.name, t,
                  self.calibration_frames or "whole-move")
         return t
+
+
+def _modes(directions: np.ndarray | None, n: int) -> np.ndarray | None:
+    """Mode index (S,) int in 0..D-1 of each frame's direction label, or None when the frames
+    hold fewer than two directions (a single mode: the model is the same as without)."""
+    if directions is None:
+        return None
+    d = np.asarray(directions).reshape(-1)
+    if d.shape != (n,):
+        raise ValueError(f"directions must have shape ({n},), got {d.shape}")
+    values, modes = np.unique(d, return_inverse=True)
+    return modes.astype(np.int64) if values.size >= 2 else None
 
 
 def _decision_blocks(ll: np.ndarray, y: np.ndarray, moves: np.ndarray, k: int | None,
@@ -393,7 +426,9 @@ class PaperMethod(_Method):
     def _params(self) -> dict[str, Any]:
         return {"bins": self.bins, "floor": self.floor}
 
-    def _fit(self, X: np.ndarray, y: np.ndarray, n_classes: int, moves: np.ndarray | None = None) -> None:
+    def _fit(self, X: np.ndarray, y: np.ndarray, n_classes: int, moves: np.ndarray | None = None,
+             modes: np.ndarray | None = None) -> None:
+        # A histogram represents a class's looks from both directions already (its modes).
         self.model = HistogramModel.fit(X, y, n_classes, self.bins, self.floor, self._class_values)
 
     def _raw_frame_ll(self, X: np.ndarray) -> np.ndarray:
@@ -429,7 +464,8 @@ class SmoothHistogramMethod(_Method):
     def _params(self) -> dict[str, Any]:
         return {"bins": self.bins, "floor": self.floor, "bandwidth_scale": self.bandwidth_scale}
 
-    def _fit(self, X: np.ndarray, y: np.ndarray, n_classes: int, moves: np.ndarray | None = None) -> None:
+    def _fit(self, X: np.ndarray, y: np.ndarray, n_classes: int, moves: np.ndarray | None = None,
+             modes: np.ndarray | None = None) -> None:
         b = int(self.bins)
         lo, hi = X.min(axis=0), X.max(axis=0)
         counts = histogram_counts(bin_index(X, lo, hi, b), y, n_classes, b).astype(np.float64)
@@ -496,6 +532,10 @@ class GaussianMethod(_Method):
     class (a single training set), M is estimated from the move means about a curve smoothed
     over neighbouring classes.
 
+    With training frames of more than one direction of travel (``directions`` in :meth:`fit`),
+    every class has one mean per direction (smoothed per direction), the covariances are
+    about those means, and a frame's likelihood is the equal mixture over the directions.
+
     ``smooth_means=w`` (odd, >= 5) replaces each class mean by a quadratic Savitzky-Golay fit
     over w neighbouring classes: the means vary smoothly with location, so a few training sets
     go further. ``"auto"`` picks w from :data:`SMOOTH_WINDOWS` (0 = off) by the cross-validated
@@ -532,14 +572,15 @@ class GaussianMethod(_Method):
         self.smooth_means = smooth_means
         self.offset = np.zeros(0)
         self.A = np.zeros((0, 0))       # (F, k) projection then whitening
-        self.means = np.zeros((0, 0))   # (C, k) whitened class means
+        self.means = np.zeros((0, 0))   # (C * D, k) whitened class means, D per class
+        self.modes = 1                   # D: directions of travel the means were learnt for
         self.used_shrinkage: float | None = None
         self.used_frames: int = 1
         self.window: int = 0 if smooth_means == "auto" else int(smooth_means)
         self._projection: tuple[np.ndarray, np.ndarray] | None = None
 
     def _prepare(self, X: np.ndarray, y: np.ndarray, n_classes: int,
-                 groups: np.ndarray | None, moves: np.ndarray | None) -> None:
+                 groups: np.ndarray | None, moves: np.ndarray | None, modes: np.ndarray | None) -> None:
         # The principal components are learnt without labels, once, and shared by the folds.
         self._projection = None
         self._projection = self._project(X)[:2]
@@ -548,7 +589,7 @@ class GaussianMethod(_Method):
         best: tuple[float, int] | None = None
         cv = self.class_values
         for w in (w for w in SMOOTH_WINDOWS if w <= n_classes):
-            out = self.held_out(X, y, n_classes, groups, moves, make=partial(self._inner, window=w))
+            out = self.held_out(X, y, n_classes, groups, moves, modes, make=partial(self._inner, window=w))
             if out is None:
                 break
             err = float(np.mean(np.abs(cv[np.argmax(out[0], axis=1)] - cv[out[1]])))
@@ -594,31 +635,46 @@ class GaussianMethod(_Method):
         target = np.trace(cov) / cov.shape[0]
         return (1.0 - alpha) * cov + alpha * target * np.eye(cov.shape[0])
 
-    def _fit(self, X: np.ndarray, y: np.ndarray, n_classes: int, moves: np.ndarray | None = None) -> None:
+    def _fit(self, X: np.ndarray, y: np.ndarray, n_classes: int, moves: np.ndarray | None = None,
+             modes: np.ndarray | None = None) -> None:
         offset, P, Z = self._project(X)
-        counts = np.bincount(y, minlength=n_classes)
-        means = np.zeros((n_classes, Z.shape[1]))
-        np.add.at(means, y, Z)
-        means /= counts[:, None]
+        d = 1 if modes is None else int(modes.max()) + 1
+        mode = np.zeros(y.size, np.int64) if modes is None else modes
+        means = self._class_means(Z, y, mode, n_classes, d)
         curve = means
         window = self.window or 7
         if (self.window or (self.move_covariance and moves is not None)) and n_classes >= window:
+            # along the classes, each direction's means on their own
             curve = savgol_filter(means, window, 2, axis=0, mode="interp")
         templates = curve if self.window else means
         if self.move_covariance and moves is not None:
-            cov = self._move_level_covariance(Z, y, n_classes, np.asarray(moves), means, curve)
+            cov = self._move_level_covariance(Z, y, mode, n_classes, np.asarray(moves), means, curve)
         else:
             self.used_frames = 1
-            cov = self._shrunk(Z - means[y], Z.shape[0] - n_classes)
+            present = np.unique(y * d + mode).size
+            cov = self._shrunk(Z - means[y, mode], Z.shape[0] - present)
         evals, evecs = np.linalg.eigh(cov)
         evals = np.maximum(evals, self.var_floor * max(float(evals.max()), 1e-300))
         W = evecs / np.sqrt(evals)
         self.offset = offset
         self.A = P @ W
-        self.means = templates @ W
+        self.modes = d
+        self.means = (templates @ W).reshape(n_classes * d, -1)
 
-    def _move_level_covariance(self, Z: np.ndarray, y: np.ndarray, n_classes: int, moves: np.ndarray,
-                               means: np.ndarray, curve: np.ndarray) -> np.ndarray:
+    @staticmethod
+    def _class_means(Z: np.ndarray, y: np.ndarray, mode: np.ndarray, n_classes: int, d: int) -> np.ndarray:
+        """Mean (C, D, k) of each class in each direction; a direction a class was never
+        reached in takes the class's mean over the directions it was."""
+        sums = np.zeros((n_classes, d, Z.shape[1]))
+        np.add.at(sums, (y, mode), Z)
+        counts = np.zeros((n_classes, d))
+        np.add.at(counts, (y, mode), 1.0)
+        pooled = sums.sum(axis=1) / counts.sum(axis=1)[:, None]
+        seen = counts > 0
+        return np.where(seen[:, :, None], sums / np.maximum(counts, 1.0)[:, :, None], pooled[:, None, :])
+
+    def _move_level_covariance(self, Z: np.ndarray, y: np.ndarray, mode: np.ndarray, n_classes: int,
+                               moves: np.ndarray, means: np.ndarray, curve: np.ndarray) -> np.ndarray:
         # A move is a (move id, class) pair so that a reused epoch number never merges classes.
         key = moves.astype(np.int64) * n_classes + y
         _, move_of, sizes = np.unique(key, return_inverse=True, return_counts=True)
@@ -628,13 +684,16 @@ class GaussianMethod(_Method):
         mm /= sizes[:, None]
         move_class = np.zeros(n_moves, np.int64)
         move_class[move_of] = y
+        move_mode = np.zeros(n_moves, np.int64)
+        move_mode[move_of] = mode
         k = self.frames_per_decision or int(np.median(sizes))
         self.used_frames = k
-        moves_per_class = np.bincount(move_class, minlength=n_classes)
-        if moves_per_class.min() >= 2:
-            Rm, dof_m = mm - means[move_class], n_moves - n_classes
+        d = means.shape[1]
+        per_sub = np.bincount(move_class * d + move_mode, minlength=n_classes * d)
+        if per_sub[per_sub > 0].min() >= 2:
+            Rm, dof_m = mm - means[move_class, move_mode], n_moves - int((per_sub > 0).sum())
         else:
-            Rm, dof_m = mm - curve[move_class], n_moves
+            Rm, dof_m = mm - curve[move_class, move_mode], n_moves
         cov_m = self._shrunk(Rm, dof_m)
         if sizes.max() > 1:
             cov_f = self._shrunk(Z - mm[move_of], Z.shape[0] - n_moves)
@@ -646,8 +705,12 @@ class GaussianMethod(_Method):
     def _raw_frame_ll(self, X: np.ndarray) -> np.ndarray:
         Z = (X - self.offset) @ self.A
         # -0.5 |z - m|^2 expanded so the (S, C, k) difference array is never built.
-        return Z @ self.means.T - 0.5 * (self.means * self.means).sum(1)[None, :] \
+        ll = Z @ self.means.T - 0.5 * (self.means * self.means).sum(1)[None, :] \
             - 0.5 * (Z * Z).sum(1)[:, None]
+        if self.modes == 1:
+            return ll
+        # Equal mixture of the class's looks from each direction.
+        return logsumexp(ll.reshape(ll.shape[0], -1, self.modes), axis=2) - np.log(self.modes)
 
 
 # --- the registry -----------------------------------------------------------------------------

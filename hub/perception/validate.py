@@ -298,8 +298,7 @@ def validate(
     """Fit ``method`` on ``train`` and run :func:`monte_carlo` on ``test`` (kwargs passed on)."""
     if train.X.shape[1] != test.X.shape[1]:
         raise ValueError(f"train has {train.X.shape[1]} features, test {test.X.shape[1]}")
-    method.fit(train.X, train.classes, train.n_classes, class_values=train.class_values,
-               groups=train.groups, moves=train.moves)
+    method.fit_set(train)
     return monte_carlo(method, test, **kwargs)
 
 
