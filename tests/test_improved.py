@@ -147,6 +147,12 @@ def test_direction_mixture_matches_the_formula(rng):
         for c in range(3):
             dens = [np.exp(-0.5 * (((t[k] - mu[c, w]) ** 2) / var).sum()) for w in (1, -1)]
             assert m.frame_log_likelihood(t[k:k + 1])[0, c] == pytest.approx(np.log(np.mean(dens)))
+            # A known direction: that direction's Gaussian alone; an unknown one: the mixture.
+            assert m.frame_log_likelihood(t[k:k + 1], -1)[0, c] == pytest.approx(np.log(dens[1]))
+            assert m.frame_log_likelihood(t[k:k + 1], 0)[0, c] == pytest.approx(np.log(np.mean(dens)))
+    per_frame = m.frame_log_likelihood(t, np.array([1, -1, 0, 1, -1]))
+    np.testing.assert_allclose(per_frame[1], m.frame_log_likelihood(t[1:2], -1)[0])
+    np.testing.assert_allclose(per_frame[2], m.frame_log_likelihood(t[2:3])[0])
     # One direction only: the same model as without directions.
     one = GaussianMethod(var_floor=0.0).fit(X[:60], y[:60], 3, directions=way[:60])
     plain = GaussianMethod(var_floor=0.0).fit(X[:60], y[:60], 3)

@@ -57,3 +57,55 @@ def test_noisy_world_tracks_worse_and_the_filter_helps() -> None:
         env = TestSetEnvironment(test, seed=seed)
         errs.append(manipulate(env, model, targets, train.class_values).summary()["mean_error"])
     assert 0.2 < np.mean(errs) < 6.0  # noise costs accuracy, yet the trajectory is followed
+
+
+class _Recorder:
+    """A fitted-method stand-in that records the direction each decision was asked in; its
+    likelihood peaks at the class its frames hold (so the filter knows the position)."""
+
+    name = "recorder"
+
+    def __init__(self, n: int, peak: bool = True) -> None:
+        self.class_values = np.arange(n, dtype=np.float64)
+        self.peak = peak
+        self.directions: list[int | None] = []
+
+    def log_likelihood(self, X: np.ndarray, direction: int | None = None) -> np.ndarray:
+        self.directions.append(direction)
+        return -10.0 * (self.class_values - X[0, 0]) ** 2 if self.peak else np.zeros(self.class_values.size)
+
+
+class _Line:
+    """An environment on a line of classes: it moves where it is told (clipped); its frames
+    hold the class it is at."""
+
+    def __init__(self, n: int, start: int) -> None:
+        self.n, self.cls = n, start
+
+    def observe(self) -> np.ndarray:
+        return np.full((2, 3), float(self.cls))
+
+    def move(self, steps: int) -> None:
+        self.cls = int(np.clip(self.cls + steps, 0, self.n - 1))
+
+    def position(self) -> int:
+        return self.cls
+
+    def true_location(self) -> float:
+        return float(self.cls)
+
+
+def test_frames_are_scored_in_the_direction_of_the_last_move_that_went_somewhere() -> None:
+    rec = _Recorder(10)
+    # from class 5: up to 8, hold (no move: the skin stays sheared up), down to 2, then at
+    # the range's end a command down that does not move (still down), then up
+    targets = np.array([8.0, 8.0, 2.0, 0.0, -3.0, 4.0, 4.0])
+    manipulate(_Line(10, 5), rec, targets, rec.class_values, FilterConfig(max_step=10))
+    assert rec.directions == [None, 1, 1, -1, -1, -1, 1]
+    # The virtual environment's frames keep their test set's direction, whatever the commands.
+    down = synthetic_world(np.random.default_rng(0), 1, 0.05)
+    down = FeatureSet(down.X, down.classes, down.labels, down.moves, down.groups, down.class_values,
+                      down.units, np.full(down.X.shape[0], -1, np.int8))
+    rec = _Recorder(40, peak=False)
+    manipulate(TestSetEnvironment(down, start=0, seed=0), rec, np.full(4, 10.0), down.class_values)
+    assert rec.directions == [-1, -1, -1, -1]

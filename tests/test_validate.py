@@ -29,7 +29,7 @@ class OffByOne:
     def __init__(self, n_classes: int, spacing: float) -> None:
         self.class_values = spacing * np.arange(n_classes)
 
-    def frame_log_likelihood(self, X):
+    def frame_log_likelihood(self, X, directions=None):
         c = np.minimum(X[:, 0].astype(int) + 1, self.class_values.size - 1)
         ll = np.full((X.shape[0], self.class_values.size), -10.0)
         ll[np.arange(X.shape[0]), c] = 0.0

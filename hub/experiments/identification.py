@@ -44,7 +44,7 @@ from hub.manipulation.identify import (
     joint_update,
     uniform_beliefs,
 )
-from hub.manipulation.loop import Environment, FilterConfig, ManipulationRun
+from hub.manipulation.loop import Environment, FilterConfig, ManipulationRun, Travel
 from hub.manipulation.online import RigEnvironment, make_targets
 from hub.manipulation.plots import plot_trajectories
 from hub.perception.features import FeatureSet
@@ -131,14 +131,15 @@ def identify_manipulate(env: Environment, model: LocationMethod, n_objects: int,
     priors, evidence = uniform_beliefs(n_objects, c)
     rows: dict[str, list] = {k: [] for k in ("targets", "true", "estimates", "commands", "posteriors", "probs")}
     start = env.true_location()
+    travel = Travel(env)
     for t, target in enumerate(np.asarray(targets, dtype=np.float64)):
         if should_stop is not None and should_stop():
             break
-        ll = np.asarray(model.log_likelihood(env.observe()), dtype=np.float64).reshape(n_objects, c)
+        ll = np.asarray(model.log_likelihood(*travel.observe()), dtype=np.float64).reshape(n_objects, c)
         post, evidence = joint_update(priors, evidence, ll)
         obj, est_cls, probs = joint_estimate(post, evidence, cfg.estimator)
         cmd = ctl.command((target - values[0]) / spacing, est_cls, env.position())
-        env.move(cmd)
+        travel.move(cmd)
         priors = joint_predict(post, cmd, kernel, cfg.fill)
         truth = env.true_location()
         rows["targets"].append(target)

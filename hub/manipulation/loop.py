@@ -103,6 +103,35 @@ class ManipulationRun:
         return np.concatenate([[first], self.true[:-1]])
 
 
+class Travel:
+    """An environment's observations with the direction of travel they were taken in.
+
+    The direction is that of the last move that went somewhere (+1 up the classes, -1 down;
+    None before any): rolling friction keeps the skin sheared that way, so the frames look
+    like a training set stepped that way, and a model that learnt each direction's look
+    scores them by it. An environment whose frames do not follow the hand (a recorded test
+    set) says their direction itself, by a ``frames_direction()`` method.
+    """
+
+    def __init__(self, env: Environment) -> None:
+        self.env = env
+        self.last = 0
+        self._frames_direction: Callable[[], int] | None = getattr(env, "frames_direction", None)
+
+    def observe(self) -> tuple[np.ndarray, int | None]:
+        """K frames (K, F) and their direction of travel (None: unknown)."""
+        frames = self.env.observe()
+        d = int(self._frames_direction()) if self._frames_direction is not None else self.last
+        return frames, (d or None)
+
+    def move(self, steps: int) -> None:
+        before = self.env.position()
+        self.env.move(steps)
+        moved = self.env.position() - before
+        if moved:
+            self.last = 1 if moved > 0 else -1
+
+
 def manipulate(
     env: Environment,
     method: LocationMethod,
@@ -127,11 +156,12 @@ def manipulate(
     prior = np.full(c, 1.0 / c)
     rows: dict[str, list] = {k: [] for k in ("targets", "true", "estimates", "commands", "posteriors")}
     start = env.true_location()
+    travel = Travel(env)
     for t, target in enumerate(np.asarray(targets, dtype=np.float64)):
         if should_stop is not None and should_stop():
             log.info("manipulation stopped at move %d of %d", t, len(targets))
             break
-        ll = method.log_likelihood(env.observe())
+        ll = method.log_likelihood(*travel.observe())
         posterior = update(prior, ll)
         est_cls = estimate(posterior, cfg.estimator)
         est = class_values[0] + spacing * est_cls
@@ -139,7 +169,7 @@ def manipulate(
         cmd = ctl.command(tgt_cls, est_cls, env.position())
         if on_move is not None:
             on_move(t, posterior, est, float(target))
-        env.move(cmd)
+        travel.move(cmd)
         prior = predict(posterior, cmd, kernel, cfg.fill)
         truth = env.true_location()
         rows["targets"].append(target)
@@ -174,6 +204,7 @@ class TestSetEnvironment:
         self._cls = c // 2 if start is None else int(start)
         if not 0 <= self._cls < c:
             raise ValueError(f"start class {start} is outside 0..{c - 1}")
+        self._direction = 0
         self._moves_by_class: list[list[np.ndarray]] = []
         for k in range(c):
             idx = np.flatnonzero(test.classes == k)
@@ -186,7 +217,13 @@ class TestSetEnvironment:
         rows = moves[self._rng.integers(len(moves))]
         if self.frames is not None:
             rows = self._rng.choice(rows, size=self.frames, replace=rows.size < self.frames)
+        self._direction = int(self.test.directions[rows[0]])
         return self.test.X[rows]
+
+    def frames_direction(self) -> int:
+        """The direction the last observed frames were recorded in (their test set's), not
+        the virtual hand's: the data come from the test set whatever the commands."""
+        return self._direction
 
     def move(self, steps: int) -> None:
         self._cls = int(np.clip(self._cls + steps, 0, self.test.n_classes - 1))

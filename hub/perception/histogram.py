@@ -175,8 +175,11 @@ class HistogramModel:
             raise ValueError("test features contain NaN or infinity")
         return X
 
-    def frame_log_likelihood(self, X: np.ndarray) -> np.ndarray:
-        """Log likelihood of each frame under each class, ``(S, C)``; rows sum to :meth:`log_likelihood`."""
+    def frame_log_likelihood(self, X: np.ndarray, directions: np.ndarray | int | None = None) -> np.ndarray:
+        """Log likelihood of each frame under each class, ``(S, C)``; rows sum to :meth:`log_likelihood`.
+
+        ``directions`` (each frame's direction of travel) is accepted and ignored: a class's
+        histograms hold its looks from every direction it was trained in."""
         X = self._frames(X)
         out = np.empty((X.shape[0], self.n_classes))
         for start in range(0, X.shape[0], _BLOCK):

@@ -31,8 +31,10 @@ switched on alone, so its effect is measurable on its own:
 (e) direction of travel: given each training frame's direction (``fit(directions=...)``,
     from the sets' metadata), :class:`GaussianMethod` learns each class's mean per direction
     (rolling friction's shear flips with it, so a class reached from below looks unlike the
-    same class reached from above) and its likelihood is the equal mixture of the two; one
-    mean between the two looks fits neither (a histogram holds both modes by itself).
+    same class reached from above); a frame whose direction is known (online: the last
+    move's; a test set: its own) is scored by that direction's look, an unknown one by the
+    equal mixture. One mean between the two looks fits neither (a histogram holds both modes
+    by itself, and is scored the same either way).
 
 :data:`METHODS` maps names to constructors (an explicit table, filled by nobody's import).
 """
@@ -83,9 +85,9 @@ class LocationMethod(Protocol):
 
     def fit_set(self, fs: FeatureSet) -> LocationMethod: ...
 
-    def frame_log_likelihood(self, X: np.ndarray) -> np.ndarray: ...
+    def frame_log_likelihood(self, X: np.ndarray, directions: np.ndarray | int | None = None) -> np.ndarray: ...
 
-    def log_likelihood(self, X: np.ndarray) -> np.ndarray: ...
+    def log_likelihood(self, X: np.ndarray, direction: int | None = None) -> np.ndarray: ...
 
     def decide(self, X: np.ndarray) -> int: ...
 
@@ -187,6 +189,8 @@ class _Method(abc.ABC):
         self.seed = seed
         self.temperature = 1.0
         self._class_values = np.zeros(0)
+        # (D,) the direction labels of the training frames (sorted), when there were several
+        self.mode_values: np.ndarray = np.zeros(0)
 
     # subclasses: _params() (constructor kwargs of their own), _fit(X, y, C), _raw_frame_ll(X)
     def _params(self) -> dict[str, Any]:
@@ -198,7 +202,7 @@ class _Method(abc.ABC):
         ...
 
     @abc.abstractmethod
-    def _raw_frame_ll(self, X: np.ndarray) -> np.ndarray:
+    def _raw_frame_ll(self, X: np.ndarray, directions: np.ndarray | int | None = None) -> np.ndarray:
         ...
 
     def params(self) -> dict[str, Any]:
@@ -235,6 +239,7 @@ class _Method(abc.ABC):
         """
         X, y = check_training(X, y, n_classes)
         modes = _modes(directions, y.size)
+        self.mode_values = np.zeros(0) if modes is None else np.unique(np.asarray(directions))
         cv = np.arange(n_classes, dtype=np.float64) if class_values is None else np.asarray(class_values, float)
         if cv.shape != (n_classes,):
             raise ValueError(f"class_values must have shape ({n_classes},), got {cv.shape}")
@@ -265,15 +270,22 @@ class _Method(abc.ABC):
             raise ValueError("test features contain NaN or infinity")
         return X
 
-    def frame_log_likelihood(self, X: np.ndarray) -> np.ndarray:
-        """Tempered log likelihood of each frame under each class, ``(S, C)``."""
+    def frame_log_likelihood(self, X: np.ndarray, directions: np.ndarray | int | None = None) -> np.ndarray:
+        """Tempered log likelihood of each frame under each class, ``(S, C)``.
+
+        ``directions``: the direction of travel each frame was taken in ((S,) or one for all,
+        labelled as in :meth:`fit`; None or a label not seen in training: unknown). Models
+        that learnt each class's look per direction score a frame by its direction's look,
+        an unknown one by the mixture; the others ignore it.
+        """
         if self._class_values.size == 0:
             raise RuntimeError(f"method {self.name!r} is not fitted yet; call fit() first")
-        return self._raw_frame_ll(self._check_frames(X)) / self.temperature
+        return self._raw_frame_ll(self._check_frames(X), directions) / self.temperature
 
-    def log_likelihood(self, X: np.ndarray) -> np.ndarray:
-        """Tempered log likelihood ``(C,)`` of K frames ``X`` (K, F), summed over frames."""
-        return self.frame_log_likelihood(X).sum(axis=0)
+    def log_likelihood(self, X: np.ndarray, direction: int | None = None) -> np.ndarray:
+        """Tempered log likelihood ``(C,)`` of K frames ``X`` (K, F) taken in ``direction``
+        (see :meth:`frame_log_likelihood`), summed over frames."""
+        return self.frame_log_likelihood(X, direction).sum(axis=0)
 
     def decide(self, X: np.ndarray) -> int:
         return int(np.argmax(self.log_likelihood(X)))
@@ -351,8 +363,11 @@ class _Method(abc.ABC):
             inner = (make or self._inner)()
             inner._fit(X[train], y[train], n_classes, None if moves is None else mv[train],
                        None if modes is None else modes[train])
-            ll_b, y_b = _decision_blocks(inner._raw_frame_ll(X[test]), y[test], mv[test],
-                                         self.calibration_frames, rng)
+            if modes is not None:
+                # held-out frames are scored by their direction's look, as online
+                inner.mode_values = np.arange(int(modes.max()) + 1)
+            ll_b, y_b = _decision_blocks(inner._raw_frame_ll(X[test], None if modes is None else modes[test]),
+                                         y[test], mv[test], self.calibration_frames, rng)
             blocks_ll.append(ll_b)
             blocks_y.append(y_b)
         if not blocks_ll:
@@ -431,7 +446,7 @@ class PaperMethod(_Method):
         # A histogram represents a class's looks from both directions already (its modes).
         self.model = HistogramModel.fit(X, y, n_classes, self.bins, self.floor, self._class_values)
 
-    def _raw_frame_ll(self, X: np.ndarray) -> np.ndarray:
+    def _raw_frame_ll(self, X: np.ndarray, directions: np.ndarray | int | None = None) -> np.ndarray:
         if self.model is None:
             raise RuntimeError("method is not fitted yet; call fit() first")
         return self.model.frame_log_likelihood(X)
@@ -491,7 +506,7 @@ class SmoothHistogramMethod(_Method):
         self._flat = table.reshape(-1, n_classes)
         self._row0 = np.arange(X.shape[1], dtype=np.int64) * b
 
-    def _raw_frame_ll(self, X: np.ndarray) -> np.ndarray:
+    def _raw_frame_ll(self, X: np.ndarray, directions: np.ndarray | int | None = None) -> np.ndarray:
         out = np.empty((X.shape[0], self._flat.shape[1]))
         for start in range(0, X.shape[0], 64):
             rows = self._row0 + bin_index(X[start:start + 64], self.lo, self.hi, int(self.bins))
@@ -534,7 +549,8 @@ class GaussianMethod(_Method):
 
     With training frames of more than one direction of travel (``directions`` in :meth:`fit`),
     every class has one mean per direction (smoothed per direction), the covariances are
-    about those means, and a frame's likelihood is the equal mixture over the directions.
+    about those means, and a frame's likelihood is that of its direction's mean when its
+    direction is given, else the equal mixture over the directions.
 
     ``smooth_means=w`` (odd, >= 5) replaces each class mean by a quadratic Savitzky-Golay fit
     over w neighbouring classes: the means vary smoothly with location, so a few training sets
@@ -702,15 +718,24 @@ class GaussianMethod(_Method):
         # Move means already hold N / (mean move size) of frame noise; keep the remainder.
         return k * cov_m + max(0.0, 1.0 - k / float(sizes.mean())) * cov_f
 
-    def _raw_frame_ll(self, X: np.ndarray) -> np.ndarray:
+    def _raw_frame_ll(self, X: np.ndarray, directions: np.ndarray | int | None = None) -> np.ndarray:
         Z = (X - self.offset) @ self.A
         # -0.5 |z - m|^2 expanded so the (S, C, k) difference array is never built.
         ll = Z @ self.means.T - 0.5 * (self.means * self.means).sum(1)[None, :] \
             - 0.5 * (Z * Z).sum(1)[:, None]
         if self.modes == 1:
             return ll
-        # Equal mixture of the class's looks from each direction.
-        return logsumexp(ll.reshape(ll.shape[0], -1, self.modes), axis=2) - np.log(self.modes)
+        per_mode = ll.reshape(ll.shape[0], -1, self.modes)
+        # Unknown direction: the equal mixture of the class's looks from each direction.
+        out: np.ndarray = logsumexp(per_mode, axis=2) - np.log(self.modes)
+        if directions is None:
+            return out
+        d = np.broadcast_to(np.asarray(directions), (ll.shape[0],))
+        known = np.isin(d, self.mode_values)
+        if known.any():
+            mode = np.searchsorted(self.mode_values, d[known])
+            out[known] = per_mode[np.flatnonzero(known), :, mode]
+        return out
 
 
 # --- the registry -----------------------------------------------------------------------------

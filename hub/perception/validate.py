@@ -60,7 +60,7 @@ class Scorer(Protocol):
     @property
     def class_values(self) -> np.ndarray: ...
 
-    def frame_log_likelihood(self, X: np.ndarray) -> np.ndarray: ...
+    def frame_log_likelihood(self, X: np.ndarray, directions: np.ndarray | int | None = None) -> np.ndarray: ...
 
     def estimate_from_log_likelihood(self, ll: np.ndarray) -> np.ndarray: ...
 
@@ -233,7 +233,9 @@ def monte_carlo(
     if cv.shape[0] != test.n_classes:
         raise ValueError(f"method has {cv.shape[0]} classes but the test set {test.n_classes}")
     rng = np.random.default_rng(seed)
-    frame_ll = method.frame_log_likelihood(test.X)
+    # each test frame scored in its set's direction of travel (models that do not tell
+    # directions apart ignore it)
+    frame_ll = method.frame_log_likelihood(test.X, test.directions)
     per_class, all_ll, all_y = [], [], []
     for c in range(test.n_classes):
         at = np.flatnonzero(test.classes == c)
