@@ -153,6 +153,10 @@ def test_direction_mixture_matches_the_formula(rng):
     per_frame = m.frame_log_likelihood(t, np.array([1, -1, 0, 1, -1]))
     np.testing.assert_allclose(per_frame[1], m.frame_log_likelihood(t[1:2], -1)[0])
     np.testing.assert_allclose(per_frame[2], m.frame_log_likelihood(t[2:3])[0])
+    # Some frames of unknown direction (0): one mean per class, as without directions.
+    partly = GaussianMethod(var_floor=0.0).fit(X, y, 3, directions=np.where(np.arange(120) < 10, 0, way))
+    np.testing.assert_allclose(partly.frame_log_likelihood(t, -1),
+                               GaussianMethod(var_floor=0.0).fit(X, y, 3).frame_log_likelihood(t))
     # One direction only: the same model as without directions.
     one = GaussianMethod(var_floor=0.0).fit(X[:60], y[:60], 3, directions=way[:60])
     plain = GaussianMethod(var_floor=0.0).fit(X[:60], y[:60], 3)

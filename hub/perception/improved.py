@@ -233,7 +233,8 @@ class _Method(abc.ABC):
         ``groups`` (S,) training-set ids and ``moves`` (S,) move ids set the folds of any
         cross-validation (temperature, smoothing window) and, for ``move_covariance``, which
         frames share a move. ``directions`` (S,): the direction of travel each frame was
-        taken in (any labels; see :attr:`FeatureSet.directions`); with more than one, models
+        taken in (any labels, 0 for unknown; see :attr:`FeatureSet.directions`); with more
+        than one and none unknown, models
         that need it (:class:`GaussianMethod`) learn each class's look per direction.
         Returns self.
         """
@@ -398,6 +399,11 @@ def _modes(directions: np.ndarray | None, n: int) -> np.ndarray | None:
     if d.shape != (n,):
         raise ValueError(f"directions must have shape ({n},), got {d.shape}")
     values, modes = np.unique(d, return_inverse=True)
+    if values.size >= 2 and (values == 0).any():
+        # 0 is "unknown" (a set without the field): its frames belong to no direction's look
+        log.warning("the direction of travel is known for only some training frames (%d of %d): "
+                    "one mean per class, as without directions", int((d != 0).sum()), n)
+        return None
     return modes.astype(np.int64) if values.size >= 2 else None
 
 
