@@ -16,7 +16,7 @@ No Zenoh, processes or servo bus: the over-Zenoh figures come from ``inhand-hub 
 ``inhand-hub experiment``; this is the quick way to compare protocols and filters.
 
     .venv/bin/python bench/online_synth.py [--hand gr2] [--seeds 0] [--sets 1,5]
-        [--frames 5] [--moves 200] [--direction up,alternate]
+        [--frames 5] [--moves 200] [--direction up,alternate] [--class-values measured]
 
 The default takes about 3 minutes here. Prints a table, then one JSON object on the last line.
 """
@@ -41,9 +41,11 @@ from hub.dataset import join_feature_sets  # noqa: E402
 from hub.experiment import filter_configs, models_for  # noqa: E402
 from hub.manipulation.loop import manipulate  # noqa: E402
 from hub.manipulation.online import make_targets  # noqa: E402
+from hub.perception.features import FeatureSet  # noqa: E402
 from hub.twin.config import load_twin_config  # noqa: E402
 from hub.twin.synth import SynthPlan, TwinSynth  # noqa: E402
 from hub.twin.synth_env import SynthEnvironment  # noqa: E402
+from hub.validate_cmd import measured_class_values  # noqa: E402
 
 PIPELINES = ("paper", "improved")
 
@@ -53,7 +55,8 @@ def ints(text: str) -> list[int]:
 
 
 def run_seed(hand: str, seed: int, direction: str, sets: list[int], frames: int, moves: int,
-             pipelines: tuple[str, ...] = PIPELINES, twin_file: str | None = None) -> dict:
+             pipelines: tuple[str, ...] = PIPELINES, twin_file: str | None = None,
+             class_values: str = "nominal") -> dict:
     twin = load_twin_config(twin_file or REPO / f"deploy/rigs/{hand}/twin.toml")
     hub = load_hub_config(REPO / f"deploy/rigs/{hand}/hub.toml")
     m = hub.manipulate
@@ -65,6 +68,8 @@ def run_seed(hand: str, seed: int, direction: str, sets: list[int], frames: int,
     out: dict[int, dict[str, dict[str, float]]] = {}
     for n in sets:
         train = join_feature_sets(collected[:n])
+        if class_values == "measured":
+            train = dataclasses.replace(train, class_values=measured_line(train))
         models, filters = models_for(train), filter_configs(hub, train)
         targets = make_targets(hub)
         start = train.n_classes // 2 if hand == "gr2" else 0
@@ -74,6 +79,15 @@ def run_seed(hand: str, seed: int, direction: str, sets: list[int], frames: int,
             run = manipulate(env, models[name], targets, train.class_values, filters[name], units=train.units)
             out[n][name] = run.summary()
     return out
+
+
+def measured_line(train: FeatureSet) -> np.ndarray:
+    """Class values (C,) measured from the training runs' truth, as a best line fit (seed 001
+    Fig. 4: orientations measured at each step, then a line; the loop assumes even spacing)."""
+    k = np.arange(train.n_classes, dtype=np.float64)
+    slope, offset = np.polyfit(k, measured_class_values(train), 1)
+    line: np.ndarray = offset + slope * k
+    return line
 
 
 def main() -> None:
@@ -86,6 +100,9 @@ def main() -> None:
     ap.add_argument("--direction", default="up,alternate", help="'up', 'alternate' or both")
     ap.add_argument("--pipelines", default=",".join(PIPELINES), help="'paper', 'improved' or both")
     ap.add_argument("--twin", default=None, help="twin TOML (default: the rig's deploy/rigs/HAND/twin.toml)")
+    ap.add_argument("--class-values", choices=("nominal", "measured"), default="nominal",
+                    help="both pipelines' class values: nominal, or a line through each class's mean true "
+                         "pose in training (as seed 001 measured its orientations)")
     a = ap.parse_args()
     setup_logging("ERROR")
     directions = [d for d in a.direction.split(",") if d]
@@ -94,7 +111,8 @@ def main() -> None:
     for d in directions:
         for seed in a.seeds:
             pipelines = tuple(p for p in a.pipelines.split(",") if p in PIPELINES)
-            for n, by in run_seed(a.hand, seed, d, a.sets, a.frames, a.moves, pipelines, a.twin).items():
+            for n, by in run_seed(a.hand, seed, d, a.sets, a.frames, a.moves, pipelines, a.twin,
+                                  a.class_values).items():
                 for name, summary in by.items():
                     results.setdefault(d, {}).setdefault(n, {}).setdefault(name, []).append(summary)
             print(f"  {d} seed {seed} done ({time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)
@@ -118,6 +136,7 @@ def main() -> None:
                 print(f"{'':10s} {'':4s} improved / paper: {row['ratio_improved_to_paper']}")
             figures.setdefault(d, {})[str(n)] = row
     print(json.dumps({"hand": a.hand, "twin": a.twin or f"deploy/rigs/{a.hand}/twin.toml", "units": units, "seeds": a.seeds, "frames": a.frames, "moves": a.moves,
+                      "class_values": a.class_values,
                       "elapsed_s": round(time.perf_counter() - t0, 1), "results": figures}))
 
 
