@@ -59,7 +59,7 @@ class HandPlan:
     paper: dict[str, float] = field(default_factory=dict)
     # Training sets step up and down in turn: manipulation rolls the object both ways, and the
     # rolling friction's shear differs with direction; trained one way only, both pipelines
-    # misread the other (on the GR2 twin by 3-4 deg; see docs/results.md). Both train on the
+    # misread the other (on the GR2 twin by 2.6-3.7 deg; see docs/manipulation.md). Both train on the
     # same sets.
     direction: Literal["up", "alternate"] = "alternate"
 
