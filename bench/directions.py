@@ -13,7 +13,9 @@ validated on the same data:
   equal-mixture likelihood; ``hub.perception.improved``).
 
 Errors: e(y), the papers' metric (decided vs nominal class), and against the twin's true pose
-(the continuous estimate). 300 Monte Carlo decisions per class, whole test moves.
+(the continuous estimate). 300 Monte Carlo decisions per class, whole test moves. Also the mean
+of (true pose - nominal class value) over the training frames: what an estimate trained on
+nominal labels cannot see.
 
     .venv/bin/python bench/directions.py [--hand m2,gr2] [--seeds 1,2,3] [--frames 15]
 
@@ -33,6 +35,8 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
+
+import numpy as np  # noqa: E402
 
 from hub.dataset import join_feature_sets  # noqa: E402
 from hub.perception.improved import make_method  # noqa: E402
@@ -56,6 +60,10 @@ def run(hand: str, seed: int, frames: int) -> dict[str, dict[str, float]]:
         r = validate(make_method(method), data, test, iterations=300, seed=1)
         out[name] = {"e_y": r.mean_decision_error, "vs_truth": r.mean_error}
     out["test_direction"] = sets[n].extra["direction"]  # type: ignore[assignment]
+    # how far the true pose sits from the nominal class values the models are trained on
+    # (a floor for any estimate trained on them): mean of true - nominal over all frames
+    offset = train.labels - train.class_values[train.classes]
+    out["true_minus_nominal"] = {"mean": float(offset.mean()), "mean_abs": float(np.abs(offset).mean())}
     return out
 
 
@@ -70,7 +78,7 @@ def main() -> None:
     seeds = [int(s) for s in args.seeds.split(",") if s]
     summary: dict[str, object] = {"clock": "time.monotonic", "iterations": 300}
     print(f"{'hand':5s} {'seed':>4s} {'test':>5s}  {'paper e(y)':>10s} {'blind':>7s} {'improved':>8s}   "
-          f"{'paper truth':>11s} {'blind':>7s} {'improved':>8s}   s")
+          f"{'paper truth':>11s} {'blind':>7s} {'improved':>8s}  true-nominal   s")
     for hand in hands:
         frames = args.frames or FRAMES[hand]
         rows = []
@@ -81,7 +89,7 @@ def main() -> None:
             rows.append(r)
             print(f"{hand:5s} {seed:4d} {r['test_direction']!s:>5s}  {r['paper']['e_y']:10.3f} {r['blind']['e_y']:7.3f} "
                   f"{r['improved']['e_y']:8.3f}   {r['paper']['vs_truth']:11.3f} {r['blind']['vs_truth']:7.3f} "
-                  f"{r['improved']['vs_truth']:8.3f}   {dt:.0f}")
+                  f"{r['improved']['vs_truth']:8.3f}  {r['true_minus_nominal']['mean']:+12.3f}   {dt:.0f}")
         mean = {k: {m: sum(r[k][m] for r in rows) / len(rows) for m in ("e_y", "vs_truth")}
                 for k in ("paper", "blind", "improved")}
         ratio = mean["improved"]["e_y"] / mean["paper"]["e_y"] if mean["paper"]["e_y"] > 0 else None

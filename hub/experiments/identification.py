@@ -24,7 +24,6 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
 
 import numpy as np
 
@@ -34,7 +33,7 @@ from hub.dataset import load_feature_sets
 from hub.experiment import _start_class, filter_configs
 from hub.experiments.figures import plot_object_posteriors
 from hub.experiments.rig import RIGS, Interrupted, RigSession, hub_config, write_twin_config
-from hub.experiments.runner import Experiment, fmt, ideal_error, pm, run_entry, table
+from hub.experiments.runner import Experiment, PlanBase, fmt, ideal_error, pm, run_entry, table
 from hub.experiments.seed000_tracking import TWINS
 from hub.manipulation.controller import Controller
 from hub.manipulation.identify import (
@@ -55,17 +54,13 @@ DEFAULT_RUNS = 3  # per true cylinder
 
 
 @dataclass(frozen=True)
-class Plan:
+class Plan(PlanBase):
     cylinders: tuple[float, ...] = (20.0, 25.0, 30.0)
     train_sets: int = 2
     frames: int | None = None  # None: the config's 15
     hold: int | None = None  # None: the config's 8 moves per level
     runs: int = DEFAULT_RUNS
     threshold: float = 0.95
-    methods: tuple[str, ...] = ("paper", "improved")
-    # Training sets step up and down in turn, as the demo's (hub/experiment.py HandPlan): the
-    # hand rolls the object both ways online, and a model trained one way misreads the other.
-    direction: Literal["up", "alternate"] = "alternate"
 
 
 def plan(quick: bool, runs: int | None) -> Plan:

@@ -17,7 +17,7 @@ from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field, is_dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -32,6 +32,17 @@ from hub.perception.validate import ValidationResult
 log = logging.getLogger(__name__)
 
 RESULTS_SCHEMA = "inhand.results/1"
+
+
+@dataclass(frozen=True)
+class PlanBase:
+    """What every experiment's plan shares (each adds its own sizes): the pipelines compared
+    and the direction the training sets are stepped in."""
+
+    methods: tuple[str, ...] = ("paper", "improved")
+    # Training sets step up and down in turn, as the demo's (hub/experiment.py HandPlan): the
+    # hand rolls the object both ways online, and a model trained one way misreads the other.
+    direction: Literal["up", "alternate"] = "alternate"
 
 
 @dataclass

@@ -13,7 +13,6 @@ and the three cylinders' online runs together (Fig. 11).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
 
 import numpy as np
 
@@ -21,7 +20,7 @@ from hub.dataset import load_feature_sets
 from hub.experiment import _start_class, filter_configs, models_for
 from hub.experiments.paper_values import M2_TRACKING, SEED000, with_source
 from hub.experiments.rig import RIGS, hub_config
-from hub.experiments.runner import Experiment, fmt, ideal_error, pm, run_entry, table
+from hub.experiments.runner import Experiment, PlanBase, fmt, ideal_error, pm, run_entry, table
 from hub.manipulation.loop import ManipulationRun, TestSetEnvironment, manipulate
 from hub.manipulation.online import make_targets
 from hub.manipulation.plots import plot_trajectories
@@ -35,7 +34,7 @@ TWINS = {20.0: RIGS / "m2" / "twin-20mm.toml", 25.0: RIGS / "m2" / "twin.toml", 
 
 
 @dataclass(frozen=True)
-class Plan:
+class Plan(PlanBase):
     cylinders: tuple[float, ...] = (20.0, 25.0, 30.0)
     train_sets: int = 2  # the improved model calibrates on held-out sets (as the demo)
     test_sets: int = 1
@@ -43,10 +42,6 @@ class Plan:
     hold: int | None = None  # None: the config's 8 moves per level of the stepped trajectory
     runs: int = DEFAULT_RUNS
     iterations: int = 1000
-    methods: tuple[str, ...] = ("paper", "improved")
-    # Training sets step up and down in turn, as the demo's (hub/experiment.py HandPlan): the
-    # hand rolls the object both ways online, and a model trained one way misreads the other.
-    direction: Literal["up", "alternate"] = "alternate"
 
 
 def plan(quick: bool, runs: int | None) -> Plan:

@@ -18,14 +18,22 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
 
 from hub.dataset import load_feature_sets
 from hub.experiment import _start_class, filter_configs, models_for
 from hub.experiments.figures import plot_errors_by, plot_mean_trajectories
 from hub.experiments.paper_values import GR2_TABLE_III, TABLE_III_SOURCE, with_source
 from hub.experiments.rig import RIGS, hub_config, write_twin_config
-from hub.experiments.runner import Experiment, fmt, ideal_error, paper_pm, pm, run_entry, table
+from hub.experiments.runner import (
+    Experiment,
+    PlanBase,
+    fmt,
+    ideal_error,
+    paper_pm,
+    pm,
+    run_entry,
+    table,
+)
 from hub.manipulation.loop import ManipulationRun
 from hub.manipulation.online import make_targets
 from hub.perception.validate import monte_carlo
@@ -36,7 +44,7 @@ REGIMES = ("placement 0", "pooled")
 
 
 @dataclass(frozen=True)
-class Plan:
+class Plan(PlanBase):
     placements: tuple[float, ...] = (-3.0, -1.5, 0.0, 1.5, 3.0)
     training_sets: int = 10  # per regime
     pooled_from: tuple[float, ...] = (-3.0, 0.0, 3.0)
@@ -46,10 +54,6 @@ class Plan:
     run_moves: int | None = None  # only the first N targets of the sinusoid, at its pace
     runs: int = DEFAULT_RUNS
     iterations: int = 1000
-    methods: tuple[str, ...] = ("paper", "improved")
-    # Training sets step up and down in turn, as the demo's (hub/experiment.py HandPlan): the
-    # hand rolls the object both ways online, and a model trained one way misreads the other.
-    direction: Literal["up", "alternate"] = "alternate"
 
     def pooled_counts(self) -> dict[float, int]:
         """Sets per training placement of the pooled regime: ``training_sets`` split as evenly

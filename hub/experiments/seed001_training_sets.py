@@ -12,7 +12,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
 
 from hub.dataset import load_feature_sets
 from hub.experiment import _start_class, filter_configs, models_for
@@ -25,7 +24,16 @@ from hub.experiments.paper_values import (
     with_source,
 )
 from hub.experiments.rig import RIGS, hub_config
-from hub.experiments.runner import Experiment, fmt, ideal_error, paper_pm, pm, run_entry, table
+from hub.experiments.runner import (
+    Experiment,
+    PlanBase,
+    fmt,
+    ideal_error,
+    paper_pm,
+    pm,
+    run_entry,
+    table,
+)
 from hub.manipulation.loop import ManipulationRun
 from hub.manipulation.online import make_targets
 from hub.perception.validate import PAPER_REGIONS, monte_carlo
@@ -42,7 +50,7 @@ def rig_files(d: float) -> tuple[Path, Path]:
 
 
 @dataclass(frozen=True)
-class Plan:
+class Plan(PlanBase):
     training_sets: tuple[int, ...] = (1, 5, 10)  # 20 mm cylinder (Fig. 9)
     cylinders: tuple[float, ...] = (20.0, 25.0, 30.0, 35.0)  # with max(training_sets) (Fig. 10, Table II)
     test_sets: int = 5  # seed 001 Sec. IV-B: 10 training and 5 test sets
@@ -53,10 +61,6 @@ class Plan:
     run_moves: int | None = None
     runs: int = DEFAULT_RUNS
     iterations: int = 1000
-    methods: tuple[str, ...] = ("paper", "improved")
-    # Training sets step up and down in turn, as the demo's (hub/experiment.py HandPlan): the
-    # hand rolls the object both ways online, and a model trained one way misreads the other.
-    direction: Literal["up", "alternate"] = "alternate"
 
 
 def plan(quick: bool, runs: int | None) -> Plan:
