@@ -56,7 +56,7 @@ def ints(text: str) -> list[int]:
 
 def run_seed(hand: str, seed: int, direction: str, sets: list[int], frames: int, moves: int,
              pipelines: tuple[str, ...] = PIPELINES, twin_file: str | None = None,
-             class_values: str = "nominal") -> dict:
+             class_values: str = "nominal", improved_estimator: str | None = None) -> dict:
     twin = load_twin_config(twin_file or REPO / f"deploy/rigs/{hand}/twin.toml")
     hub = load_hub_config(REPO / f"deploy/rigs/{hand}/hub.toml")
     m = hub.manipulate
@@ -71,6 +71,8 @@ def run_seed(hand: str, seed: int, direction: str, sets: list[int], frames: int,
         if class_values == "measured":
             train = dataclasses.replace(train, class_values=measured_line(train))
         models, filters = models_for(train), filter_configs(hub, train)
+        if improved_estimator is not None:
+            filters["improved"] = dataclasses.replace(filters["improved"], estimator=improved_estimator)
         targets = make_targets(hub)
         start = train.n_classes // 2 if hand == "gr2" else 0
         out[n] = {}
@@ -103,6 +105,8 @@ def main() -> None:
     ap.add_argument("--class-values", choices=("nominal", "measured"), default="nominal",
                     help="both pipelines' class values: nominal, or a line through each class's mean true "
                          "pose in training (as seed 001 measured its orientations)")
+    ap.add_argument("--improved-estimator", choices=("local", "map", "mean", "median"), default=None,
+                    help="the improved pipeline's estimator (default: hub.experiment's)")
     a = ap.parse_args()
     setup_logging("ERROR")
     directions = [d for d in a.direction.split(",") if d]
@@ -112,7 +116,7 @@ def main() -> None:
         for seed in a.seeds:
             pipelines = tuple(p for p in a.pipelines.split(",") if p in PIPELINES)
             for n, by in run_seed(a.hand, seed, d, a.sets, a.frames, a.moves, pipelines, a.twin,
-                                  a.class_values).items():
+                                  a.class_values, a.improved_estimator).items():
                 for name, summary in by.items():
                     results.setdefault(d, {}).setdefault(n, {}).setdefault(name, []).append(summary)
             print(f"  {d} seed {seed} done ({time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)
@@ -136,7 +140,7 @@ def main() -> None:
                 print(f"{'':10s} {'':4s} improved / paper: {row['ratio_improved_to_paper']}")
             figures.setdefault(d, {})[str(n)] = row
     print(json.dumps({"hand": a.hand, "twin": a.twin or f"deploy/rigs/{a.hand}/twin.toml", "units": units, "seeds": a.seeds, "frames": a.frames, "moves": a.moves,
-                      "class_values": a.class_values,
+                      "class_values": a.class_values, "improved_estimator": a.improved_estimator,
                       "elapsed_s": round(time.perf_counter() - t0, 1), "results": figures}))
 
 

@@ -76,7 +76,7 @@ class ManipulateSection:
     moves: int = setting(200, lo=2, hi=100000)  # length of the sinusoid
     step_mm: float = setting(5.0, lo=0.0, hi=1000.0)  # stepped: size of each step, label units
     fill: Literal["uniform", "edge", "zero"] = "uniform"
-    estimator: Literal["map", "mean", "local"] = "map"
+    estimator: Literal["map", "mean", "local", "median"] = "map"
     max_step: int = setting(5, lo=1, hi=40)
     motion_kernel: bool = False
     frames: int | None = None  # frames per decision; None = collect.frames_per_class

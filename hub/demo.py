@@ -1,8 +1,9 @@
 """The main job (``make demo``): both papers end to end on the digital twin.
 
-For the M2 with a TacThumb (seed 000) and then the GR2 with two TacTips (seed 001): the twin
-(emulated servo bus + simulated world) and every edge agent run as separate processes, exactly
-as the servos and the sensors' Pis do; this process is the hub. It grasps through the real
+For the M2 with a TacThumb (seed 000) and the GR2 with two TacTips (seed 001), both at once, each
+in its own hub process (``--serial``: one after the other in this one): the twin (emulated
+servo bus + simulated world) and every edge agent run as separate processes, exactly as the
+servos and the sensors' Pis do. Each hand's hub grasps through the real
 gripper driver on dynamixel-sdk, collects training and test sets over real Zenoh, validates the
 papers' method and the improved one (Monte Carlo), runs the papers' offline manipulation on
 the test sets, and manipulates online along the papers' trajectories (the stepped one of seed
@@ -19,16 +20,21 @@ import argparse
 import json
 import logging
 import shutil
+import signal
+import subprocess
+import sys
 import time
 from pathlib import Path
 
 from common import __version__
+from common.atomic import write_text_atomic
 from common.session import StopFlag
 from hub.experiment import plans, run_hand
 
 log = logging.getLogger(__name__)
 
 RESULTS_SCHEMA = "inhand.results/1"
+PART_FILE = "part.json"  # one hand's runs and timings, from a child of a concurrent demo
 
 
 def _fmt(v: object, nd: int = 2) -> str:
@@ -82,35 +88,113 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quick", action="store_true", help="smaller sets, shorter trajectories (~90 s)")
     parser.add_argument("--out", default="out/demo", help="output folder (default out/demo)")
     parser.add_argument("--hand", choices=("m2", "gr2", "both"), default="both")
+    parser.add_argument("--serial", action="store_true",
+                        help="run the hands one after the other in this process (default: each hand "
+                             "in its own hub process, both at once)")
+    # internal: a child of a concurrent demo writes OUT/<hand>/part.json for its parent to merge
+    parser.add_argument("--part", action="store_true", help=argparse.SUPPRESS)
+
+
+def _run_serial(args: argparse.Namespace, out: Path, stop: StopFlag) -> tuple[list[dict], dict[str, dict]]:
+    runs: list[dict] = []
+    timings: dict[str, dict] = {}
+    for plan in plans(args.quick):
+        if args.hand not in ("both", plan.hand):
+            continue
+        print(f"demo: {plan.hand.upper()}: {plan.train_sets} training + {plan.test_sets} test set(s), "
+              "collecting over Zenoh through the emulated servos ...", flush=True)
+        res = run_hand(plan, out, stop)
+        runs += res["runs"]  # type: ignore[arg-type]
+        timings[plan.hand] = res["timings_s"]  # type: ignore[assignment]
+        for r in res["runs"]:  # type: ignore[attr-defined]
+            print(f"demo: {r['hand'].upper()} {r['method']:<8} passive {_fmt(r['passive_mean_error'])} "
+                  f"offline {_fmt(r['offline_mean_error'])} online {_fmt(r['active_mean_error'])} "
+                  f"{r['units']}", flush=True)
+        if args.part:
+            write_text_atomic(out / plan.hand / PART_FILE,
+                              json.dumps({"runs": res["runs"], "timings_s": res["timings_s"]}))
+        if stop.is_set():
+            break
+    return runs, timings
+
+
+def _run_concurrent(args: argparse.Namespace, out: Path, stop: StopFlag) -> tuple[list[dict], dict[str, dict]]:
+    """Each hand in its own hub process (``demo --hand H --part``), both at once.
+
+    Each hand's rig is real time (servos move at their speed, cameras at their frame rate), so
+    most of a hand's wall time is waiting; on two cores the hands overlap almost for free. The
+    children are started before this process opens any Zenoh session (never fork after one).
+    """
+    hands = [p.hand for p in plans(args.quick)]
+    children: dict[str, subprocess.Popen[bytes]] = {}
+    for hand in hands:
+        cmd = [sys.executable, "-m", "hub.cli"]
+        if args.log_level:
+            cmd += ["--log-level", args.log_level]
+        cmd += ["demo", "--hand", hand, "--out", str(out), "--part", "--serial"]
+        if args.quick:
+            cmd.append("--quick")
+        # own session: a Ctrl-C reaches this process only, which forwards one SIGTERM (a second
+        # signal would make a child abandon its clean shutdown)
+        children[hand] = subprocess.Popen(cmd, start_new_session=True)
+    try:
+        while any(c.poll() is None for c in children.values()):
+            if stop.wait(0.2):
+                break
+    finally:
+        for c in children.values():
+            if c.poll() is None:
+                c.send_signal(signal.SIGTERM)  # each child winds its rig down (StopFlag)
+        for hand, c in children.items():
+            try:
+                c.wait(timeout=60.0)
+            except subprocess.TimeoutExpired:
+                log.error("demo: the %s hub did not stop within 60 s; killing it", hand)
+                c.kill()
+                c.wait()
+    return merge_parts(out, {hand: c.returncode for hand, c in children.items()})
+
+
+def merge_parts(out: Path, exit_codes: dict[str, int]) -> tuple[list[dict], dict[str, dict]]:
+    """The runs and timings of the hands whose hub process wrote its part and exited 0.
+
+    A hand that failed is named on stderr with where its logs are; the others still count.
+    """
+    runs: list[dict] = []
+    timings: dict[str, dict] = {}
+    for hand, code in exit_codes.items():
+        part = out / hand / PART_FILE
+        if code != 0 or not part.exists():
+            print(f"demo: {hand.upper()} failed (exit {code}); its logs are under {out / hand / 'logs'}",
+                  file=sys.stderr, flush=True)
+            continue
+        res = json.loads(part.read_text())
+        part.unlink()
+        runs += res["runs"]
+        timings[hand] = res["timings_s"]
+    return runs, timings
 
 
 def main(args: argparse.Namespace) -> int:
     out = Path(args.out)
-    for hand in ("m2", "gr2"):  # a rerun replaces the previous run's sets and figures
+    hands = ("m2", "gr2") if args.hand == "both" else (args.hand,)
+    for hand in hands:  # a rerun replaces the previous run's sets and figures
         shutil.rmtree(out / hand, ignore_errors=True)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.monotonic()
-    runs: list[dict] = []
-    timings: dict[str, dict] = {}
     with StopFlag() as stop:
-        for plan in plans(args.quick):
-            if args.hand not in ("both", plan.hand):
-                continue
-            print(f"demo: {plan.hand.upper()}: {plan.train_sets} training + {plan.test_sets} test set(s), "
-                  "collecting over Zenoh through the emulated servos ...", flush=True)
-            res = run_hand(plan, out, stop)
-            runs += res["runs"]  # type: ignore[arg-type]
-            timings[plan.hand] = res["timings_s"]  # type: ignore[assignment]
-            for r in res["runs"]:  # type: ignore[attr-defined]
-                print(f"demo: {r['hand'].upper()} {r['method']:<8} passive {_fmt(r['passive_mean_error'])} "
-                      f"offline {_fmt(r['offline_mean_error'])} online {_fmt(r['active_mean_error'])} "
-                      f"{r['units']}", flush=True)
-            if stop.is_set():
-                break
+        if args.hand == "both" and not args.serial:
+            runs, timings = _run_concurrent(args, out, stop)
+        else:
+            runs, timings = _run_serial(args, out, stop)
+        if args.part:
+            return 0 if runs and not stop.is_set() else 1
     elapsed = time.monotonic() - t0
     results = {"schema": RESULTS_SCHEMA, "software_version": __version__, "quick": bool(args.quick),
                "elapsed_s": round(elapsed, 1), "runs": runs, "timings_s": timings}
-    (out / "results.json").write_text(json.dumps(results, indent=2))
-    (out / "report.md").write_text(report_markdown(runs, timings, args.quick))
-    print(f"demo: done in {elapsed:.0f} s; wrote {out / 'report.md'} and {out / 'results.json'}")
-    return 0 if runs and not stop.is_set() else 1
+    write_text_atomic(out / "results.json", json.dumps(results, indent=2))
+    write_text_atomic(out / "report.md", report_markdown(runs, timings, args.quick))
+    complete = {r["hand"] for r in runs} == set(hands)
+    print(f"demo: {'done' if complete else 'INCOMPLETE'} in {elapsed:.0f} s; "
+          f"wrote {out / 'report.md'} and {out / 'results.json'}")
+    return 0 if complete and not stop.is_set() else 1

@@ -112,3 +112,23 @@ def test_shift_always_a_distribution(p, move, fill) -> None:
     q = shift(np.array(p), move, fill)
     assert q.shape == (len(p),)
     assert np.isfinite(q).all() and (q >= 0).all() and math.isclose(q.sum(), 1.0)
+
+
+def test_median_estimate_minimises_the_expected_absolute_error_of_the_spread_belief() -> None:
+    """Naive reference: spread each class's mass evenly over [c - 1/2, c + 1/2] on a fine grid
+    and take the point of least expected |x - pose| by brute force."""
+    rng = np.random.default_rng(7)
+    grid = np.linspace(-0.5, 11.5, 12 * 400 + 1)
+    for _ in range(20):
+        p = rng.dirichlet(np.full(12, 0.3))
+        fine = np.repeat(p, 400) / 400  # mass per fine cell of class c
+        centres = (np.arange(fine.size) + 0.5) / 400 - 0.5
+        cost = np.abs(grid[:, None] - centres[None, :]) @ fine
+        want = float(np.clip(grid[np.argmin(cost)], 0, 11))
+        assert estimate(p, "median") == pytest.approx(want, abs=2e-3)
+    p = np.zeros(40)
+    p[3] = p[4] = 0.5
+    assert estimate(p, "median") == pytest.approx(3.5)
+    p = np.zeros(40)
+    p[0] = 1.0
+    assert estimate(p, "median") == 0.0  # kept inside the range

@@ -19,7 +19,7 @@ import numpy as np
 
 Fill = Literal["uniform", "edge", "zero"]
 
-__all__ = ["estimate", "learn_motion_kernel", "normalise", "predict", "shift", "update"]
+__all__ = ["Estimator", "estimate", "learn_motion_kernel", "normalise", "predict", "shift", "update"]
 
 
 def _check_belief(p: np.ndarray, name: str = "belief") -> np.ndarray:
@@ -122,15 +122,27 @@ def update(prior: np.ndarray, log_likelihood: np.ndarray) -> np.ndarray:
     return post / post.sum()
 
 
-def estimate(p: np.ndarray, method: Literal["map", "mean", "local"] = "map",
-             window: int = 3) -> float:
+Estimator = Literal["map", "mean", "local", "median"]
+
+
+def estimate(p: np.ndarray, method: Estimator = "map", window: int = 3) -> float:
     """Location estimate in class units from belief ``p`` (C,).
 
     "map": the most probable class (the papers); "mean": the posterior mean; "local": the
     mean over ``window`` classes either side of the MAP class (continuous, robust to a
-    second mode far away).
+    second mode far away); "median": the posterior median, continuous, with each class's mass
+    spread evenly over its half-class either side (the estimate minimising the expected
+    absolute error, the trajectory error's own measure; 0.5 mass each on classes 3 and 4
+    gives 3.5).
     """
     p = normalise(p)
+    if method == "median":
+        cdf = np.cumsum(p)
+        c = int(np.searchsorted(cdf, 0.5))  # first class whose cumulative mass reaches 1/2
+        c = min(c, p.size - 1)
+        below = cdf[c] - p[c]
+        x = c - 0.5 + (0.5 - below) / p[c]
+        return float(np.clip(x, 0.0, p.size - 1))
     if method == "map":
         return float(np.argmax(p))
     if method == "mean":

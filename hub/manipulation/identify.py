@@ -22,11 +22,9 @@ experiment (:mod:`hub.experiments.identification`).
 
 from __future__ import annotations
 
-from typing import Literal
-
 import numpy as np
 
-from hub.manipulation.filter import Fill, estimate, predict, update
+from hub.manipulation.filter import Estimator, Fill, estimate, predict, update
 
 __all__ = ["certain_at", "joint_estimate", "joint_predict", "joint_update", "object_posterior",
            "uniform_beliefs"]
@@ -114,7 +112,7 @@ def object_posterior(log_evidence: np.ndarray, log_prior: np.ndarray | None = No
 
 
 def joint_estimate(posteriors: np.ndarray, log_evidence: np.ndarray,
-                   method: Literal["map", "mean", "local"] = "map") -> tuple[int, float, np.ndarray]:
+                   method: Estimator = "map") -> tuple[int, float, np.ndarray]:
     """The most probable object, its location estimate in class units (per ``method``, see
     :func:`hub.manipulation.filter.estimate`) and the object posterior (O,)."""
     posteriors = _check_beliefs(posteriors, "posteriors")

@@ -15,12 +15,12 @@ from __future__ import annotations
 import logging
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Literal, Protocol
+from typing import Protocol
 
 import numpy as np
 
 from hub.manipulation.controller import Controller
-from hub.manipulation.filter import Fill, estimate, predict, update
+from hub.manipulation.filter import Estimator, Fill, estimate, predict, update
 from hub.perception.features import FeatureSet
 from hub.perception.improved import LocationMethod
 
@@ -57,7 +57,7 @@ class FilterConfig:
 
     fill: Fill = "uniform"
     kernel: tuple[float, ...] | None = None
-    estimator: Literal["map", "mean", "local"] = "map"
+    estimator: Estimator = "map"
     max_step: int = 5
 
     @property
