@@ -27,10 +27,14 @@ from common.session import open_session  # noqa: E402
 from hub.collect import attach_sensors, run_collect  # noqa: E402
 from hub.config import load_hub_config, load_rig_gripper  # noqa: E402
 from hub.dataset import load_feature_sets  # noqa: E402
-from hub.experiment import fit, motion_kernel  # noqa: E402
+from hub.experiment import fit  # noqa: E402
 from hub.gripper import make_gripper  # noqa: E402
 from hub.manipulation.loop import FilterConfig, manipulate  # noqa: E402
-from hub.manipulation.online import RigEnvironment, make_targets  # noqa: E402
+from hub.manipulation.online import (  # noqa: E402
+    RigEnvironment,
+    make_targets,
+    motion_kernel,  # noqa: E402
+)
 from hub.twinrig import TwinRig  # noqa: E402
 
 

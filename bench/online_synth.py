@@ -18,7 +18,9 @@ No Zenoh, processes or servo bus: the over-Zenoh figures come from ``inhand-hub 
     .venv/bin/python bench/online_synth.py [--hand gr2] [--seeds 0] [--sets 1,5]
         [--frames 5] [--moves 200] [--direction up,alternate] [--class-values measured]
 
-The default takes about 3 minutes here. Prints a table, then one JSON object on the last line.
+The default takes about 3 minutes here. Prints a table (mean, first and last 30 moves of
+|target - true|; *belief* the mean |estimate - true| before each move; *misread* the share of
+moves whose estimate was more than half a class off), then one JSON object on the last line.
 """
 
 from __future__ import annotations
@@ -79,7 +81,10 @@ def run_seed(hand: str, seed: int, direction: str, sets: list[int], frames: int,
         for name in pipelines:
             env = SynthEnvironment(synth, frames, start)
             run = manipulate(env, models[name], targets, train.class_values, filters[name], units=train.units)
-            out[n][name] = run.summary()
+            spacing = float(np.mean(np.diff(train.class_values)))
+            # moves whose estimate was more than half a class off the true pose: misreads
+            misread = float(np.mean(np.abs(run.estimates - run.true_before) > 0.5 * abs(spacing)))
+            out[n][name] = {**run.summary(), "misread": misread}
     return out
 
 
@@ -122,7 +127,8 @@ def main() -> None:
             print(f"  {d} seed {seed} done ({time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)
     units = "deg" if a.hand == "gr2" else "mm"
     print(f"online error |target - true| ({units}), mean over {len(a.seeds)} seed(s); per seed in brackets")
-    print(f"{'direction':10s} {'sets':>4s} {'pipeline':9s} {'mean':>6s} {'first30':>8s} {'last30':>7s} {'belief':>7s}  per seed")
+    print(f"{'direction':10s} {'sets':>4s} {'pipeline':9s} {'mean':>6s} {'first30':>8s} {'last30':>7s} {'belief':>7s} "
+          f"{'misread':>8s}  per seed")
     figures: dict[str, dict[str, dict[str, object]]] = {}
     for d, by_n in results.items():
         for n, by_name in by_n.items():
@@ -132,7 +138,7 @@ def main() -> None:
                 per = [round(r["mean_error"], 3) for r in runs]
                 row[name] = {**{k: round(v, 4) for k, v in mean.items()}, "per_seed": per}
                 print(f"{d:10s} {n:4d} {name:9s} {mean['mean_error']:6.2f} {mean['first30_error']:8.2f} "
-                      f"{mean['last30_error']:7.2f} {mean['estimate_error']:7.2f}  {per}")
+                      f"{mean['last30_error']:7.2f} {mean['estimate_error']:7.2f} {100 * mean['misread']:7.1f}%  {per}")
             if "paper" in row and "improved" in row:
                 paper = row["paper"]["mean_error"]  # type: ignore[index]
                 improved = row["improved"]["mean_error"]  # type: ignore[index]

@@ -78,6 +78,8 @@ class ManipulateSection:
     fill: Literal["uniform", "edge", "zero"] = "uniform"
     estimator: Literal["map", "mean", "local", "median"] = "map"
     max_step: int = setting(5, lo=1, hi=40)
+    # learn the motion-noise kernel from the training sets' true poses (what each step added to
+    # the landing error); sets that hold only nominal class values give none (warned)
     motion_kernel: bool = False
     frames: int | None = None  # frames per decision; None = collect.frames_per_class
     # A sensor lost mid-run (its liveliness token gone): the hand is held at once, then

@@ -22,15 +22,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
-import numpy as np
-
 from common.session import StopFlag, open_session
 from hub.collect import attach_sensors, run_collect
 from hub.config import HubConfig, load_hub_config, load_rig_gripper
 from hub.dataset import load_feature_sets
-from hub.manipulation.filter import learn_motion_kernel
 from hub.manipulation.loop import FilterConfig, ManipulationRun, TestSetEnvironment, manipulate
-from hub.manipulation.online import RigEnvironment, make_targets
+from hub.manipulation.online import RigEnvironment, make_targets, motion_kernel
 from hub.manipulation.plots import plot_class_errors, plot_trajectories
 from hub.perception.features import FeatureSet
 from hub.perception.improved import LocationMethod, make_method
@@ -101,16 +98,6 @@ def _configure(plan: HandPlan) -> HubConfig:
         m = dataclasses.replace(m, hold=plan.moves) if m.trajectory == "stepped" else dataclasses.replace(m, moves=plan.moves)
         cfg = dataclasses.replace(cfg, manipulate=m)
     return cfg
-
-
-def motion_kernel(train: FeatureSet) -> tuple[float, ...] | None:
-    """Where commanded classes really landed in the training runs (twin truth), as a kernel."""
-    if not np.isfinite(train.labels).all():
-        return None
-    v = train.class_values
-    spacing = (v[-1] - v[0]) / (v.size - 1)
-    landed = (train.labels - v[0]) / spacing
-    return tuple(float(x) for x in learn_motion_kernel(train.classes.astype(float), landed))
 
 
 def fit(name: str, train: FeatureSet) -> LocationMethod:

@@ -527,7 +527,7 @@ def _run_manipulate(job: Job, spec: ManipulateSpec, rig: Rig, notify: Callable[[
         rig.on_belief(posterior, est, target)
         notify(job)
 
-    run = manipulate(env, method, targets, train.class_values, filter_config(cfg), units=train.units,
+    run = manipulate(env, method, targets, train.class_values, filter_config(cfg, train), units=train.units,
                      on_move=on_move, should_stop=job.stop.is_set)
     spec.out.mkdir(exist_ok=True)
     result = {"hand": cfg.rig.hand, "object": cfg.object.name, "method": spec.method,

@@ -98,11 +98,37 @@ def test_estimates() -> None:
     assert estimate(p, "mean") > 15
 
 
-def test_learn_motion_kernel() -> None:
+def _naive_kernel(cmd: np.ndarray, landed: np.ndarray, h: int, smoothing: float) -> np.ndarray:
+    counts = np.full(2 * h + 1, smoothing)
+    for k in range(1, cmd.size):
+        if abs(cmd[k] - cmd[k - 1]) != 1:
+            continue
+        e = min(h, max(-h, (landed[k] - landed[k - 1]) - (cmd[k] - cmd[k - 1]))) + h
+        j = int(math.floor(e))
+        counts[j] += 1 - (e - j)
+        if j + 1 <= 2 * h:
+            counts[j + 1] += e - j
+    return counts / counts.sum()
+
+
+def test_learn_motion_kernel_counts_what_each_step_adds() -> None:
     cmd = np.arange(100, dtype=float)
-    landed = cmd + np.tile([0, 0, 1, -1, 0], 20)
+    landed = cmd + np.tile([0, 0, 1, -1, 0], 20)  # steps add 0, +1, -2, +1, 0, 0, +1, -2, ...
     k = learn_motion_kernel(cmd, landed, half_width=2, smoothing=0.0)
-    assert np.allclose(k, [0, 0.2, 0.6, 0.2, 0])
+    inc = np.diff(landed) - 1
+    want = np.array([np.mean(inc == d) for d in (-2, -1, 0, 1, 2)])
+    assert np.allclose(k, want)
+    # a constant offset (nominal values off the truth) adds nothing; nor does a new run's jump
+    cmd2 = np.concatenate([np.arange(40.0), np.arange(40.0)])
+    k = learn_motion_kernel(cmd2, cmd2 + 0.45, half_width=2, smoothing=0.0)
+    assert np.allclose(k, [0, 0, 1, 0, 0])
+    # against the naive reference, fractional errors and mixed commands
+    rng = np.random.default_rng(3)
+    for _ in range(10):
+        cmd3 = np.cumsum(rng.choice([-1, 1, 1, 3], size=80)).astype(float)
+        landed3 = cmd3 + np.cumsum(rng.normal(0, 0.7, size=80))
+        assert np.allclose(learn_motion_kernel(cmd3, landed3, half_width=3, smoothing=0.5),
+                           _naive_kernel(cmd3, landed3, 3, 0.5))
 
 
 @settings(max_examples=200, deadline=None)

@@ -157,17 +157,35 @@ def estimate(p: np.ndarray, method: Estimator = "map", window: int = 3) -> float
 
 def learn_motion_kernel(commanded: np.ndarray, landed: np.ndarray, half_width: int = 3,
                         smoothing: float = 0.5) -> np.ndarray:
-    """The motion-noise kernel from training runs: where commanded moves really landed.
+    """The motion-noise kernel from training runs: what a commanded move adds to the landing error.
 
-    ``commanded``, ``landed``: (M,) class positions (commanded position vs the true class the
-    object was at, e.g. from the twin's ground truth or an optical tracker). Returns the
-    (2*half_width+1,) normalised histogram of ``round(landed - commanded)`` clipped to
-    ±half_width, with ``smoothing`` pseudo-counts so no error is impossible.
+    ``commanded``, ``landed``: (M,) class positions of successive settled moves in time order
+    (the commanded class, and the true class the object was at, e.g. from the twin's ground
+    truth or an optical tracker). The prediction step shifts the belief by the command, so what
+    it must blur by is the error a move *adds*: ``(landed[k] - landed[k-1]) - (commanded[k] -
+    commanded[k-1])``, over consecutive pairs whose commands differ by exactly one class (a
+    training run's steps; any other jump starts a new run or grasp). A constant offset between
+    landed and commanded (nominal class values that sit off the truth) adds nothing: the model
+    learnt each class's look at that same offset.
+
+    Each increment's unit of weight is split linearly between the two classes around it, so a
+    spread smaller than a class still shows. Returns the (2*half_width+1,) normalised
+    histogram over -half_width..+half_width classes (clipped there), with ``smoothing``
+    pseudo-counts per class so no error is impossible.
     """
     commanded = np.asarray(commanded, dtype=np.float64)
     landed = np.asarray(landed, dtype=np.float64)
     if commanded.shape != landed.shape or commanded.ndim != 1:
         raise ValueError(f"commanded {commanded.shape} and landed {landed.shape} must be equal (M,)")
-    err = np.clip(np.rint(landed - commanded), -half_width, half_width).astype(int) + half_width
-    counts = np.bincount(err, minlength=2 * half_width + 1).astype(np.float64) + smoothing
+    if not (np.isfinite(commanded).all() and np.isfinite(landed).all()):
+        raise ValueError("commanded and landed must be finite")
+    dc = np.diff(commanded)
+    step = np.abs(dc) == 1.0
+    inc = np.clip((np.diff(landed) - dc)[step], -half_width, half_width) + half_width
+    lo = np.floor(inc).astype(int)
+    frac = inc - lo
+    hi = np.minimum(lo + 1, 2 * half_width)
+    n = 2 * half_width + 1
+    counts = (np.bincount(lo, weights=1.0 - frac, minlength=n)
+              + np.bincount(hi, weights=frac, minlength=n))[:n] + smoothing
     return counts / counts.sum()

@@ -26,6 +26,7 @@ from hub.fusion import GatherError, SensorLostError
 from hub.manipulation.filter import learn_motion_kernel
 from hub.manipulation.loop import FilterConfig, ManipulationRun, manipulate
 from hub.manipulation.trajectories import from_csv, sinusoid, stepped
+from hub.perception.features import FeatureSet
 from hub.perception.improved import LocationMethod, make_method
 
 log = logging.getLogger(__name__)
@@ -148,19 +149,38 @@ def make_targets(cfg: HubConfig, csv: str | None = None) -> np.ndarray:
     return sinusoid(lo, hi, moves=m.moves)
 
 
-def filter_config(cfg: HubConfig, train_truth: tuple[np.ndarray, np.ndarray] | None = None) -> FilterConfig:
-    """The configured filter; the motion kernel is learnt from training truth when asked for."""
+def motion_kernel(train: FeatureSet) -> tuple[float, ...] | None:
+    """The motion-noise kernel of the training runs (:func:`learn_motion_kernel`), or None if
+    their labels hold no truth (only the classes' nominal values, or missing values): then
+    nothing says where the moves landed."""
+    labels, v = train.labels, train.class_values
+    if train.X.shape[0] == 0 or not np.isfinite(labels).all() or np.allclose(labels, v[train.classes]):
+        return None
+    spacing = (v[-1] - v[0]) / (v.size - 1)
+    ids, first, inverse = np.unique(train.moves, return_index=True, return_inverse=True)
+    # one entry per settled move, in time order (move ids count up through each run)
+    landed = np.bincount(inverse, weights=(labels - v[0]) / spacing) / np.bincount(inverse)
+    commanded = train.classes[first].astype(np.float64)
+    return tuple(float(x) for x in learn_motion_kernel(commanded, landed))
+
+
+def filter_config(cfg: HubConfig, train: FeatureSet | None = None) -> FilterConfig:
+    """The configured filter; with ``[manipulate] motion_kernel = true`` the kernel is learnt
+    from the training sets' true poses (warned and left out if they hold none)."""
     m = cfg.manipulate
     kernel = None
-    if m.motion_kernel and train_truth is not None:
-        commanded, landed = train_truth
-        kernel = tuple(float(v) for v in learn_motion_kernel(commanded, landed))
+    if m.motion_kernel:
+        kernel = motion_kernel(train) if train is not None else None
+        if kernel is None:
+            log.warning("motion_kernel = true, but the training sets hold no true poses (only nominal "
+                        "class values): manipulating without the motion kernel; record the poses "
+                        "(a tracker, or the twin) to learn it")
     return FilterConfig(fill=m.fill, kernel=kernel, estimator=m.estimator, max_step=m.max_step)
 
 
 def train_method(name: str, train_files: list[str],
-                 cfg: HubConfig | None = None) -> tuple[LocationMethod, np.ndarray, str]:
-    """Fit method ``name`` on dataset files; returns it, the class values and the units.
+                 cfg: HubConfig | None = None) -> tuple[LocationMethod, FeatureSet]:
+    """Fit method ``name`` on dataset files; returns it and the training feature set.
 
     With ``cfg``, files recorded on another rig are refused first (:func:`hub.dataset.check_rig`).
     """
@@ -168,7 +188,7 @@ def train_method(name: str, train_files: list[str],
     if cfg is not None:
         check_rig(datasets, train_files, hand=cfg.rig.hand, sensors=cfg.sensors, units=cfg.object.units)
     method = make_method(name).fit_set(fs)
-    return method, fs.class_values, fs.units
+    return method, fs
 
 
 def run_summary(run: ManipulationRun) -> dict[str, object]:
@@ -198,7 +218,7 @@ def main(args: argparse.Namespace) -> int:
 
     cfg = load_hub_config(args.config)
     method_name = args.method or cfg.perception.method
-    method, values, units = train_method(method_name, args.train, cfg)
+    method, train = train_method(method_name, args.train, cfg)
     targets = make_targets(cfg, args.trajectory_csv)
     gcfg = load_rig_gripper(cfg).with_overrides(port=args.port, protocol=args.protocol)
     conf = make_config(cfg.zenoh, ZenohOptions.from_args(args))
@@ -210,7 +230,8 @@ def main(args: argparse.Namespace) -> int:
             gripper.grasp()
             env = RigEnvironment(ctx, cfg.manipulate.frames or cfg.collect.frames_per_class,
                                  should_stop=stop.is_set)
-            run = manipulate(env, method, targets, values, filter_config(cfg), units=units,
+            run = manipulate(env, method, targets, train.class_values, filter_config(cfg, train),
+                             units=train.units,
                              should_stop=stop.is_set)
         finally:
             ctx.fusion.close()
@@ -222,6 +243,6 @@ def main(args: argparse.Namespace) -> int:
     (out / "results.json").write_text(json.dumps(result, indent=2))
     msg = f"{run.targets.size} moves"
     if "mean_error" in result:
-        msg += f", mean error {result['mean_error']:.2f} {units}"
+        msg += f", mean error {result['mean_error']:.2f} {train.units}"
     print(f"manipulate: {msg}; wrote {out / 'results.json'}")
     return 0
