@@ -264,7 +264,6 @@ class EdgeAgent:
     def run(self) -> int:
         cfg = self.cfg
         s = self.session
-        token = s.liveliness().declare_token(keys.sensor_token(self.rig, self.sensor))
         epoch_sub = s.declare_subscriber(keys.hub_epoch(self.rig), self._on_epoch)
         self._pins_pub = s.declare_publisher(
             keys.pins(self.rig, self.sensor), congestion_control=zenoh.CongestionControl.DROP,
@@ -279,6 +278,9 @@ class EdgeAgent:
                                     lambda q: self._queries.put(("reference", q)))
         service = threading.Thread(target=self._serve, name="edge-queries", daemon=True)
         service.start()
+        # Liveliness last: a hub that sees the token (e.g. resuming after this agent restarted)
+        # at once asks for the reference and announces an epoch; both must find us listening.
+        token = s.liveliness().declare_token(keys.sensor_token(self.rig, self.sensor))
         preview = (PreviewPublisher(s, keys.preview(self.rig, self.sensor), cfg.publish.preview_hz,
                                     cfg.publish.jpeg_quality) if cfg.publish.preview_hz > 0 else None)
         self._preview = preview
