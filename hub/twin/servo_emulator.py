@@ -86,30 +86,16 @@ from typing import Literal
 from common.config import setting
 from common.logs import OncePerKind
 from hub.dynamixel.control_table import (
-    NO_LOAD_SPEED_RPM,
     TICKS_PER_REV,
-    ControlTable,
     baud_from_register,
     baud_register,
     mx28,
 )
 from hub.dynamixel.errors import (
     HW_OVERLOAD,
-    P1_ANGLE,
-    P1_CHECKSUM,
-    P1_INSTRUCTION,
-    P1_RANGE,
-    P2_ACCESS,
-    P2_ALERT,
-    P2_CRC,
-    P2_DATA_LENGTH,
-    P2_DATA_LIMIT,
-    P2_DATA_RANGE,
-    P2_INSTRUCTION,
-    P2_RESULT_FAIL,
-    p1_bits_from_hardware,
 )
 from hub.twin import dxl_packets as pk
+from hub.twin.servo_model import P2_MODES, EmulatedServo, move
 
 log = logging.getLogger(__name__)
 
@@ -120,14 +106,6 @@ LoadFn = Callable[[int, float], float]
 #: Called after every tick with ``{servo_id: Present Position}``.
 TickFn = Callable[[dict[int, int]], None]
 
-# Speed units: ticks per second per register unit.
-_P2_VEL_UNIT = 0.229 * TICKS_PER_REV / 60.0
-_P1_VEL_UNIT = 0.114 * TICKS_PER_REV / 60.0
-_NO_LOAD_TICKS_S = NO_LOAD_SPEED_RPM * TICKS_PER_REV / 60.0
-_P2_PWM_FULL = 885
-_P1_TORQUE_FULL = 1023
-_P2_MODES = (1, 3, 4, 16)
-_MAX_TORQUE_FRACTION = 1.0 - 1e-6
 # Silence after which a partial packet is given up (a servo's packet receive timeout).
 _STALE_PARTIAL_S = 0.01
 _CLEAR_MULTI_TURN = bytes([0x01, 0x44, 0x58, 0x4C, 0x22])
@@ -136,18 +114,6 @@ _GROUP_INSTRUCTIONS = frozenset({
     pk.INST_SYNC_READ, pk.INST_FAST_SYNC_READ, pk.INST_SYNC_WRITE,
     pk.INST_BULK_READ, pk.INST_FAST_BULK_READ, pk.INST_BULK_WRITE,
 })
-
-# Refusal kind -> (Protocol 2.0 result code, Protocol 1.0 error bit).
-_REFUSAL = {
-    "fail": (P2_RESULT_FAIL, P1_RANGE),
-    "instruction": (P2_INSTRUCTION, P1_INSTRUCTION),
-    "crc": (P2_CRC, P1_CHECKSUM),
-    "range": (P2_DATA_RANGE, P1_RANGE),
-    "length": (P2_DATA_LENGTH, P1_RANGE),
-    "limit": (P2_DATA_LIMIT, P1_ANGLE),
-    "access": (P2_ACCESS, P1_RANGE),
-}
-
 
 @dataclass(frozen=True)
 class FaultConfig:
@@ -201,133 +167,6 @@ class EmulatorConfig:
                 raise ValueError(f"faults.{key}: IDs {unknown} are not among ids {self.ids}")
 
 
-class _Servo:
-    """One emulated MX-28: its control table memory and its mechanical state."""
-
-    def __init__(self, table: ControlTable, servo_id: int, baud_value: int, rdt: int, position: int):
-        self.table = table
-        self._regs = {r.name: r for r in table}  # exact names: no normalising on the hot path
-        self.mem = table.initial_memory()
-        self.pos = float(position)  # ticks, internal frame (2.0: without Homing Offset)
-        self.vel = 0.0  # ticks/s during the last tick
-        self.load = 0.0  # fraction of full torque exerted, + toward increasing position
-        self.cmd_vel = 0.0
-        self.registered: tuple[int, bytes] | None = None
-        self.condition = 0  # injected hardware condition (Hardware Error Status bits)
-        self.shutdown = False
-        self.pinned_s = 0.0
-        self.silent = False
-        self.corrupt = False
-        self.late_s: float | None = None
-        self.booting_until = 0.0
-        self.packets = 0
-        self.set("ID", servo_id)
-        self.set("Baud Rate", baud_value)
-        self.set("Return Delay Time", rdt)
-        self.power_on()
-
-    @property
-    def id(self) -> int:
-        return self.get("ID")
-
-    def get(self, name: str) -> int:
-        r = self._regs[name]
-        return r.decode(int.from_bytes(self.mem[r.address:r.end], "little"))
-
-    def set(self, name: str, value: int) -> None:
-        r = self._regs[name]
-        self.mem[r.address:r.end] = r.to_bytes(value)
-
-    def power_on(self) -> None:
-        """RAM back to its initial values, goal where the shaft is (power-on or REBOOT)."""
-        fresh = self.table.initial_memory()
-        for r in self.table:
-            if r.area == "RAM":
-                self.mem[r.address:r.end] = fresh[r.address:r.end]
-        p = self.present_position()
-        self.set("Goal Position", max(0, min(4095, p)) if self.table.protocol == 1 else p)
-        self.registered = None
-        self.shutdown = False
-        self.pinned_s = 0.0
-        self.vel = self.load = self.cmd_vel = 0.0
-        if self.table.protocol == 2:
-            self.set("Hardware Error Status", self.condition)
-            self.shutdown = bool(self.condition & self.get("Shutdown"))
-        elif self.condition:
-            self.shutdown = bool(p1_bits_from_hardware(self.condition) & self.get("Shutdown"))
-            if self.shutdown:
-                self.set("Torque Limit", 0)
-        self.publish()
-
-    def offset(self) -> int:
-        return self.get("Homing Offset") if self.table.protocol == 2 else 0
-
-    def present_position(self) -> int:
-        p = round(self.pos) + self.offset()
-        return p % TICKS_PER_REV if self.table.protocol == 1 else p
-
-    def torque_on(self) -> bool:
-        return self.get("Torque Enable") == 1
-
-    def torque_fraction(self) -> float:
-        if self.table.protocol == 2:
-            return min(abs(self.get("Goal PWM")), self.get("PWM Limit")) / _P2_PWM_FULL
-        return min(self.get("Torque Limit"), self.get("Max Torque")) / _P1_TORQUE_FULL
-
-    def wheel_mode(self) -> bool:
-        return self.table.protocol == 1 and self.get("CW Angle Limit") == 0 == self.get("CCW Angle Limit")
-
-    def hardware_bits(self) -> int:
-        """What the status error byte says about the servo's condition."""
-        if self.table.protocol == 2:
-            return P2_ALERT if self.get("Hardware Error Status") else 0
-        return p1_bits_from_hardware(self.condition)
-
-    def error_byte(self, refusal: str | None) -> int:
-        code = _REFUSAL[refusal][0 if self.table.protocol == 2 else 1] if refusal else 0
-        return code | self.hardware_bits()
-
-    def raise_condition(self, bits: int) -> None:
-        self.condition |= bits
-        if self.table.protocol == 2:
-            self.set("Hardware Error Status", self.get("Hardware Error Status") | bits)
-            if bits & self.get("Shutdown"):
-                self.shutdown = True
-                self.set("Torque Enable", 0)
-        elif p1_bits_from_hardware(bits) & self.get("Shutdown"):
-            self.shutdown = True
-            self.set("Torque Limit", 0)
-
-    def publish(self) -> None:
-        """Mechanical state -> the Present ... registers."""
-        p2 = self.table.protocol == 2
-        self.set("Present Position", self.present_position())
-        if p2:
-            self.set("Present Velocity", _iclamp(self.vel / _P2_VEL_UNIT, 2**31 - 1))
-            self.set("Present Load", _iclamp(self.load * 1000, 1000))
-            pwm = _clamp(self.load + self.vel / _NO_LOAD_TICKS_S, -1.0, 1.0)
-            self.set("Present PWM", round(pwm * _P2_PWM_FULL))
-            moving = abs(self.vel / _P2_VEL_UNIT) > self.get("Moving Threshold")
-            self.set("Moving", int(moving))
-            in_pos = abs(self.get("Goal Position") - self.present_position()) <= 1
-            self.set("Moving Status", int(in_pos) | (2 if moving else 0))
-            self.set("Velocity Trajectory", _iclamp(self.cmd_vel / _P2_VEL_UNIT, 2**31 - 1))
-            self.set("Position Trajectory", self.present_position())
-        else:
-            self.set("Present Speed", _iclamp(self.vel / _P1_VEL_UNIT, 1023))
-            self.set("Present Load", _iclamp(self.load * 1000, 1023))
-            self.set("Moving", int(abs(self.vel) > 0.5 * _P1_VEL_UNIT))
-
-
-def _clamp(x: float, lo: float, hi: float) -> float:
-    return lo if x < lo else hi if x > hi else x
-
-
-def _iclamp(x: float, bound: int) -> int:
-    """``x`` rounded and clamped to ``-bound..bound``."""
-    return max(-bound, min(bound, round(x)))
-
-
 def _host_baud_table() -> dict[int, int]:
     out = {}
     for name in dir(termios):
@@ -363,9 +202,9 @@ class ServoEmulator:
         self._lock = threading.RLock()
         baud_value = baud_register(cfg.protocol, cfg.baudrate)
         positions = cfg.initial_positions or (2048,) * len(cfg.ids)
-        self._servos: dict[int, _Servo] = {}
+        self._servos: dict[int, EmulatedServo] = {}
         for sid, pos in zip(cfg.ids, positions, strict=True):
-            self._servos[sid] = _Servo(self.table, sid, baud_value, cfg.return_delay_time, pos)
+            self._servos[sid] = EmulatedServo(self.table, sid, baud_value, cfg.return_delay_time, pos)
         f = cfg.faults
         for sid in f.silent:
             self._servo(sid).silent = True
@@ -545,7 +384,7 @@ class ServoEmulator:
                 s.late_s = None
                 s.condition = 0
 
-    def _servo(self, servo_id: int) -> _Servo:
+    def _servo(self, servo_id: int) -> EmulatedServo:
         try:
             return self._servos[servo_id]
         except KeyError:
@@ -604,7 +443,7 @@ class ServoEmulator:
             self._catch_up()
             self._schedule(packet, self._answer(packet, host_baud, now), now)
 
-    def _answer(self, packet: pk.Packet, host_baud: int | None, now: float) -> list[tuple[_Servo, bytes]]:
+    def _answer(self, packet: pk.Packet, host_baud: int | None, now: float) -> list[tuple[EmulatedServo, bytes]]:
         try:
             return self._handle(packet, host_baud, now)
         except ValueError as exc:  # e.g. a reply longer than a packet can be: no answer
@@ -618,13 +457,13 @@ class ServoEmulator:
         except (termios.error, OSError):
             return None
 
-    def _hears(self, s: _Servo, host_baud: int | None) -> bool:
+    def _hears(self, s: EmulatedServo, host_baud: int | None) -> bool:
         if host_baud is None:
             return True
         servo_baud = baud_from_register(self.config.protocol, s.get("Baud Rate"))
         return abs(servo_baud - host_baud) <= 0.03 * host_baud
 
-    def _schedule(self, packet: pk.Packet, replies: list[tuple[_Servo, bytes]], now: float) -> None:
+    def _schedule(self, packet: pk.Packet, replies: list[tuple[EmulatedServo, bytes]], now: float) -> None:
         if not replies:
             return
         cfg = self.config
@@ -709,7 +548,7 @@ class ServoEmulator:
                 self._stats["callback_errors"] += 1
                 self._complain("on_tick", "emulator: on_tick callback raised %r", exc)
 
-    def _world_load(self, s: _Servo, pos: float) -> float:
+    def _world_load(self, s: EmulatedServo, pos: float) -> float:
         if self.external_load is None:
             return 0.0
         try:
@@ -720,80 +559,17 @@ class ServoEmulator:
             return 0.0
         return value if math.isfinite(value) else 0.0
 
-    def _commanded_step(self, s: _Servo, dt: float) -> float:
-        """The step (ticks) the servo's controller wants this tick, ignoring the world."""
-        p2 = self.table.protocol == 2
-        frac = s.torque_fraction()
-        if p2:
-            mode = s.get("Operating Mode")
-            vlimit = s.get("Velocity Limit") * _P2_VEL_UNIT
-            cap = min(vlimit, _NO_LOAD_TICKS_S * frac)
-            if mode == 1:
-                return _clamp(s.get("Goal Velocity") * _P2_VEL_UNIT, -cap, cap) * dt
-            if mode == 16:
-                return s.get("Goal PWM") / _P2_PWM_FULL * _NO_LOAD_TICKS_S * dt
-            profile = s.get("Profile Velocity") * _P2_VEL_UNIT
-            speed = min(profile, cap) if profile > 0 else cap
-        else:
-            if s.wheel_mode():
-                return _clamp(s.get("Moving Speed") * _P1_VEL_UNIT, -_NO_LOAD_TICKS_S, _NO_LOAD_TICKS_S) * dt
-            ms = s.get("Moving Speed")
-            speed = min(ms * _P1_VEL_UNIT, _NO_LOAD_TICKS_S) if ms > 0 else _NO_LOAD_TICKS_S
-        error = s.get("Goal Position") - s.offset() - s.pos
-        return _clamp(error, -speed * dt, speed * dt)
-
-    def _move(self, s: _Servo, dt: float) -> None:
-        before = s.pos
-        # never quite full torque: a world that clamps its load at 1.0 still stops the servo
-        limit = min(s.torque_fraction(), _MAX_TORQUE_FRACTION) if s.torque_on() else 0.0
-        step = self._commanded_step(s, dt) if limit > 0 else 0.0
-        s.cmd_vel = step / dt
-        if self.external_load is None:
-            s.pos += step
-            s.load = 0.0
-        else:
-            s.pos, s.load = self._constrained(s, step, limit, _NO_LOAD_TICKS_S * dt)
-        s.vel = (s.pos - before) / dt
-        pinned = limit > 0 and abs(s.load) >= limit - 1e-9  # blocked or back-driven at its limit
-        s.pinned_s = s.pinned_s + dt if pinned else 0.0
+    def _move(self, s: EmulatedServo, dt: float) -> None:
+        load = None if self.external_load is None else (lambda pos: self._world_load(s, pos))
+        move(s, dt, load)
         after = self.config.overload_after_s
         if after > 0 and s.pinned_s >= after and not s.condition & HW_OVERLOAD:
             s.raise_condition(HW_OVERLOAD)
             self._complain(f"overload-{s.id}", "emulated servo %d overloaded (pinned %.2f s)", s.id, s.pinned_s)
 
-    def _constrained(self, s: _Servo, step: float, limit: float, backdrive: float) -> tuple[float, float]:
-        """Move by ``step`` unless the world's load exceeds ``limit``; returns (position, load)."""
-        p = s.pos
-        target = p + step
-        at_target = self._world_load(s, target)
-        if abs(at_target) <= limit:
-            return target, at_target
-        here = self._world_load(s, p) if step else at_target
-        if abs(here) <= limit:
-            # stop where the load reaches the limit, pushing at the limit
-            lo, hi = 0.0, 1.0
-            for _ in range(12):
-                mid = 0.5 * (lo + hi)
-                if abs(self._world_load(s, p + mid * step)) <= limit:
-                    lo = mid
-                else:
-                    hi = mid
-            return p + lo * step, math.copysign(limit, at_target)
-        # beyond the limit already: the world back-drives the servo toward where it can hold
-        back = -math.copysign(backdrive, here)
-        if abs(self._world_load(s, p + back)) > limit:
-            return p + back, math.copysign(limit, here)
-        lo, hi = 0.0, 1.0
-        for _ in range(12):
-            mid = 0.5 * (lo + hi)
-            if abs(self._world_load(s, p + mid * back)) <= limit:
-                hi = mid
-            else:
-                lo = mid
-        return p + hi * back, math.copysign(limit, here)
 
     # ------------------------------------------------------------------ instructions
-    def _handle(self, packet: pk.Packet, host_baud: int | None, now: float) -> list[tuple[_Servo, bytes]]:
+    def _handle(self, packet: pk.Packet, host_baud: int | None, now: float) -> list[tuple[EmulatedServo, bytes]]:
         """One instruction packet -> ``[(servo, status packet), ...]`` in answer order."""
         self._stats["packets"] += 1
         heard = {}
@@ -827,11 +603,11 @@ class ServoEmulator:
             return []
         return [status]
 
-    def _status(self, s: _Servo, refusal: str | None, params: bytes) -> tuple[_Servo, bytes]:
+    def _status(self, s: EmulatedServo, refusal: str | None, params: bytes) -> tuple[EmulatedServo, bytes]:
         raw = pk.encode_status(self.table.protocol, s.id, s.error_byte(refusal), params, corrupt=s.corrupt)
         return s, raw
 
-    def _unicast(self, s: _Servo, inst: int, params: bytes, now: float) -> tuple[_Servo, bytes] | None:
+    def _unicast(self, s: EmulatedServo, inst: int, params: bytes, now: float) -> tuple[EmulatedServo, bytes] | None:
         p2 = self.table.protocol == 2
         if inst == pk.INST_PING:
             if p2:
@@ -881,10 +657,10 @@ class ServoEmulator:
         return self._status(s, "instruction", b"")
 
     def _broadcast(
-        self, inst: int, params: bytes, heard: dict[int, _Servo], now: float
-    ) -> list[tuple[_Servo, bytes]]:
+        self, inst: int, params: bytes, heard: dict[int, EmulatedServo], now: float
+    ) -> list[tuple[EmulatedServo, bytes]]:
         p2 = self.table.protocol == 2
-        out: list[tuple[_Servo, bytes]] = []
+        out: list[tuple[EmulatedServo, bytes]] = []
         if inst == pk.INST_PING and p2:
             for sid in sorted(heard):
                 reply = self._unicast(heard[sid], inst, params, now)
@@ -933,11 +709,11 @@ class ServoEmulator:
         return [(body[i + 1], body[i + 2], body[i]) for i in range(0, len(body), 3)]
 
     def _group_read(
-        self, requests: list[tuple[int, int, int]], heard: dict[int, _Servo], *, fast: bool
-    ) -> list[tuple[_Servo, bytes]]:
-        out: list[tuple[_Servo, bytes]] = []
+        self, requests: list[tuple[int, int, int]], heard: dict[int, EmulatedServo], *, fast: bool
+    ) -> list[tuple[EmulatedServo, bytes]]:
+        out: list[tuple[EmulatedServo, bytes]] = []
         segments: list[tuple[int, int, bytes]] = []
-        last: _Servo | None = None
+        last: EmulatedServo | None = None
         for sid, addr, length in requests:
             if sid in self._servos:
                 self._servos[sid].packets += 1
@@ -962,7 +738,7 @@ class ServoEmulator:
             out.append((last, raw))
         return out
 
-    def _sync_write(self, params: bytes, heard: dict[int, _Servo]) -> None:
+    def _sync_write(self, params: bytes, heard: dict[int, EmulatedServo]) -> None:
         split = 2 if self.table.protocol == 2 else 1
         if len(params) < 2 * split:
             return
@@ -980,7 +756,7 @@ class ServoEmulator:
                 if self._check_write(s, addr, data) is None:
                     self._apply_write(s, addr, data)
 
-    def _bulk_write(self, params: bytes, heard: dict[int, _Servo]) -> None:
+    def _bulk_write(self, params: bytes, heard: dict[int, EmulatedServo]) -> None:
         i = 0
         while i + 5 <= len(params):
             sid = params[i]
@@ -995,12 +771,12 @@ class ServoEmulator:
                 self._apply_write(s, addr, data)
 
     # ------------------------------------------------------------------ registers
-    def _read(self, s: _Servo, addr: int, length: int) -> tuple[str | None, bytes]:
+    def _read(self, s: EmulatedServo, addr: int, length: int) -> tuple[str | None, bytes]:
         if length == 0 or addr + length > self.table.size:
             return "access", b""
         return None, bytes(s.mem[addr:addr + length])
 
-    def _check_write(self, s: _Servo, addr: int, data: bytes) -> str | None:
+    def _check_write(self, s: EmulatedServo, addr: int, data: bytes) -> str | None:
         """Why the servo refuses this write, or None (all-or-nothing, like the firmware)."""
         p2 = self.table.protocol == 2
         regs = self.table.overlapping(addr, len(data))
@@ -1021,7 +797,7 @@ class ServoEmulator:
                 return refusal
         return None
 
-    def _limit_refusal(self, s: _Servo, name: str, value: int) -> str | None:
+    def _limit_refusal(self, s: EmulatedServo, name: str, value: int) -> str | None:
         """Refusals that depend on other registers (limits, modes, shutdown, ID clashes)."""
         if name == "ID" and value != s.id and value in self._servos:
             return "fail"
@@ -1033,7 +809,7 @@ class ServoEmulator:
             if name in limits:
                 return "limit" if abs(value) > s.get(limits[name]) else None
             if name == "Operating Mode":
-                return None if value in _P2_MODES else "range"
+                return None if value in P2_MODES else "range"
             if name == "Torque Enable" and value == 1 and s.shutdown:
                 return "fail"  # only REBOOT re-enables the torque after a 2.0 shutdown
             return None
@@ -1044,7 +820,7 @@ class ServoEmulator:
             return "range"
         return None
 
-    def _apply_write(self, s: _Servo, addr: int, data: bytes) -> None:
+    def _apply_write(self, s: EmulatedServo, addr: int, data: bytes) -> None:
         old_id = s.id
         s.mem[addr:addr + len(data)] = data
         touched = {r.name for r in self.table.overlapping(addr, len(data))}
@@ -1057,7 +833,7 @@ class ServoEmulator:
         if "Homing Offset" in touched or "Goal Position" in touched:
             s.publish()
 
-    def _action(self, s: _Servo) -> str | None:
+    def _action(self, s: EmulatedServo) -> str | None:
         if s.registered is None:
             return "instruction"
         addr, data = s.registered
@@ -1068,12 +844,12 @@ class ServoEmulator:
             self._apply_write(s, addr, data)
         return refusal
 
-    def _reboot(self, s: _Servo, now: float) -> None:
+    def _reboot(self, s: EmulatedServo, now: float) -> None:
         s.power_on()
         s.booting_until = now + self.config.reboot_s
         log.info("emulated servo %d rebooted", s.id)
 
-    def _factory_reset(self, s: _Servo) -> None:
+    def _factory_reset(self, s: EmulatedServo) -> None:
         keep = {name: s.get(name) for name in ("ID", "Baud Rate")}
         s.mem[:] = self.table.initial_memory()
         for name, value in keep.items():
