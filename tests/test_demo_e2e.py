@@ -1,0 +1,45 @@
+"""The main job itself: ``inhand-hub demo --quick``, both hands at once in their own hub
+processes, each with its twin and edge agents as separate processes over real Zenoh."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from tests.conftest import REPO
+
+REQUIRED = ("hand", "object", "method", "training_sets", "units", "passive_mean_error", "active_mean_error",
+            "active_first30_error", "active_last30_error", "paper")
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_quick_demo_writes_both_hands_results_report_and_figures(tmp_path: Path) -> None:
+    out = tmp_path / "demo"
+    proc = subprocess.run([sys.executable, "-m", "hub.cli", "demo", "--quick", "--out", str(out)],
+                          cwd=REPO, capture_output=True, text=True, timeout=280)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    res = json.loads((out / "results.json").read_text())
+    assert res["schema"] == "inhand.results/1" and res["quick"] is True
+    assert sorted((r["hand"], r["method"]) for r in res["runs"]) == [
+        ("gr2", "improved"), ("gr2", "paper"), ("m2", "improved"), ("m2", "paper")]
+    for r in res["runs"]:
+        assert all(k in r for k in REQUIRED), r.keys()
+        for k in ("passive_mean_error", "offline_mean_error", "active_mean_error"):
+            assert math.isfinite(r[k]) and r[k] >= 0.0, (r["hand"], r["method"], k, r[k])
+        # a loose sanity bound, not a claim: a quarter of either hand's range
+        assert r["active_mean_error"] < (5.0 if r["hand"] == "m2" else 15.0), r
+    assert set(res["timings_s"]) == {"m2", "gr2"}
+    report = (out / "report.md").read_text()
+    assert "| M2 | paper |" in report and "| GR2 | improved |" in report
+    for hand in ("m2", "gr2"):
+        for fig in ("online.png", "offline.png", "passive.png"):
+            assert (out / hand / fig).stat().st_size > 1000
+        assert not (out / hand / "part.json").exists()  # merged into results.json
+        assert sorted(p.name for p in (out / hand / "train").glob("set_*.npz"))
+    assert "demo: done in" in proc.stdout
