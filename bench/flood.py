@@ -602,9 +602,10 @@ def run(per_kind: int, seed: int, port: int) -> FloodResult:
         agent_frames_during = len(s.agent_frames) - frames_before
         time.sleep(0.3)  # valid traffic after the flood, and the last bad messages in flight
         valid_sent = s.stop_feeders()
-        settle(s, figures, valid_sent)
+        unheard = settle(s, figures, valid_sent)
         rec.active = False
         out = summarise(s, figures, valid_sent)
+        out["pins_unheard"] = unheard  # sent on the hub's pin keys but not arrived (BLOCK: expect 0)
         last_epoch = s.feeders[keys.hub_epoch(EDGE_RIG)].last
         last_world = s.feeders[keys.sim_world(RIG)].last
         latest = s.truth.latest()
@@ -633,20 +634,22 @@ def run(per_kind: int, seed: int, port: int) -> FloodResult:
     return FloodResult(out, rec.records)
 
 
-def settle(s: System, figures: list[KeyFigures], valid_sent: dict[str, int], timeout: float = 5.0) -> None:
+def settle(s: System, figures: list[KeyFigures], valid_sent: dict[str, int], timeout: float = 15.0) -> int:
     """Wait (bounded) until the hub has heard every pin message sent, then a little more for
-    the subscribers that cannot be counted that way."""
+    the subscribers that cannot be counted that way. Returns how many it had not heard (0)."""
     by_key = {f.key: f for f in figures}
 
-    def heard_all() -> bool:
-        return all(s.fusion.received[x] + s.fusion.bad[x]
-                   == valid_sent[keys.pins(RIG, x)] + by_key[keys.pins(RIG, x)].bad_sent for x in SENSORS)
+    def unheard() -> int:
+        return sum(valid_sent[keys.pins(RIG, x)] + by_key[keys.pins(RIG, x)].bad_sent
+                   - s.fusion.received[x] - s.fusion.bad[x] for x in SENSORS)
 
     try:
-        wait_for(heard_all, timeout, "every pin message at the hub")
+        wait_for(lambda: unheard() == 0, timeout, "every pin message at the hub")
     except TimeoutError:
-        log.warning("not every pin message arrived within %.1f s: the figures will show it", timeout)
+        log.warning("%d pin message(s) had not arrived %.1f s after the flood: the figures will show it",
+                    unheard(), timeout)
     time.sleep(0.3)
+    return unheard()
 
 
 def summarise(s: System, figures: list[KeyFigures], valid_sent: dict[str, int]) -> dict[str, Any]:

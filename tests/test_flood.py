@@ -101,6 +101,9 @@ def test_flood_nothing_crashes(run: flood.FloodResult) -> None:
 
 
 def test_flood_every_bad_message_is_counted(run: flood.FloodResult) -> None:
+    # first whether everything arrived (BLOCK publishers: nothing may be lost), so a straggler
+    # or a loss is told apart from a miscount
+    assert run.figures["pins_unheard"] == 0, "pin messages sent but not heard by the hub"
     for sensor in flood.SENSORS:
         key = keys.pins(flood.RIG, sensor)
         for who in ("fusion", "monitor"):
