@@ -58,7 +58,8 @@ def ints(text: str) -> list[int]:
 
 def run_seed(hand: str, seed: int, direction: str, sets: list[int], frames: int, moves: int,
              pipelines: tuple[str, ...] = PIPELINES, twin_file: str | None = None,
-             class_values: str = "nominal", improved_estimator: str | None = None) -> dict:
+             class_values: str = "nominal", improved_estimator: str | None = None,
+             improved_kernel: str = "learnt") -> dict:
     twin = load_twin_config(twin_file or REPO / f"deploy/rigs/{hand}/twin.toml")
     hub = load_hub_config(REPO / f"deploy/rigs/{hand}/hub.toml")
     m = hub.manipulate
@@ -75,6 +76,8 @@ def run_seed(hand: str, seed: int, direction: str, sets: list[int], frames: int,
         models, filters = models_for(train), filter_configs(hub, train)
         if improved_estimator is not None:
             filters["improved"] = dataclasses.replace(filters["improved"], estimator=improved_estimator)
+        if improved_kernel == "none":
+            filters["improved"] = dataclasses.replace(filters["improved"], kernel=None)
         targets = make_targets(hub)
         start = train.n_classes // 2 if hand == "gr2" else 0
         out[n] = {}
@@ -112,6 +115,8 @@ def main() -> None:
                          "pose in training (as seed 001 measured its orientations)")
     ap.add_argument("--improved-estimator", choices=("local", "map", "mean", "median"), default=None,
                     help="the improved pipeline's estimator (default: hub.experiment's)")
+    ap.add_argument("--improved-kernel", choices=("learnt", "none"), default="learnt",
+                    help="the improved pipeline's motion kernel: learnt from the training truth, or none")
     a = ap.parse_args()
     setup_logging("ERROR")
     directions = [d for d in a.direction.split(",") if d]
@@ -121,7 +126,7 @@ def main() -> None:
         for seed in a.seeds:
             pipelines = tuple(p for p in a.pipelines.split(",") if p in PIPELINES)
             for n, by in run_seed(a.hand, seed, d, a.sets, a.frames, a.moves, pipelines, a.twin,
-                                  a.class_values, a.improved_estimator).items():
+                                  a.class_values, a.improved_estimator, a.improved_kernel).items():
                 for name, summary in by.items():
                     results.setdefault(d, {}).setdefault(n, {}).setdefault(name, []).append(summary)
             print(f"  {d} seed {seed} done ({time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)
@@ -147,6 +152,7 @@ def main() -> None:
             figures.setdefault(d, {})[str(n)] = row
     print(json.dumps({"hand": a.hand, "twin": a.twin or f"deploy/rigs/{a.hand}/twin.toml", "units": units, "seeds": a.seeds, "frames": a.frames, "moves": a.moves,
                       "class_values": a.class_values, "improved_estimator": a.improved_estimator,
+                      "improved_kernel": a.improved_kernel,
                       "elapsed_s": round(time.perf_counter() - t0, 1), "results": figures}))
 
 
