@@ -29,6 +29,7 @@ from pathlib import Path
 from common import __version__
 from common.atomic import write_text_atomic
 from common.session import StopFlag
+from hub.collect import CollectError
 from hub.experiment import plans, run_hand
 
 log = logging.getLogger(__name__)
@@ -103,7 +104,15 @@ def _run_serial(args: argparse.Namespace, out: Path, stop: StopFlag) -> tuple[li
             continue
         print(f"demo: {plan.hand.upper()}: {plan.train_sets} training + {plan.test_sets} test set(s), "
               "collecting over Zenoh through the emulated servos ...", flush=True)
-        res = run_hand(plan, out, stop)
+        try:
+            res = run_hand(plan, out, stop)
+        except CollectError:
+            if not stop.is_set():
+                raise
+            # the collection's own advice (--resume) is for `inhand-hub collect`, not the demo
+            print(f"demo: {plan.hand.upper()} interrupted while collecting; nothing of it is kept as a "
+                  "result (rerun the demo)", file=sys.stderr, flush=True)
+            break
         runs += res["runs"]  # type: ignore[arg-type]
         timings[plan.hand] = res["timings_s"]  # type: ignore[assignment]
         for r in res["runs"]:  # type: ignore[attr-defined]
@@ -165,7 +174,7 @@ def merge_parts(out: Path, exit_codes: dict[str, int]) -> tuple[list[dict], dict
     for hand, code in exit_codes.items():
         part = out / hand / PART_FILE
         if code != 0 or not part.exists():
-            print(f"demo: {hand.upper()} failed (exit {code}); its logs are under {out / hand / 'logs'}",
+            print(f"demo: {hand.upper()} did not finish (exit {code}); its logs are under {out / hand / 'logs'}",
                   file=sys.stderr, flush=True)
             continue
         res = json.loads(part.read_text())

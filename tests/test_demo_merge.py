@@ -31,7 +31,7 @@ def test_merge_keeps_the_hands_that_finished_and_names_the_one_that_failed(
     assert timings == {"m2": {"online_s": 4.0}}
     assert not (tmp_path / "m2" / PART_FILE).exists()  # consumed
     err = capsys.readouterr().err
-    assert "GR2 failed (exit 3)" in err and str(tmp_path / "gr2" / "logs") in err
+    assert "GR2 did not finish (exit 3)" in err and str(tmp_path / "gr2" / "logs") in err
     report = report_markdown(runs, timings, quick=True)
     assert "| M2 | improved | 2 |" in report and "GR2" not in report
 
@@ -39,4 +39,4 @@ def test_merge_keeps_the_hands_that_finished_and_names_the_one_that_failed(
 def test_a_hand_that_exited_0_without_its_part_counts_as_failed(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert merge_parts(tmp_path, {"m2": 0}) == ([], {})
-    assert "M2 failed (exit 0)" in capsys.readouterr().err
+    assert "M2 did not finish (exit 0)" in capsys.readouterr().err
