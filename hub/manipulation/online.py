@@ -157,7 +157,7 @@ def motion_kernel(train: FeatureSet) -> tuple[float, ...] | None:
     if train.X.shape[0] == 0 or not np.isfinite(labels).all() or np.allclose(labels, v[train.classes]):
         return None
     spacing = (v[-1] - v[0]) / (v.size - 1)
-    ids, first, inverse = np.unique(train.moves, return_index=True, return_inverse=True)
+    _, first, inverse = np.unique(train.moves, return_index=True, return_inverse=True)
     # one entry per settled move, in time order (move ids count up through each run)
     landed = np.bincount(inverse, weights=(labels - v[0]) / spacing) / np.bincount(inverse)
     commanded = train.classes[first].astype(np.float64)
