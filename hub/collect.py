@@ -86,8 +86,12 @@ def observe(ctx: RigContext, k: int, move: float = 0.0) -> tuple[np.ndarray, np.
 
     Returns pins (k, P, 2) px in feature order, seen (k, P), capture_ns (k, Q), epoch.
     """
-    if ctx.cfg.collect.settle_s > 0:
-        time.sleep(ctx.cfg.collect.settle_s)
+    # settle in slices, feeding the watchdog: a settle_s longer than [safety] watchdog_s must
+    # not make the watchdog hold the hand at every move
+    t_end = time.monotonic() + ctx.cfg.collect.settle_s
+    while (left := t_end - time.monotonic()) > 0:
+        time.sleep(min(left, 0.1))
+        ctx.gripper.feed()
     ctx.gripper.feed()
     epoch = ctx.fusion.publish_epoch(move=move)
     got = ctx.fusion.gather(k, timeout=ctx.cfg.collect.gather_timeout_s, on_wait=ctx.gripper.feed)

@@ -81,3 +81,27 @@ def test_an_unknown_direction_is_a_config_error(tmp_path: Path) -> None:
     bad.write_text(text.replace('gripper = "gripper.toml"', f'gripper = "{REPO}/deploy/rigs/gr2/gripper.toml"'))
     with pytest.raises(ConfigError, match="direction"):
         load_hub_config(bad)
+
+
+def test_a_settle_longer_than_the_watchdog_does_not_make_it_hold_the_hand() -> None:
+    """observe() feeds the gripper's watchdog while the move settles (settle_s 0.6 s > 0.25 s)."""
+    from hub.gripper.safety import Watchdog
+
+    stalls: list[float] = []
+    dog = Watchdog(0.25, stalls.append).start()
+    try:
+        cfg = load_hub_config(REPO / "deploy/rigs/m2/hub.toml")
+        cfg = dataclasses.replace(cfg, collect=dataclasses.replace(cfg.collect, settle_s=0.6))
+        k, n = 2, 5
+        got = SimpleNamespace(pins={s: np.zeros((k, n, 2)) for s in cfg.sensors},
+                              seen={s: np.ones((k, n), bool) for s in cfg.sensors},
+                              capture_ns={s: np.zeros(k, np.int64) for s in cfg.sensors})
+        fusion = SimpleNamespace(publish_epoch=lambda move=0.0: 7, gather=lambda k, timeout, on_wait: got)
+        gripper = SimpleNamespace(feed=dog.feed)
+        ctx = collect.RigContext(cfg, gripper, fusion, None, {})  # type: ignore[arg-type]
+        dog.feed()  # armed, as after a move
+        pins, _seen, _cap, epoch = collect.observe(ctx, k)
+        assert epoch == 7 and pins.shape == (k, n * len(cfg.sensors), 2)
+    finally:
+        dog.stop()
+    assert stalls == []
