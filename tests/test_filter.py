@@ -122,6 +122,8 @@ def test_learn_motion_kernel_counts_what_each_step_adds() -> None:
     cmd2 = np.concatenate([np.arange(40.0), np.arange(40.0)])
     k = learn_motion_kernel(cmd2, cmd2 + 0.45, half_width=2, smoothing=0.0)
     assert np.allclose(k, [0, 0, 1, 0, 0])
+    with pytest.raises(ValueError, match="one-class steps"):
+        learn_motion_kernel(np.arange(0.0, 20.0, 2.0), np.arange(0.0, 20.0, 2.0))
     # against the naive reference, fractional errors and mixed commands
     rng = np.random.default_rng(3)
     for _ in range(10):

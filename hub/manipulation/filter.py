@@ -171,7 +171,8 @@ def learn_motion_kernel(commanded: np.ndarray, landed: np.ndarray, half_width: i
     Each increment's unit of weight is split linearly between the two classes around it, so a
     spread smaller than a class still shows. Returns the (2*half_width+1,) normalised
     histogram over -half_width..+half_width classes (clipped there), with ``smoothing``
-    pseudo-counts per class so no error is impossible.
+    pseudo-counts per class so no error is impossible. Raises ValueError without a single
+    one-class step.
     """
     commanded = np.asarray(commanded, dtype=np.float64)
     landed = np.asarray(landed, dtype=np.float64)
@@ -181,6 +182,9 @@ def learn_motion_kernel(commanded: np.ndarray, landed: np.ndarray, half_width: i
         raise ValueError("commanded and landed must be finite")
     dc = np.diff(commanded)
     step = np.abs(dc) == 1.0
+    if not step.any():
+        # the smoothing alone would be a uniform blur over +-half_width classes every move
+        raise ValueError("no consecutive one-class steps to learn the motion kernel from")
     inc = np.clip((np.diff(landed) - dc)[step], -half_width, half_width) + half_width
     lo = np.floor(inc).astype(int)
     frac = inc - lo

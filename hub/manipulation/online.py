@@ -151,8 +151,8 @@ def make_targets(cfg: HubConfig, csv: str | None = None) -> np.ndarray:
 
 def motion_kernel(train: FeatureSet) -> tuple[float, ...] | None:
     """The motion-noise kernel of the training runs (:func:`learn_motion_kernel`), or None if
-    their labels hold no truth (only the classes' nominal values, or missing values): then
-    nothing says where the moves landed."""
+    their labels hold no truth (only the classes' nominal values, or missing values: then
+    nothing says where the moves landed) or they hold no one-class steps (warned)."""
     labels, v = train.labels, train.class_values
     if train.X.shape[0] == 0 or not np.isfinite(labels).all() or np.allclose(labels, v[train.classes]):
         return None
@@ -161,7 +161,11 @@ def motion_kernel(train: FeatureSet) -> tuple[float, ...] | None:
     # one entry per settled move, in time order (move ids count up through each run)
     landed = np.bincount(inverse, weights=(labels - v[0]) / spacing) / np.bincount(inverse)
     commanded = train.classes[first].astype(np.float64)
-    return tuple(float(x) for x in learn_motion_kernel(commanded, landed))
+    try:
+        return tuple(float(x) for x in learn_motion_kernel(commanded, landed))
+    except ValueError as exc:  # e.g. sets recorded in steps of several classes
+        log.warning("no motion kernel from these training sets: %s", exc)
+        return None
 
 
 def filter_config(cfg: HubConfig, train: FeatureSet | None = None) -> FilterConfig:
