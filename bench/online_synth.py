@@ -59,7 +59,7 @@ def ints(text: str) -> list[int]:
 def run_seed(hand: str, seed: int, direction: str, sets: list[int], frames: int, moves: int,
              pipelines: tuple[str, ...] = PIPELINES, twin_file: str | None = None,
              class_values: str = "nominal", improved_estimator: str | None = None,
-             improved_kernel: str = "learnt") -> dict:
+             improved_kernel: str = "learnt", improved_ll_scale: float = 1.0) -> dict:
     twin = load_twin_config(twin_file or REPO / f"deploy/rigs/{hand}/twin.toml")
     hub = load_hub_config(REPO / f"deploy/rigs/{hand}/hub.toml")
     m = hub.manipulate
@@ -78,6 +78,8 @@ def run_seed(hand: str, seed: int, direction: str, sets: list[int], frames: int,
             filters["improved"] = dataclasses.replace(filters["improved"], estimator=improved_estimator)
         if improved_kernel == "none":
             filters["improved"] = dataclasses.replace(filters["improved"], kernel=None)
+        if improved_ll_scale != 1.0:
+            models["improved"] = ScaledLikelihood(models["improved"], improved_ll_scale)  # type: ignore[assignment]
         targets = make_targets(hub)
         start = train.n_classes // 2 if hand == "gr2" else 0
         out[n] = {}
@@ -89,6 +91,22 @@ def run_seed(hand: str, seed: int, direction: str, sets: list[int], frames: int,
             misread = float(np.mean(np.abs(run.estimates - run.true_before) > 0.5 * abs(spacing)))
             out[n][name] = {**run.summary(), "misread": misread}
     return out
+
+
+class ScaledLikelihood:
+    """A location method whose move log likelihoods are multiplied by ``scale`` (an extra
+    temperature 1/scale on top of the model's own): how confident the online evidence is."""
+
+    def __init__(self, method: object, scale: float) -> None:
+        self._m = method
+        self._scale = scale
+
+    def log_likelihood(self, X: np.ndarray, direction: int | None = None) -> np.ndarray:
+        ll: np.ndarray = self._scale * self._m.log_likelihood(X, direction)  # type: ignore[attr-defined]
+        return ll
+
+    def __getattr__(self, name: str) -> object:
+        return getattr(self._m, name)
 
 
 def measured_line(train: FeatureSet) -> np.ndarray:
@@ -117,6 +135,8 @@ def main() -> None:
                     help="the improved pipeline's estimator (default: hub.experiment's)")
     ap.add_argument("--improved-kernel", choices=("learnt", "none"), default="learnt",
                     help="the improved pipeline's motion kernel: learnt from the training truth, or none")
+    ap.add_argument("--improved-ll-scale", type=float, default=1.0,
+                    help="multiply the improved pipeline's move log likelihoods by this (ablation)")
     a = ap.parse_args()
     setup_logging("ERROR")
     directions = [d for d in a.direction.split(",") if d]
@@ -126,7 +146,8 @@ def main() -> None:
         for seed in a.seeds:
             pipelines = tuple(p for p in a.pipelines.split(",") if p in PIPELINES)
             for n, by in run_seed(a.hand, seed, d, a.sets, a.frames, a.moves, pipelines, a.twin,
-                                  a.class_values, a.improved_estimator, a.improved_kernel).items():
+                                  a.class_values, a.improved_estimator, a.improved_kernel,
+                                  a.improved_ll_scale).items():
                 for name, summary in by.items():
                     results.setdefault(d, {}).setdefault(n, {}).setdefault(name, []).append(summary)
             print(f"  {d} seed {seed} done ({time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)
@@ -152,7 +173,7 @@ def main() -> None:
             figures.setdefault(d, {})[str(n)] = row
     print(json.dumps({"hand": a.hand, "twin": a.twin or f"deploy/rigs/{a.hand}/twin.toml", "units": units, "seeds": a.seeds, "frames": a.frames, "moves": a.moves,
                       "class_values": a.class_values, "improved_estimator": a.improved_estimator,
-                      "improved_kernel": a.improved_kernel,
+                      "improved_kernel": a.improved_kernel, "improved_ll_scale": a.improved_ll_scale,
                       "elapsed_s": round(time.perf_counter() - t0, 1), "results": figures}))
 
 
