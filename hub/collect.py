@@ -138,6 +138,9 @@ def collect_set(ctx: RigContext, *, progress: Progress | None = None,
         rows["true"].append(np.tile(np.array(truth if truth else (np.nan,) * 4), (k, 1)))
         if progress is not None:
             progress.advance(note=f"class {c + 1}/{n}")
+    # the set is done: hold the hand deliberately, so that writing it and whatever the hub
+    # does next (fitting models) is not taken for a stalled loop by the watchdog
+    g.hold()
     classes = np.concatenate(rows["cls"])
     true = np.concatenate(rows["true"])
     has_truth = bool(np.isfinite(true).all())

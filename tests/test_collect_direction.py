@@ -31,6 +31,9 @@ class _Gripper:
     def feed(self) -> None:
         pass
 
+    def hold(self) -> None:
+        self.visits.append(-1)  # -1: held
+
 
 def _run(direction: str, sets: int, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> tuple[_Gripper, list]:
     cfg = load_hub_config(REPO / "deploy/rigs/gr2/hub.toml")
@@ -54,7 +57,7 @@ def _run(direction: str, sets: int, tmp_path: Path, monkeypatch: pytest.MonkeyPa
 
 def test_up_steps_every_set_from_the_first_class(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     gripper, sets = _run("up", 2, tmp_path, monkeypatch)
-    assert gripper.visits == [0, 0, 1, 2, 3] * 2
+    assert gripper.visits == [0, 0, 1, 2, 3, -1] * 2  # each set ends with the hand held
     for ds, _ in sets:
         assert ds.extra["direction"] == "up"
         assert np.array_equal(ds.classes, np.repeat(np.arange(4), 2))
@@ -62,7 +65,7 @@ def test_up_steps_every_set_from_the_first_class(tmp_path: Path, monkeypatch: py
 
 def test_alternate_steps_every_second_set_down_in_capture_order(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     gripper, sets = _run("alternate", 3, tmp_path, monkeypatch)
-    assert gripper.visits == [0, 0, 1, 2, 3] + [3, 3, 2, 1, 0] + [0, 0, 1, 2, 3]
+    assert gripper.visits == [0, 0, 1, 2, 3, -1] + [3, 3, 2, 1, 0, -1] + [0, 0, 1, 2, 3, -1]
     assert [ds.extra["direction"] for ds, _ in sets] == ["up", "down", "up"]
     down = sets[1][0]
     assert np.array_equal(down.classes, np.repeat(np.arange(4)[::-1], 2))

@@ -254,6 +254,19 @@ def test_watchdog_holds_the_hand_after_half_a_second_without_feed():
         assert g.step(1).watchdog_holds == 1  # a command re-arms it and moves as usual
 
 
+def test_a_deliberate_hold_is_not_followed_by_a_watchdog_hold():
+    """After hold() the hub may compute (fit models) for longer than watchdog_s: the hand is
+    already held, so the watchdog waits for the next command instead of holding again."""
+    with twin_rig("gr2", 2, speed=6.0) as rig, make_gripper(rig.config) as g:
+        g.grasp()
+        g.step(1)
+        g.hold()
+        time.sleep(1.2)  # well past the 0.5 s watchdog
+        assert g.state().watchdog_holds == 0
+        g.step(1)  # a command re-arms it
+        assert wait_for(lambda: g.state().watchdog_holds == 1, within_s=3.0)
+
+
 # ---------------------------------------------------------------------------- exit policy
 @both
 @pytest.mark.parametrize("policy", ["hold", "release"])

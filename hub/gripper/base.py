@@ -383,7 +383,8 @@ class Gripper(abc.ABC):
 
     @abc.abstractmethod
     def hold(self) -> GripperState:
-        """Stop where the servos are now (goal := present position), torque on."""
+        """Stop where the servos are now (goal := present position), torque on; the watchdog
+        stops watching until the next command or feed (the hand is already held)."""
 
     @abc.abstractmethod
     def release(self) -> GripperState:

@@ -419,6 +419,10 @@ class ServoGripper(Gripper):
     def hold(self) -> GripperState:
         with self._command("hold", moves=False):
             self._hold_now()
+        # A deliberate hold needs no watching until the next command (which re-arms): holding
+        # is the watchdog's only action, and the hub may now compute for longer than watchdog_s.
+        if self._watchdog is not None:
+            self._watchdog.disarm()
         return self.state()
 
     def release(self) -> GripperState:
