@@ -237,23 +237,24 @@ def constrained(s: EmulatedServo, step: float, limit: float, backdrive: float,
     here = load(p) if step else at_target
     if abs(here) <= limit:
         # stop where the load reaches the limit, pushing at the limit
-        lo, hi = 0.0, 1.0
-        for _ in range(12):
-            mid = 0.5 * (lo + hi)
-            if abs(load(p + mid * step)) <= limit:
-                lo = mid
-            else:
-                hi = mid
-        return p + lo * step, math.copysign(limit, at_target)
+        f = _crossing(lambda x: abs(load(p + x * step)) <= limit, holds_below=True)
+        return p + f * step, math.copysign(limit, at_target)
     # beyond the limit already: the world back-drives the servo toward where it can hold
     back = -math.copysign(backdrive, here)
     if abs(load(p + back)) > limit:
         return p + back, math.copysign(limit, here)
+    f = _crossing(lambda x: abs(load(p + x * back)) <= limit, holds_below=False)
+    return p + f * back, math.copysign(limit, here)
+
+
+def _crossing(holds: Callable[[float], bool], *, holds_below: bool) -> float:
+    """Where ``holds(x)`` changes over x in [0, 1], by 12 bisections: the largest x that holds
+    when it holds below the crossing, else the smallest."""
     lo, hi = 0.0, 1.0
     for _ in range(12):
         mid = 0.5 * (lo + hi)
-        if abs(load(p + mid * back)) <= limit:
-            hi = mid
-        else:
+        if holds(mid) == holds_below:
             lo = mid
-    return p + hi * back, math.copysign(limit, here)
+        else:
+            hi = mid
+    return lo if holds_below else hi
