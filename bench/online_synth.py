@@ -10,7 +10,11 @@ measured against the twin's truth.
 
 - paper: histogram model, MAP decision, shifted prior with uniform fill (the baseline);
 - improved: ``hub.experiment.models_for`` / ``filter_configs`` (the improved model, the motion
-  kernel learnt from the training runs' truth, the local continuous estimate).
+  kernel learnt from the training runs' truth, the local continuous estimate);
+- paper-mean (only when asked for): the papers' pipeline with each move's log likelihood
+  averaged over its K frames and F features instead of summed, as some re-implementations of
+  the histogram method do. The decision is the same; the posterior is far softer, so the shifted
+  prior weighs as much as one move's evidence.
 
 No Zenoh, processes or servo bus: the over-Zenoh figures come from ``inhand-hub demo`` and
 ``inhand-hub experiment``; this is the quick way to compare protocols and filters.
@@ -44,12 +48,13 @@ from hub.experiment import filter_configs, models_for  # noqa: E402
 from hub.manipulation.loop import manipulate  # noqa: E402
 from hub.manipulation.online import make_targets  # noqa: E402
 from hub.perception.features import FeatureSet  # noqa: E402
+from hub.perception.method import ScaledLikelihood  # noqa: E402
 from hub.twin.config import load_twin_config  # noqa: E402
 from hub.twin.synth import SynthPlan, TwinSynth  # noqa: E402
 from hub.twin.synth_env import SynthEnvironment  # noqa: E402
 from hub.validate_cmd import measured_class_values  # noqa: E402
 
-PIPELINES = ("paper", "improved")
+PIPELINES = ("paper", "improved", "paper-mean")
 
 
 def ints(text: str) -> list[int]:
@@ -80,6 +85,9 @@ def run_seed(hand: str, seed: int, direction: str, sets: list[int], frames: int,
             filters["improved"] = dataclasses.replace(filters["improved"], kernel=None)
         if improved_ll_scale != 1.0:
             models["improved"] = ScaledLikelihood(models["improved"], improved_ll_scale)  # type: ignore[assignment]
+        # the same histogram model, its move log likelihood averaged over K frames and F features
+        models["paper-mean"] = ScaledLikelihood(models["paper"], 1.0 / (frames * train.X.shape[1]))  # type: ignore[assignment]
+        filters["paper-mean"] = filters["paper"]
         targets = make_targets(hub)
         start = train.n_classes // 2 if hand == "gr2" else 0
         out[n] = {}
@@ -91,22 +99,6 @@ def run_seed(hand: str, seed: int, direction: str, sets: list[int], frames: int,
             misread = float(np.mean(np.abs(run.estimates - run.true_before) > 0.5 * abs(spacing)))
             out[n][name] = {**run.summary(), "misread": misread}
     return out
-
-
-class ScaledLikelihood:
-    """A location method whose move log likelihoods are multiplied by ``scale`` (an extra
-    temperature 1/scale on top of the model's own): how confident the online evidence is."""
-
-    def __init__(self, method: object, scale: float) -> None:
-        self._m = method
-        self._scale = scale
-
-    def log_likelihood(self, X: np.ndarray, direction: int | None = None) -> np.ndarray:
-        ll: np.ndarray = self._scale * self._m.log_likelihood(X, direction)  # type: ignore[attr-defined]
-        return ll
-
-    def __getattr__(self, name: str) -> object:
-        return getattr(self._m, name)
 
 
 def measured_line(train: FeatureSet) -> np.ndarray:
@@ -126,7 +118,8 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=5, help="frames per class and per move (K)")
     ap.add_argument("--moves", type=int, default=200, help="length of the sinusoid (GR2)")
     ap.add_argument("--direction", default="up,alternate", help="'up', 'alternate' or both")
-    ap.add_argument("--pipelines", default=",".join(PIPELINES), help="'paper', 'improved' or both")
+    ap.add_argument("--pipelines", default="paper,improved",
+                    help="comma-separated: 'paper', 'improved', 'paper-mean' (default: the first two)")
     ap.add_argument("--twin", default=None, help="twin TOML (default: the rig's deploy/rigs/HAND/twin.toml)")
     ap.add_argument("--class-values", choices=("nominal", "measured"), default="nominal",
                     help="both pipelines' class values: nominal, or a line through each class's mean true "

@@ -284,3 +284,19 @@ def test_calibration_repairs_the_papers_overconfidence(hard):
     assert cal.calibration.ece < 0.15
     assert cal.calibration.nll < 0.05 * paper.calibration.nll
     assert cal.mean_decision_error == pytest.approx(paper.mean_decision_error)
+
+
+def test_a_scaled_likelihood_keeps_the_decision_and_scales_the_evidence():
+    from hub.perception.method import ScaledLikelihood
+
+    train = synthetic_sets(1, seed=3, n_classes=10, n_pins=12, frames=4)
+    paper = make_method("paper").fit(train.X, train.classes, train.n_classes, class_values=train.class_values)
+    mean = ScaledLikelihood(paper, 1.0 / (4 * train.X.shape[1]))
+    X = train.X[train.moves == train.moves[0]]
+    np.testing.assert_allclose(mean.log_likelihood(X), paper.log_likelihood(X) / (4 * train.X.shape[1]))
+    assert np.argmax(mean.log_likelihood(X)) == paper.decide(X)
+    # everything else is the wrapped method's
+    np.testing.assert_array_equal(mean.class_values, paper.class_values)
+    for bad in (0.0, -1.0, float("nan")):
+        with pytest.raises(ValueError, match="positive"):
+            ScaledLikelihood(paper, bad)

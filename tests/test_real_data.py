@@ -8,11 +8,14 @@ binned into 40 classes, paper 4.51 deg, improved 0.80 deg; pose_2, paper 0.50 mm
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from hub.import_images import import_images, relabel
+from hub.manipulation.loop import FilterConfig, TestSetEnvironment, manipulate
+from hub.manipulation.trajectories import sinusoid
 from hub.perception.improved import make_method
-from hub.perception.validate import monte_carlo, random_split
+from hub.perception.validate import monte_carlo, random_split, stratified_split
 
 
 @pytest.fixture(scope="module")
@@ -51,3 +54,25 @@ def test_offset_pose_2_in_mm(pose6):
     assert paper.mean_error < 0.6
     assert improved.mean_error < 0.13
     assert improved.mean_error < 0.3 * paper.mean_error
+
+
+def test_manipulation_on_real_taps_in_the_papers_virtual_environment(pose6):
+    """Seed 001's 200-move sinusoid over the 40 pose_6 classes (1.5 deg), the hand replaced by
+    the held-out taps (one random tap of the true class per move, K = 1), as the papers'
+    offline manipulation. Measured when written with ``bench/real_manipulation.py`` (3 splits
+    x 5 runs): paper 5.02 deg (worst run 10.0), improved 0.39 deg (the grid floor is 0.37).
+    Here one split and 3 runs each; the bounds leave room for that."""
+    train, test = stratified_split(pose6.feature_set(), 0.2, seed=0)
+    cv = train.class_values
+    targets = sinusoid(float(cv[0]), float(cv[-1]), 200)
+    errors = {}
+    for name, cfg in (("paper", FilterConfig()), ("improved", FilterConfig(estimator="local"))):
+        m = make_method(name).fit(train.X, train.classes, train.n_classes, class_values=cv,
+                                  groups=train.groups, moves=train.moves)
+        runs = [manipulate(TestSetEnvironment(test, start=20, frames=1, seed=r), m, targets, cv, cfg)
+                for r in range(3)]
+        errors[name] = float(np.mean([r.summary()["mean_error"] for r in runs]))
+    # the papers' pipeline struggles on real taps (hardware-like errors), the improved one tracks
+    assert errors["paper"] > 2.0
+    assert errors["improved"] < 0.6
+    assert errors["improved"] < 0.5 * errors["paper"]

@@ -17,6 +17,7 @@ from hub.perception.validate import (
     markdown_summary,
     monte_carlo,
     random_split,
+    stratified_split,
     validate,
 )
 
@@ -131,6 +132,29 @@ def test_random_split_keeps_moves_whole_and_is_seeded():
     assert set(a_train.moves).isdisjoint(a_test.moves)
     np.testing.assert_array_equal(a_train.moves, b_train.moves)
     assert not np.array_equal(random_split(test, 60, seed=3)[0].moves, a_train.moves)
+
+
+def test_stratified_split_holds_out_whole_moves_of_every_class():
+    data = toy_test(n_classes=8, moves_per_class=10, frames=3)
+    train, test = stratified_split(data, 0.2, seed=4)
+    assert set(train.moves).isdisjoint(test.moves)
+    assert train.X.shape[0] + test.X.shape[0] == data.X.shape[0]
+    for k in range(8):
+        # 2 of each class's 10 moves, whole (3 frames each), the other 8 in training
+        assert len(set(test.moves[test.classes == k])) == 2
+        assert (test.classes == k).sum() == 6 and (train.classes == k).sum() == 24
+    again, _ = stratified_split(data, 0.2, seed=4)
+    np.testing.assert_array_equal(again.moves, train.moves)
+    assert not np.array_equal(stratified_split(data, 0.2, seed=5)[0].moves, train.moves)
+
+
+def test_stratified_split_keeps_one_move_each_side_and_refuses_what_it_cannot_split():
+    train, test = stratified_split(toy_test(n_classes=3, moves_per_class=2, frames=1), 0.9, seed=0)
+    assert np.bincount(train.classes).tolist() == [1, 1, 1] and np.bincount(test.classes).tolist() == [1, 1, 1]
+    with pytest.raises(ValueError, match="class 0 has 1 move"):
+        stratified_split(toy_test(n_classes=3, moves_per_class=1), 0.2)
+    with pytest.raises(ValueError, match="strictly between"):
+        stratified_split(toy_test(), 1.0)
 
 
 def naive_ece(ll, y, n_bins):

@@ -391,3 +391,27 @@ def decision_blocks(ll: np.ndarray, y: np.ndarray, moves: np.ndarray, k: int | N
             out_ll.append(ll[pick].sum(axis=0))
             out_y.append(y[at[0]])
     return np.array(out_ll), np.array(out_y)
+
+
+class ScaledLikelihood:
+    """A location method whose move log likelihoods (C,) are multiplied by ``scale`` > 0.
+
+    For ablations of how much one move's evidence weighs against the shifted prior: the
+    decision of a move is unchanged, its posterior is not. ``scale = 1 / (K * F)`` turns the
+    papers' summed log likelihood of K frames and F features into their mean, as some
+    re-implementations of the histogram method compute it. Every other attribute is the
+    wrapped method's.
+    """
+
+    def __init__(self, method: LocationMethod, scale: float) -> None:
+        if not (np.isfinite(scale) and scale > 0):
+            raise ValueError(f"scale must be a positive number, got {scale}")
+        self._m = method
+        self.scale = float(scale)
+
+    def log_likelihood(self, X: np.ndarray, direction: int | None = None) -> np.ndarray:
+        ll: np.ndarray = self.scale * self._m.log_likelihood(X, direction)
+        return ll
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._m, name)

@@ -319,6 +319,33 @@ def random_split(data: FeatureSet, n_train: int, seed: int = 0) -> tuple[Feature
     return data.subset(train), data.subset(~train)
 
 
+def stratified_split(data: FeatureSet, test_fraction: float = 0.2,
+                     seed: int = 0) -> tuple[FeatureSet, FeatureSet]:
+    """A seeded random split into (train, test) by whole moves, class by class.
+
+    Each class gives ``round(test_fraction * its moves)`` of its moves (at least one, and at
+    least one left for training) to the test set, so that a virtual environment built on the
+    test set (:class:`hub.manipulation.loop.TestSetEnvironment`) has every class, which a
+    plain random split of a few frames per class does not guarantee. Raises ``ValueError``
+    for a class with fewer than two moves.
+    """
+    if not 0.0 < test_fraction < 1.0:
+        raise ValueError(f"test_fraction must lie strictly between 0 and 1, got {test_fraction}")
+    rng = np.random.default_rng(seed)
+    test_moves: list[np.ndarray] = []
+    for k in range(data.n_classes):
+        moves = np.unique(data.moves[data.classes == k])
+        if moves.size < 2:
+            raise ValueError(f"class {k} has {moves.size} move(s): a split needs at least 2 per class")
+        n = min(max(1, round(test_fraction * moves.size)), moves.size - 1)
+        test_moves.append(rng.choice(moves, size=n, replace=False))
+    in_test = np.zeros(data.X.shape[0], bool)
+    for k, chosen in enumerate(test_moves):
+        # by (class, move): an id reused in another class is not taken with it
+        in_test |= (data.classes == k) & np.isin(data.moves, chosen)
+    return data.subset(~in_test), data.subset(in_test)
+
+
 def markdown_summary(results: Sequence[ValidationResult]) -> str:
     """A side-by-side markdown table of methods: errors, regions, calibration."""
     if not results:
