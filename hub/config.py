@@ -81,6 +81,9 @@ class ManipulateSection:
     # learn the motion-noise kernel from the training sets' true poses (what each step added to
     # the landing error); sets that hold only nominal class values give none (warned)
     motion_kernel: bool = False
+    # after the hand reverses, its frames count as of unknown direction (the skin between the
+    # looks it has rolling each way) until it has gone this many classes the new way; 0: at once
+    turn_classes: int = setting(2, lo=0, hi=40)
     frames: int | None = None  # frames per decision; None = collect.frames_per_class
     # A sensor lost mid-run (its liveliness token gone): the hand is held at once, then
     # "abort" ends the run with an error naming the sensor; "resume" waits up to

@@ -107,9 +107,9 @@ def fit(name: str, train: FeatureSet) -> LocationMethod:
 def filter_configs(cfg: HubConfig, train: FeatureSet) -> dict[str, FilterConfig]:
     """The manipulation filter of each pipeline ("paper", "improved") for a training run."""
     return {
-        "paper": FilterConfig(max_step=cfg.manipulate.max_step),
+        "paper": FilterConfig(max_step=cfg.manipulate.max_step, turn_classes=cfg.manipulate.turn_classes),
         "improved": FilterConfig(kernel=motion_kernel(train), estimator="local",
-                                 max_step=cfg.manipulate.max_step),
+                                 max_step=cfg.manipulate.max_step, turn_classes=cfg.manipulate.turn_classes),
     }
 
 

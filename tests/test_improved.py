@@ -132,8 +132,9 @@ def test_gaussian_log_likelihood_matches_the_formula(rng, covariance):
 
 
 def test_direction_mixture_matches_the_formula(rng):
-    """Frames of two directions: one mean per (class, direction), the covariance about those,
-    and a likelihood that is the equal mixture of the two directions' Gaussians."""
+    """Frames of two directions: one mean per (class, direction), the covariance about those;
+    a frame of known direction scored by its direction's Gaussian, one of unknown direction by
+    the mean over a grid of looks between the two directions' means."""
     y = np.tile(np.repeat(np.arange(3), 20), 2)
     way = np.repeat([1, -1], 60)
     X = rng.normal(size=(120, 4)) + y[:, None] * np.array([1.0, -2, 0.5, 0]) \
@@ -143,13 +144,16 @@ def test_direction_mixture_matches_the_formula(rng):
     R = X - np.stack([mu[c, w] for c, w in zip(y, way, strict=True)])
     var = (R * R).sum(0) / (120 - 6)
     t = rng.normal(size=(5, 4))
+    grid = np.linspace(0, 1, GaussianMethod.TURNING_LOOKS)
     for k in range(5):
         for c in range(3):
             dens = [np.exp(-0.5 * (((t[k] - mu[c, w]) ** 2) / var).sum()) for w in (1, -1)]
-            assert m.frame_log_likelihood(t[k:k + 1])[0, c] == pytest.approx(np.log(np.mean(dens)))
-            # A known direction: that direction's Gaussian alone; an unknown one: the mixture.
+            between = [np.exp(-0.5 * (((t[k] - (a * mu[c, -1] + (1 - a) * mu[c, 1])) ** 2) / var).sum())
+                       for a in grid]
+            assert m.frame_log_likelihood(t[k:k + 1])[0, c] == pytest.approx(np.log(np.mean(between)))
+            # A known direction: that direction's Gaussian alone; an unknown one: the looks between.
             assert m.frame_log_likelihood(t[k:k + 1], -1)[0, c] == pytest.approx(np.log(dens[1]))
-            assert m.frame_log_likelihood(t[k:k + 1], 0)[0, c] == pytest.approx(np.log(np.mean(dens)))
+            assert m.frame_log_likelihood(t[k:k + 1], 0)[0, c] == pytest.approx(np.log(np.mean(between)))
     per_frame = m.frame_log_likelihood(t, np.array([1, -1, 0, 1, -1]))
     np.testing.assert_allclose(per_frame[1], m.frame_log_likelihood(t[1:2], -1)[0])
     np.testing.assert_allclose(per_frame[2], m.frame_log_likelihood(t[2:3])[0])
@@ -161,6 +165,44 @@ def test_direction_mixture_matches_the_formula(rng):
     one = GaussianMethod(var_floor=0.0).fit(X[:60], y[:60], 3, directions=way[:60])
     plain = GaussianMethod(var_floor=0.0).fit(X[:60], y[:60], 3)
     np.testing.assert_allclose(one.frame_log_likelihood(t), plain.frame_log_likelihood(t))
+
+
+def test_a_move_of_unknown_direction_shares_one_skin_state_between_the_looks(rng):
+    """log_likelihood of K frames of unknown direction: the mean over the grid of looks of the
+    product over frames (one state per move), against naive loops; known: the plain sum."""
+    y = np.tile(np.repeat(np.arange(3), 20), 2)
+    way = np.repeat([1, -1], 60)
+    X = rng.normal(size=(120, 4)) + y[:, None] * np.array([1.0, -2, 0.5, 0]) \
+        + way[:, None] * np.array([0.0, 0.7, 0, 1.5])
+    m = GaussianMethod(var_floor=0.0).fit(X, y, 3, directions=way)
+    mu = {(c, w): X[(y == c) & (way == w)].mean(0) for c in range(3) for w in (1, -1)}
+    R = X - np.stack([mu[c, w] for c, w in zip(y, way, strict=True)])
+    var = (R * R).sum(0) / (120 - 6)
+    t = rng.normal(size=(4, 4))
+    for c in range(3):
+        logs = [sum(-0.5 * (((x - (a * mu[c, -1] + (1 - a) * mu[c, 1])) ** 2) / var).sum() for x in t)
+                for a in np.linspace(0, 1, GaussianMethod.TURNING_LOOKS)]
+        want = np.log(np.mean(np.exp(np.array(logs) - max(logs)))) + max(logs)
+        assert m.log_likelihood(t)[c] == pytest.approx(want)
+        assert m.log_likelihood(t, 0)[c] == pytest.approx(want)
+    np.testing.assert_allclose(m.log_likelihood(t, 1), m.frame_log_likelihood(t, 1).sum(0))
+
+
+def test_a_skin_between_its_two_looks_is_read_at_the_right_class(rng):
+    """The direction shifts the look like a neighbouring class would (the hysteresis lag): a
+    move half-way between the looks (just after a reversal) lies nearer the *next* classes'
+    pure looks than its own; the mixture of the two pure looks misreads it, the looks between
+    do not. Feature 0 is the location, feature 1 the skin's shear."""
+    y = np.tile(np.repeat(np.arange(10), 30), 2)
+    way = np.repeat([1, -1], 300)
+    look = np.stack([y + 0.8 * way, 2.0 * way], axis=1).astype(float)
+    m = GaussianMethod(var_floor=0.0).fit(look + 0.15 * rng.normal(size=look.shape), y, 10, directions=way)
+    for c in range(2, 8):
+        frames = np.array([[c, 0.0]]) + 0.15 * rng.normal(size=(10, 2))  # half-way: no shear yet
+        # the old scoring of an unknown direction: the equal mixture of the two pure looks
+        two_looks = np.logaddexp(m.log_likelihood(frames, -1), m.log_likelihood(frames, 1))
+        assert np.argmax(two_looks) != c
+        assert np.argmax(m.log_likelihood(frames)) == c
 
 
 def test_per_frame_covariance_K_M_plus_N_equals_the_mean_of_K_frames(rng):

@@ -102,6 +102,14 @@ def test_frames_are_scored_in_the_direction_of_the_last_move_that_went_somewhere
     targets = np.array([8.0, 8.0, 2.0, 0.0, -3.0, 4.0, 4.0])
     manipulate(_Line(10, 5), rec, targets, rec.class_values, FilterConfig(max_step=10))
     assert rec.directions == [None, 1, 1, -1, -1, -1, 1]
+    # A short reversal: the skin is between its looks until the hand has gone 2 classes back.
+    rec = _Recorder(10)
+    targets = np.array([8.0, 7.0, 7.0, 6.0, 7.0, 8.0, 8.0])
+    manipulate(_Line(10, 5), rec, targets, rec.class_values, FilterConfig(max_step=10))
+    assert rec.directions == [None, 1, None, None, -1, None, 1]
+    rec = _Recorder(10)
+    manipulate(_Line(10, 5), rec, targets, rec.class_values, FilterConfig(max_step=10, turn_classes=0))
+    assert rec.directions == [None, 1, -1, -1, -1, 1, 1]
     # The virtual environment's frames keep their test set's direction, whatever the commands.
     down = synthetic_world(np.random.default_rng(0), 1, 0.05)
     down = FeatureSet(down.X, down.classes, down.labels, down.moves, down.groups, down.class_values,

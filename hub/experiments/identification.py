@@ -126,7 +126,7 @@ def identify_manipulate(env: Environment, model: LocationMethod, n_objects: int,
     priors, evidence = uniform_beliefs(n_objects, c)
     rows: dict[str, list] = {k: [] for k in ("targets", "true", "estimates", "commands", "posteriors", "probs")}
     start = env.true_location()
-    travel = Travel(env)
+    travel = Travel(env, cfg.turn_classes)
     for t, target in enumerate(np.asarray(targets, dtype=np.float64)):
         if should_stop is not None and should_stop():
             break

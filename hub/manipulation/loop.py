@@ -59,6 +59,9 @@ class FilterConfig:
     kernel: tuple[float, ...] | None = None
     estimator: Estimator = "map"
     max_step: int = 5
+    # after a reversal, frames count as of unknown direction until the hand has gone this many
+    # classes the new way (:class:`Travel`); 0: the new direction at once
+    turn_classes: int = 2
 
     @property
     def kernel_array(self) -> np.ndarray | None:
@@ -109,27 +112,45 @@ class Travel:
     The direction is that of the last move that went somewhere (+1 up the classes, -1 down;
     None before any): rolling friction keeps the skin sheared that way, so the frames look
     like a training set stepped that way, and a model that learnt each direction's look
-    scores them by it. An environment whose frames do not follow the hand (a recorded test
-    set) says their direction itself, by a ``frames_direction()`` method.
+    scores them by it. The shear flips over some travel, not at once: until the hand has gone
+    ``turn_classes`` classes the new way after a reversal, the skin is between its two looks,
+    and the direction is reported unknown (None) so that such a model scores the frames at
+    the looks between (:class:`hub.perception.improved.GaussianMethod`). An environment
+    whose frames do not follow the hand (a recorded test set) says their direction itself, by
+    a ``frames_direction()`` method.
     """
 
-    def __init__(self, env: Environment) -> None:
+    def __init__(self, env: Environment, turn_classes: int = 2) -> None:
+        if turn_classes < 0:
+            raise ValueError(f"turn_classes must be >= 0, got {turn_classes}")
         self.env = env
+        self.turn_classes = int(turn_classes)
         self.last = 0
+        self.run = 0  # classes travelled in direction ``last`` since it last changed
+        self._reversed = False
         self._frames_direction: Callable[[], int] | None = getattr(env, "frames_direction", None)
 
     def observe(self) -> tuple[np.ndarray, int | None]:
         """K frames (K, F) and their direction of travel (None: unknown)."""
         frames = self.env.observe()
-        d = int(self._frames_direction()) if self._frames_direction is not None else self.last
-        return frames, (d or None)
+        if self._frames_direction is not None:
+            return frames, (int(self._frames_direction()) or None)
+        if self._reversed and self.run < self.turn_classes:
+            return frames, None
+        return frames, (self.last or None)
 
     def move(self, steps: int) -> None:
         before = self.env.position()
         self.env.move(steps)
         moved = self.env.position() - before
         if moved:
-            self.last = 1 if moved > 0 else -1
+            way = 1 if moved > 0 else -1
+            if way == self.last:
+                self.run += abs(moved)
+            else:
+                # the first move of a run is no reversal: the skin's state before it is unknown anyway
+                self._reversed = self.last != 0
+                self.last, self.run = way, abs(moved)
 
 
 def manipulate(
@@ -156,7 +177,7 @@ def manipulate(
     prior = np.full(c, 1.0 / c)
     rows: dict[str, list] = {k: [] for k in ("targets", "true", "estimates", "commands", "posteriors")}
     start = env.true_location()
-    travel = Travel(env)
+    travel = Travel(env, cfg.turn_classes)
     for t, target in enumerate(np.asarray(targets, dtype=np.float64)):
         if should_stop is not None and should_stop():
             log.info("manipulation stopped at move %d of %d", t, len(targets))

@@ -197,7 +197,14 @@ class GaussianMethod(BaseMethod):
     With training frames of more than one direction of travel (``directions`` in :meth:`fit`),
     every class has one mean per direction (smoothed per direction), the covariances are
     about those means, and a frame's likelihood is that of its direction's mean when its
-    direction is given, else the equal mixture over the directions.
+    direction is given. When it is not (a set without the field, the start of a run, or just
+    after the hand reversed: rolling friction flips the skin's shear over some travel, so for
+    a class or two the skin is between its two looks), the skin's state is a latent point
+    ``a`` on the line between the two directions' means, ``mu_a = a mu_down + (1 - a) mu_up``,
+    ``a`` on a uniform grid of :attr:`TURNING_LOOKS` points over 0..1: a frame's likelihood is
+    the mean over the grid, and :meth:`log_likelihood` of one move's K frames gives them one
+    shared state (the mean over the grid of the product over frames), so it is then not the
+    sum of the frames' own. (More than two directions: the equal mixture of their means.)
 
     ``smooth_means=w`` (odd, >= 5) replaces each class mean by a quadratic Savitzky-Golay fit
     over w neighbouring classes: the means vary smoothly with location, so a few training sets
@@ -209,6 +216,8 @@ class GaussianMethod(BaseMethod):
     """
 
     name = "gauss"
+    #: points of the latent skin state between the two directions' looks (ends included)
+    TURNING_LOOKS = 5
 
     def __init__(self, components: int | None = None, covariance: str = "diag",
                  shrinkage: float | None = None, var_floor: float = 1e-6,
@@ -373,8 +382,13 @@ class GaussianMethod(BaseMethod):
         if self.modes == 1:
             return ll
         per_mode = ll.reshape(ll.shape[0], -1, self.modes)
-        # Unknown direction: the equal mixture of the class's looks from each direction.
-        out: np.ndarray = logsumexp(per_mode, axis=2) - np.log(self.modes)
+        out: np.ndarray
+        if self.modes == 2:
+            # Unknown direction: the skin anywhere between the class's two looks.
+            looks = self._looks_ll(Z)
+            out = logsumexp(looks, axis=2) - np.log(looks.shape[2])
+        else:
+            out = logsumexp(per_mode, axis=2) - np.log(self.modes)
         if directions is None:
             return out
         d = np.broadcast_to(np.asarray(directions), (ll.shape[0],))
@@ -382,6 +396,31 @@ class GaussianMethod(BaseMethod):
         if known.any():
             mode = np.searchsorted(self.mode_values, d[known])
             out[known] = per_mode[np.flatnonzero(known), :, mode]
+        return out
+
+    def _looks_ll(self, Z: np.ndarray) -> np.ndarray:
+        """Log likelihood ``(S, C, L)`` of whitened frames ``Z`` (S, k) at the L looks between
+        each class's two directions' means (two directions only)."""
+        m = self.means.reshape(-1, 2, self.means.shape[1])                    # (C, 2, k)
+        a = np.linspace(0.0, 1.0, self.TURNING_LOOKS)[:, None, None]
+        mu = a * m[None, :, 0] + (1.0 - a) * m[None, :, 1]                    # (L, C, k)
+        ll: np.ndarray = np.einsum("sk,lck->scl", Z, mu) - 0.5 * (mu * mu).sum(-1).T[None] \
+            - 0.5 * (Z * Z).sum(1)[:, None, None]
+        return ll
+
+    def log_likelihood(self, X: np.ndarray, direction: int | None = None) -> np.ndarray:
+        """Tempered log likelihood ``(C,)`` of one move's K frames ``X`` (K, F).
+
+        A known ``direction`` (or a model of one direction): the sum over frames. Unknown, on
+        a model of two directions: the K frames share one latent skin state between the two
+        looks (see the class docstring), marginalised over its grid."""
+        if self.modes != 2 or (direction is not None and bool(np.isin(direction, self.mode_values))):
+            return super().log_likelihood(X, direction)
+        if self._class_values.size == 0:
+            raise RuntimeError(f"method {self.name!r} is not fitted yet; call fit() first")
+        X = self._check_frames(X)
+        looks = self._looks_ll((X - self.offset) @ self.A).sum(axis=0)        # (C, L)
+        out: np.ndarray = (logsumexp(looks, axis=1) - np.log(looks.shape[1])) / self.temperature
         return out
 
 
