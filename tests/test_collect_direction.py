@@ -108,3 +108,20 @@ def test_a_settle_longer_than_the_watchdog_does_not_make_it_hold_the_hand() -> N
     finally:
         dog.stop()
     assert stalls == []
+
+
+@pytest.mark.parametrize(("ways", "warned"), [(("up", "up"), True), (("up", "down"), False), ((None, None), False)])
+def test_training_for_manipulation_warns_when_every_set_went_one_way(tmp_path, rng, caplog, ways, warned):
+    from hub.dataset import save_dataset
+    from hub.manipulation.online import train_method
+    from tests.test_dataset import make_dataset
+
+    files = []
+    for i, way in enumerate(ways):
+        p = tmp_path / f"set_{i}.npz"
+        save_dataset(make_dataset(rng, n_classes=6, extra={} if way is None else {"direction": way}), p)
+        files.append(str(p))
+    with caplog.at_level("WARNING", logger="hub.manipulation.online"):
+        method, fs = train_method("paper", files)
+    assert fs.X.shape[0] == 2 * 18 and method.class_values.size == 6
+    assert ('direction = "alternate"' in caplog.text) is warned

@@ -192,6 +192,14 @@ def train_method(name: str, train_files: list[str],
     fs, datasets = load_feature_sets(train_files)
     if cfg is not None:
         check_rig(datasets, train_files, hand=cfg.rig.hand, sensors=cfg.sensors, units=cfg.object.units)
+    ways = np.unique(fs.directions[fs.directions != 0])
+    if ways.size == 1:
+        # docs/manipulation.md: trained one way, the improved model misreads 40 % of the moves
+        # made the other way on the twin; the papers' histograms tolerate it better
+        log.warning("the training sets were all stepped %s the classes: moves the other way look unlike "
+                    "anything the model learnt (rolling friction shears the skin along the motion); "
+                    "collect training sets with [collect] direction = \"alternate\" for manipulation",
+                    "up" if ways[0] > 0 else "down")
     method = make_method(name).fit_set(fs)
     return method, fs
 
