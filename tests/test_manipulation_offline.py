@@ -107,6 +107,10 @@ def test_frames_are_scored_in_the_direction_of_the_last_move_that_went_somewhere
     targets = np.array([8.0, 7.0, 7.0, 6.0, 7.0, 8.0, 8.0])
     manipulate(_Line(10, 5), rec, targets, rec.class_values, FilterConfig(max_step=10))
     assert rec.directions == [None, 1, None, None, -1, None, 1]
+    # ... and so is it after the first class of travel from the grasp
+    rec = _Recorder(10)
+    manipulate(_Line(10, 5), rec, np.array([6.0, 7.0, 7.0]), rec.class_values, FilterConfig(max_step=10))
+    assert rec.directions == [None, None, 1]
     rec = _Recorder(10)
     manipulate(_Line(10, 5), rec, targets, rec.class_values, FilterConfig(max_step=10, turn_classes=0))
     assert rec.directions == [None, 1, -1, -1, -1, 1, 1]

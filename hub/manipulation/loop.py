@@ -113,7 +113,8 @@ class Travel:
     None before any): rolling friction keeps the skin sheared that way, so the frames look
     like a training set stepped that way, and a model that learnt each direction's look
     scores them by it. The shear flips over some travel, not at once: until the hand has gone
-    ``turn_classes`` classes the new way after a reversal, the skin is between its two looks,
+    ``turn_classes`` classes the new way after a reversal (or its first way after the grasp,
+    which leaves the skin sheared neither way), the skin is between its two looks,
     and the direction is reported unknown (None) so that such a model scores the frames at
     the looks between (:class:`hub.perception.improved.GaussianMethod`). An environment
     whose frames do not follow the hand (a recorded test set) says their direction itself, by
@@ -127,7 +128,6 @@ class Travel:
         self.turn_classes = int(turn_classes)
         self.last = 0
         self.run = 0  # classes travelled in direction ``last`` since it last changed
-        self._reversed = False
         self._frames_direction: Callable[[], int] | None = getattr(env, "frames_direction", None)
 
     def observe(self) -> tuple[np.ndarray, int | None]:
@@ -135,7 +135,8 @@ class Travel:
         frames = self.env.observe()
         if self._frames_direction is not None:
             return frames, (int(self._frames_direction()) or None)
-        if self._reversed and self.run < self.turn_classes:
+        if self.run < self.turn_classes:
+            # just reversed, or the first moves after the grasp (whose shear is neither way)
             return frames, None
         return frames, (self.last or None)
 
@@ -148,8 +149,6 @@ class Travel:
             if way == self.last:
                 self.run += abs(moved)
             else:
-                # the first move of a run is no reversal: the skin's state before it is unknown anyway
-                self._reversed = self.last != 0
                 self.last, self.run = way, abs(moved)
 
 
