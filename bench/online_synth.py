@@ -24,7 +24,10 @@ No Zenoh, processes or servo bus: the over-Zenoh figures come from ``inhand-hub 
 
 The default takes about 3 minutes here. Prints a table (mean, first and last 30 moves of
 |target - true|; *belief* the mean |estimate - true| before each move; *misread* the share of
-moves whose estimate was more than half a class off), then one JSON object on the last line.
+moves whose estimate was more than half a class off; *turning* the share of those misreads
+made less than 2 classes of travel after the hand reversed), then one JSON object on the last
+line. ``--turn-classes 0`` scores the moves after a reversal by the new direction's look at once, as before
+the improved model knew the skin's turning state.
 """
 
 from __future__ import annotations
@@ -64,7 +67,8 @@ def ints(text: str) -> list[int]:
 def run_seed(hand: str, seed: int, direction: str, sets: list[int], frames: int, moves: int,
              pipelines: tuple[str, ...] = PIPELINES, twin_file: str | None = None,
              class_values: str = "nominal", improved_estimator: str | None = None,
-             improved_kernel: str = "learnt", improved_ll_scale: float = 1.0) -> dict:
+             improved_kernel: str = "learnt", improved_ll_scale: float = 1.0,
+             turn_classes: int | None = None) -> dict:
     twin = load_twin_config(twin_file or REPO / f"deploy/rigs/{hand}/twin.toml")
     hub = load_hub_config(REPO / f"deploy/rigs/{hand}/hub.toml")
     m = hub.manipulate
@@ -79,6 +83,8 @@ def run_seed(hand: str, seed: int, direction: str, sets: list[int], frames: int,
         if class_values == "measured":
             train = dataclasses.replace(train, class_values=measured_line(train))
         models, filters = models_for(train), filter_configs(hub, train)
+        if turn_classes is not None:
+            filters = {k: dataclasses.replace(f, turn_classes=turn_classes) for k, f in filters.items()}
         if improved_estimator is not None:
             filters["improved"] = dataclasses.replace(filters["improved"], estimator=improved_estimator)
         if improved_kernel == "none":
@@ -96,9 +102,27 @@ def run_seed(hand: str, seed: int, direction: str, sets: list[int], frames: int,
             run = manipulate(env, models[name], targets, train.class_values, filters[name], units=train.units)
             spacing = float(np.mean(np.diff(train.class_values)))
             # moves whose estimate was more than half a class off the true pose: misreads
-            misread = float(np.mean(np.abs(run.estimates - run.true_before) > 0.5 * abs(spacing)))
-            out[n][name] = {**run.summary(), "misread": misread}
+            bad = np.abs(run.estimates - run.true_before) > 0.5 * abs(spacing)
+            turning = just_reversed(run.commands)
+            out[n][name] = {**run.summary(), "misread": float(bad.mean()),
+                            # misreads per run, and those made within 2 classes after a reversal
+                            "misreads": float(bad.sum()), "misreads_turning": float((bad & turning).sum())}
     return out
+
+
+def just_reversed(commands: np.ndarray, within: int = 2) -> np.ndarray:
+    """(T,) bool: move t's frames were taken less than ``within`` classes of travel after the
+    hand reversed (the first way after the grasp is no reversal)."""
+    out, last, run, reversed_ = [], 0, 0, False
+    for c in np.asarray(commands, dtype=np.int64):
+        out.append(reversed_ and run < within)
+        if c:
+            way = 1 if c > 0 else -1
+            if way == last:
+                run += abs(int(c))
+            else:
+                reversed_, last, run = last != 0, way, abs(int(c))
+    return np.array(out, dtype=bool)
 
 
 def measured_line(train: FeatureSet) -> np.ndarray:
@@ -130,6 +154,9 @@ def main() -> None:
                     help="the improved pipeline's motion kernel: learnt from the training truth, or none")
     ap.add_argument("--improved-ll-scale", type=float, default=1.0,
                     help="multiply the improved pipeline's move log likelihoods by this (ablation)")
+    ap.add_argument("--turn-classes", type=int, default=None,
+                    help="both pipelines' [manipulate] turn_classes (default: the rig's hub.toml; 0: the "
+                         "new direction's look at once after a reversal, as before session 5)")
     a = ap.parse_args()
     setup_logging("ERROR")
     directions = [d for d in a.direction.split(",") if d]
@@ -140,14 +167,14 @@ def main() -> None:
             pipelines = tuple(p for p in a.pipelines.split(",") if p in PIPELINES)
             for n, by in run_seed(a.hand, seed, d, a.sets, a.frames, a.moves, pipelines, a.twin,
                                   a.class_values, a.improved_estimator, a.improved_kernel,
-                                  a.improved_ll_scale).items():
+                                  a.improved_ll_scale, a.turn_classes).items():
                 for name, summary in by.items():
                     results.setdefault(d, {}).setdefault(n, {}).setdefault(name, []).append(summary)
             print(f"  {d} seed {seed} done ({time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)
     units = "deg" if a.hand == "gr2" else "mm"
     print(f"online error |target - true| ({units}), mean over {len(a.seeds)} seed(s); per seed in brackets")
     print(f"{'direction':10s} {'sets':>4s} {'pipeline':9s} {'mean':>6s} {'first30':>8s} {'last30':>7s} {'belief':>7s} "
-          f"{'misread':>8s}  per seed")
+          f"{'misread':>8s} {'turning':>8s}  per seed")
     figures: dict[str, dict[str, dict[str, object]]] = {}
     for d, by_n in results.items():
         for n, by_name in by_n.items():
@@ -155,9 +182,13 @@ def main() -> None:
             for name, runs in by_name.items():
                 mean = {k: float(np.mean([r[k] for r in runs])) for k in runs[0]}
                 per = [round(r["mean_error"], 3) for r in runs]
+                # share of the misreads made just after a reversal, over all runs of the row
+                turning = (f"{100 * mean['misreads_turning'] / mean['misreads']:.0f}%"
+                           if mean["misreads"] else "-")
                 row[name] = {**{k: round(v, 4) for k, v in mean.items()}, "per_seed": per}
                 print(f"{d:10s} {n:4d} {name:9s} {mean['mean_error']:6.2f} {mean['first30_error']:8.2f} "
-                      f"{mean['last30_error']:7.2f} {mean['estimate_error']:7.2f} {100 * mean['misread']:7.1f}%  {per}")
+                      f"{mean['last30_error']:7.2f} {mean['estimate_error']:7.2f} {100 * mean['misread']:7.1f}% "
+                      f"{turning:>8s}  {per}")
             if "paper" in row and "improved" in row:
                 paper = row["paper"]["mean_error"]  # type: ignore[index]
                 improved = row["improved"]["mean_error"]  # type: ignore[index]

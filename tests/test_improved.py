@@ -131,10 +131,10 @@ def test_gaussian_log_likelihood_matches_the_formula(rng, covariance):
             assert m.frame_log_likelihood(t[k:k + 1])[0, c] == pytest.approx(-0.5 * d @ inv @ d)
 
 
-def test_direction_mixture_matches_the_formula(rng):
-    """Frames of two directions: one mean per (class, direction), the covariance about those;
-    a frame of known direction scored by its direction's Gaussian, one of unknown direction by
-    the mean over a grid of looks between the two directions' means."""
+def two_way_world(rng):
+    """3 classes x 2 directions of 20 frames (4 features): the frames, their classes and
+    directions, the fitted direction-aware diagonal model, and its naive reference: the mean
+    per (class, direction) and the variance about those means."""
     y = np.tile(np.repeat(np.arange(3), 20), 2)
     way = np.repeat([1, -1], 60)
     X = rng.normal(size=(120, 4)) + y[:, None] * np.array([1.0, -2, 0.5, 0]) \
@@ -142,7 +142,14 @@ def test_direction_mixture_matches_the_formula(rng):
     m = GaussianMethod(var_floor=0.0).fit(X, y, 3, directions=way)
     mu = {(c, w): X[(y == c) & (way == w)].mean(0) for c in range(3) for w in (1, -1)}
     R = X - np.stack([mu[c, w] for c, w in zip(y, way, strict=True)])
-    var = (R * R).sum(0) / (120 - 6)
+    return X, y, way, m, mu, (R * R).sum(0) / (120 - 6)
+
+
+def test_direction_mixture_matches_the_formula(rng):
+    """Frames of two directions: one mean per (class, direction), the covariance about those;
+    a frame of known direction scored by its direction's Gaussian, one of unknown direction by
+    the mean over a grid of looks between the two directions' means."""
+    X, y, way, m, mu, var = two_way_world(rng)
     t = rng.normal(size=(5, 4))
     grid = np.linspace(0, 1, GaussianMethod.TURNING_LOOKS)
     for k in range(5):
@@ -170,14 +177,7 @@ def test_direction_mixture_matches_the_formula(rng):
 def test_a_move_of_unknown_direction_shares_one_skin_state_between_the_looks(rng):
     """log_likelihood of K frames of unknown direction: the mean over the grid of looks of the
     product over frames (one state per move), against naive loops; known: the plain sum."""
-    y = np.tile(np.repeat(np.arange(3), 20), 2)
-    way = np.repeat([1, -1], 60)
-    X = rng.normal(size=(120, 4)) + y[:, None] * np.array([1.0, -2, 0.5, 0]) \
-        + way[:, None] * np.array([0.0, 0.7, 0, 1.5])
-    m = GaussianMethod(var_floor=0.0).fit(X, y, 3, directions=way)
-    mu = {(c, w): X[(y == c) & (way == w)].mean(0) for c in range(3) for w in (1, -1)}
-    R = X - np.stack([mu[c, w] for c, w in zip(y, way, strict=True)])
-    var = (R * R).sum(0) / (120 - 6)
+    X, y, way, m, mu, var = two_way_world(rng)
     t = rng.normal(size=(4, 4))
     for c in range(3):
         logs = [sum(-0.5 * (((x - (a * mu[c, -1] + (1 - a) * mu[c, 1])) ** 2) / var).sum() for x in t)

@@ -382,20 +382,22 @@ class GaussianMethod(BaseMethod):
         if self.modes == 1:
             return ll
         per_mode = ll.reshape(ll.shape[0], -1, self.modes)
-        out: np.ndarray
-        if self.modes == 2:
-            # Unknown direction: the skin anywhere between the class's two looks.
-            looks = self._looks_ll(Z)
-            out = logsumexp(looks, axis=2) - np.log(looks.shape[2])
-        else:
-            out = logsumexp(per_mode, axis=2) - np.log(self.modes)
         if directions is None:
-            return out
-        d = np.broadcast_to(np.asarray(directions), (ll.shape[0],))
-        known = np.isin(d, self.mode_values)
+            d, known = np.zeros(ll.shape[0], np.int64), np.zeros(ll.shape[0], bool)
+        else:
+            d = np.broadcast_to(np.asarray(directions), (ll.shape[0],))
+            known = np.isin(d, self.mode_values)
+        out = np.empty(per_mode.shape[:2])
         if known.any():
-            mode = np.searchsorted(self.mode_values, d[known])
-            out[known] = per_mode[np.flatnonzero(known), :, mode]
+            out[known] = per_mode[np.flatnonzero(known), :, np.searchsorted(self.mode_values, d[known])]
+        if not known.all():
+            # Unknown direction: the skin anywhere between the class's two looks (more than
+            # two directions: the equal mixture of their looks). Only these frames pay for it.
+            if self.modes == 2:
+                looks = self._looks_ll(Z[~known])
+                out[~known] = logsumexp(looks, axis=2) - np.log(looks.shape[2])
+            else:
+                out[~known] = logsumexp(per_mode[~known], axis=2) - np.log(self.modes)
         return out
 
     def _looks_ll(self, Z: np.ndarray) -> np.ndarray:
@@ -416,8 +418,7 @@ class GaussianMethod(BaseMethod):
         looks (see the class docstring), marginalised over its grid."""
         if self.modes != 2 or (direction is not None and bool(np.isin(direction, self.mode_values))):
             return super().log_likelihood(X, direction)
-        if self._class_values.size == 0:
-            raise RuntimeError(f"method {self.name!r} is not fitted yet; call fit() first")
+        self._check_fitted()
         X = self._check_frames(X)
         looks = self._looks_ll((X - self.offset) @ self.A).sum(axis=0)        # (C, L)
         out: np.ndarray = (logsumexp(looks, axis=1) - np.log(looks.shape[1])) / self.temperature

@@ -242,9 +242,12 @@ class BaseMethod(abc.ABC):
         that learnt each class's look per direction score a frame by its direction's look,
         an unknown one by the mixture; the others ignore it.
         """
+        self._check_fitted()
+        return self._raw_frame_ll(self._check_frames(X), directions) / self.temperature
+
+    def _check_fitted(self) -> None:
         if self._class_values.size == 0:
             raise RuntimeError(f"method {self.name!r} is not fitted yet; call fit() first")
-        return self._raw_frame_ll(self._check_frames(X), directions) / self.temperature
 
     def log_likelihood(self, X: np.ndarray, direction: int | None = None) -> np.ndarray:
         """Tempered log likelihood ``(C,)`` of K frames ``X`` (K, F) taken in ``direction``
