@@ -64,20 +64,26 @@ def ints(text: str) -> list[int]:
     return [int(x) for x in text.split(",") if x]
 
 
+def floats(text: str) -> list[float]:
+    return [float(x) for x in text.split(",") if x]
+
+
 def run_seed(hand: str, seed: int, direction: str, sets: list[int], frames: int, moves: int,
              pipelines: tuple[str, ...] = PIPELINES, twin_file: str | None = None,
              class_values: str = "nominal", improved_estimator: str | None = None,
              improved_kernel: str = "learnt", improved_ll_scale: float = 1.0,
-             turn_classes: int | None = None) -> dict:
+             turn_classes: int | None = None, online_placements: tuple[float, ...] = (0.0,),
+             hub_file: str | None = None) -> dict:
+    """One twin session: ``{(n_sets, online placement offset mm): {pipeline: figures}}``."""
     twin = load_twin_config(twin_file or REPO / f"deploy/rigs/{hand}/twin.toml")
-    hub = load_hub_config(REPO / f"deploy/rigs/{hand}/hub.toml")
+    hub = load_hub_config(hub_file or REPO / f"deploy/rigs/{hand}/hub.toml")
     m = hub.manipulate
     m = dataclasses.replace(m, moves=moves) if m.trajectory == "sinusoid" else m
     hub = dataclasses.replace(hub, manipulate=m)
     synth = TwinSynth(dataclasses.replace(twin, seed=seed),
                       SynthPlan(frames_per_class=frames, direction=direction))
     collected = [synth.collect_set(i) for i in range(max(sets))]
-    out: dict[int, dict[str, dict[str, float]]] = {}
+    out: dict[tuple[int, float], dict[str, dict[str, float]]] = {}
     for n in sets:
         train = join_feature_sets(collected[:n])
         if class_values == "measured":
@@ -96,15 +102,23 @@ def run_seed(hand: str, seed: int, direction: str, sets: list[int], frames: int,
         filters["paper-mean"] = filters["paper"]
         targets = make_targets(hub)
         start = train.n_classes // 2 if hand == "gr2" else 0
-        out[n] = {}
-        for name in pipelines:
-            env = SynthEnvironment(synth, frames, start)
-            run = manipulate(env, models[name], targets, train.class_values, filters[name], units=train.units)
-            spacing = float(np.mean(np.diff(train.class_values)))
-            # moves whose estimate was more than half a class off the true pose: misreads
-            bad = np.abs(run.estimates - run.true_before) > 0.5 * abs(spacing)
-            turning = just_reversed(run.commands)
-            out[n][name] = {**run.summary(), "misread": float(bad.mean()),
+        for offset in online_placements:
+            by = out.setdefault((n, offset), {})
+            for name in pipelines:
+                # the online grasps sit `offset` mm from the training placement (a new grasp
+                # draws its own error around it, as in training)
+                synth.plant.placement_mm = twin.object.placement_mm + offset
+                try:
+                    env = SynthEnvironment(synth, frames, start)
+                    run = manipulate(env, models[name], targets, train.class_values, filters[name],
+                                     units=train.units)
+                finally:
+                    synth.plant.placement_mm = twin.object.placement_mm
+                spacing = float(np.mean(np.diff(train.class_values)))
+                # moves whose estimate was more than half a class off the true pose: misreads
+                bad = np.abs(run.estimates - run.true_before) > 0.5 * abs(spacing)
+                turning = just_reversed(run.commands)
+                by[name] = {**run.summary(), "misread": float(bad.mean()),
                             # misreads per run, and those made within 2 classes after a reversal
                             "misreads": float(bad.sum()), "misreads_turning": float((bad & turning).sum())}
     return out
@@ -145,6 +159,9 @@ def main() -> None:
     ap.add_argument("--pipelines", default="paper,improved",
                     help="comma-separated: 'paper', 'improved', 'paper-mean' (default: the first two)")
     ap.add_argument("--twin", default=None, help="twin TOML (default: the rig's deploy/rigs/HAND/twin.toml)")
+    ap.add_argument("--hub", default=None,
+                    help="hub TOML (default: the rig's deploy/rigs/HAND/hub.toml; another cylinder's "
+                         "range, e.g. deploy/rigs/gr2/hub-25mm.toml with --twin deploy/rigs/gr2/twin-25mm.toml)")
     ap.add_argument("--class-values", choices=("nominal", "measured"), default="nominal",
                     help="both pipelines' class values: nominal, or a line through each class's mean true "
                          "pose in training (as seed 001 measured its orientations)")
@@ -157,27 +174,31 @@ def main() -> None:
     ap.add_argument("--turn-classes", type=int, default=None,
                     help="both pipelines' [manipulate] turn_classes (default: the rig's hub.toml; 0: the "
                          "new direction's look at once after a reversal, as before session 5)")
+    ap.add_argument("--online-placement", type=floats, default=[0.0], metavar="MM[,MM...]",
+                    help="comma-separated offsets (mm, along the placement axis; GR2: + away from the "
+                         "palm) of the online grasps from the training placement, each run on the same "
+                         "training sets (default 0)")
     a = ap.parse_args()
     setup_logging("ERROR")
     directions = [d for d in a.direction.split(",") if d]
     t0 = time.perf_counter()
-    results: dict[str, dict[int, dict[str, list[dict[str, float]]]]] = {}
+    results: dict[str, dict[tuple[int, float], dict[str, list[dict[str, float]]]]] = {}
     for d in directions:
         for seed in a.seeds:
             pipelines = tuple(p for p in a.pipelines.split(",") if p in PIPELINES)
             for n, by in run_seed(a.hand, seed, d, a.sets, a.frames, a.moves, pipelines, a.twin,
                                   a.class_values, a.improved_estimator, a.improved_kernel,
-                                  a.improved_ll_scale, a.turn_classes).items():
+                                  a.improved_ll_scale, a.turn_classes, tuple(a.online_placement), a.hub).items():
                 for name, summary in by.items():
                     results.setdefault(d, {}).setdefault(n, {}).setdefault(name, []).append(summary)
             print(f"  {d} seed {seed} done ({time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)
     units = "deg" if a.hand == "gr2" else "mm"
     print(f"online error |target - true| ({units}), mean over {len(a.seeds)} seed(s); per seed in brackets")
-    print(f"{'direction':10s} {'sets':>4s} {'pipeline':9s} {'mean':>6s} {'first30':>8s} {'last30':>7s} {'belief':>7s} "
+    print(f"{'direction':10s} {'sets':>4s} {'offset':>6s} {'pipeline':9s} {'mean':>6s} {'first30':>8s} {'last30':>7s} {'belief':>7s} "
           f"{'misread':>8s} {'turning':>8s}  per seed")
     figures: dict[str, dict[str, dict[str, object]]] = {}
     for d, by_n in results.items():
-        for n, by_name in by_n.items():
+        for (n, offset), by_name in by_n.items():
             row: dict[str, object] = {}
             for name, runs in by_name.items():
                 mean = {k: float(np.mean([r[k] for r in runs])) for k in runs[0]}
@@ -186,18 +207,22 @@ def main() -> None:
                 turning = (f"{100 * mean['misreads_turning'] / mean['misreads']:.0f}%"
                            if mean["misreads"] else "-")
                 row[name] = {**{k: round(v, 4) for k, v in mean.items()}, "per_seed": per}
-                print(f"{d:10s} {n:4d} {name:9s} {mean['mean_error']:6.2f} {mean['first30_error']:8.2f} "
+                print(f"{d:10s} {n:4d} {offset:+6.2f} {name:9s} {mean['mean_error']:6.2f} {mean['first30_error']:8.2f} "
                       f"{mean['last30_error']:7.2f} {mean['estimate_error']:7.2f} {100 * mean['misread']:7.1f}% "
                       f"{turning:>8s}  {per}")
             if "paper" in row and "improved" in row:
                 paper = row["paper"]["mean_error"]  # type: ignore[index]
                 improved = row["improved"]["mean_error"]  # type: ignore[index]
                 row["ratio_improved_to_paper"] = round(improved / paper, 3) if paper else None
-                print(f"{'':10s} {'':4s} improved / paper: {row['ratio_improved_to_paper']}")
-            figures.setdefault(d, {})[str(n)] = row
-    print(json.dumps({"hand": a.hand, "twin": a.twin or f"deploy/rigs/{a.hand}/twin.toml", "units": units, "seeds": a.seeds, "frames": a.frames, "moves": a.moves,
+                print(f"{'':10s} {'':4s} {'':6s} improved / paper: {row['ratio_improved_to_paper']}")
+            # keyed by the number of sets, and by the offset too where one was asked for
+            key = str(n) if a.online_placement == [0.0] else f"{n}@{offset:+g}mm"
+            figures.setdefault(d, {})[key] = row
+    print(json.dumps({"hand": a.hand, "twin": a.twin or f"deploy/rigs/{a.hand}/twin.toml",
+                      "hub": a.hub or f"deploy/rigs/{a.hand}/hub.toml", "units": units, "seeds": a.seeds, "frames": a.frames, "moves": a.moves,
                       "class_values": a.class_values, "improved_estimator": a.improved_estimator,
                       "improved_kernel": a.improved_kernel, "improved_ll_scale": a.improved_ll_scale,
+                      "online_placements_mm": a.online_placement,
                       "elapsed_s": round(time.perf_counter() - t0, 1), "results": figures}))
 
 

@@ -30,7 +30,7 @@ from common import __version__
 from common.atomic import write_text_atomic
 from common.session import StopFlag
 from hub.collect import CollectError
-from hub.experiment import plans, run_hand
+from hub.experiment import GR2_ONLINE_PLACEMENT_MM, plans, run_hand
 
 log = logging.getLogger(__name__)
 
@@ -71,6 +71,12 @@ def report_markdown(runs: list[dict], timings: dict[str, dict], quick: bool) -> 
             f"| {_fmt(r['offline_mean_error'])} {u} | {_fmt(r['active_mean_error'])} {u} "
             f"| {_fmt(r['active_first30_error'])} | {_fmt(r['active_last30_error'])} | {ref if r['method'] == 'paper' else ''} |"
         )
+    for hand, offset in {r["hand"]: r.get("online_placement_mm") or 0.0 for r in runs}.items():
+        if offset:
+            lines += ["", f"{hand.upper()}: the online runs were a second session on the twin with the object "
+                      f"{offset:+g} mm along the placement axis from where the training and test sets were "
+                      "collected: the twin's calibration to the papers' online conditions "
+                      "(docs/twin-calibration.md, *Online*; `--online-placement 0` runs it where the training was)."]
     lines += ["", "Passive error by region (the papers' regions):", ""]
     for r in runs:
         regs = ", ".join(f"{k}: {_fmt(v)} {r['units']}" for k, v in r["passive_regions"].items())
@@ -89,6 +95,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quick", action="store_true", help="smaller sets, shorter trajectories (under a minute here)")
     parser.add_argument("--out", default="out/demo", help="output folder (default out/demo)")
     parser.add_argument("--hand", choices=("m2", "gr2", "both"), default="both")
+    parser.add_argument("--online-placement", type=float, default=None, metavar="MM",
+                        help="GR2: put the online grasps MM from the training placement along the palm "
+                             f"axis (default: {GR2_ONLINE_PLACEMENT_MM:g}, the twin's calibration to seed 001's "
+                             "online figures, docs/twin-calibration.md; 0: where the training was)")
     parser.add_argument("--serial", action="store_true",
                         help="run the hands one after the other in this process (default: each hand "
                              "in its own hub process, both at once)")
@@ -99,7 +109,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def _run_serial(args: argparse.Namespace, out: Path, stop: StopFlag) -> tuple[list[dict], dict[str, dict]]:
     runs: list[dict] = []
     timings: dict[str, dict] = {}
-    for plan in plans(args.quick):
+    for plan in plans(args.quick, args.online_placement):
         if args.hand not in ("both", plan.hand):
             continue
         print(f"demo: {plan.hand.upper()}: {plan.train_sets} training + {plan.test_sets} test set(s), "
@@ -143,6 +153,8 @@ def _run_concurrent(args: argparse.Namespace, out: Path, stop: StopFlag) -> tupl
         cmd += ["demo", "--hand", hand, "--out", str(out), "--part", "--serial"]
         if args.quick:
             cmd.append("--quick")
+        if args.online_placement is not None:
+            cmd += ["--online-placement", repr(args.online_placement)]
         # own session: a Ctrl-C reaches this process only, which forwards one SIGTERM (a second
         # signal would make a child abandon its clean shutdown)
         children[hand] = subprocess.Popen(cmd, start_new_session=True)

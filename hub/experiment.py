@@ -4,8 +4,9 @@ For one hand: the twin and the edge agents run as separate processes (:class:`Tw
 process is the hub: it grasps through the real gripper driver on the emulated bus, collects
 training and test sets over Zenoh, validates the papers' method and the improved one by
 Monte Carlo, runs the papers' virtual environment (offline manipulation on the test sets),
-then manipulates online along the paper's trajectory with the papers' filter and with the
-improved one, measuring the error against the twin's true pose.
+then, in a second twin session (the object at the plan's online placement), manipulates online
+along the paper's trajectory with the papers' filter and with the improved one, measuring the
+error against the twin's true pose.
 
 The "paper" pipeline is exactly the seed papers' (histogram likelihood, MAP decision, shifted
 prior with uniform fill). The "improved" one uses the best calibrated method of
@@ -15,6 +16,7 @@ learnt from the training runs' true landing positions.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import logging
 import time
@@ -23,7 +25,7 @@ from pathlib import Path
 from typing import Literal
 
 from common.session import StopFlag, open_session
-from hub.collect import attach_sensors, run_collect
+from hub.collect import RigContext, attach_sensors, run_collect
 from hub.config import HubConfig, load_hub_config, load_rig_gripper
 from hub.dataset import load_feature_sets
 from hub.manipulation.loop import FilterConfig, ManipulationRun, TestSetEnvironment, manipulate
@@ -32,7 +34,8 @@ from hub.manipulation.plots import plot_class_errors, plot_trajectories
 from hub.perception.features import FeatureSet
 from hub.perception.improved import LocationMethod, make_method
 from hub.perception.validate import PAPER_REGIONS, monte_carlo
-from hub.twinrig import TwinRig
+from hub.twin.config import load_twin_config
+from hub.twinrig import TwinRig, write_twin_config
 
 log = logging.getLogger(__name__)
 
@@ -59,10 +62,27 @@ class HandPlan:
     # misread the other (on the GR2 twin by 2.6-3.7 deg; see docs/manipulation.md). Both train on the
     # same sets.
     direction: Literal["up", "alternate"] = "alternate"
+    # Where the online grasps sit relative to the training placement (mm along the twin's
+    # placement axis). The online runs are a second session on the hand, as the papers' were:
+    # see GR2_ONLINE_PLACEMENT_MM.
+    online_placement_mm: float = 0.0
 
 
-def plans(quick: bool) -> list[HandPlan]:
-    """The demo's two experiments: seed 000 (M2/TacThumb) and seed 001 (GR2/TacTips)."""
+#: The GR2's online grasps sit this far (mm, + away from the palm) from where its training sets
+#: were collected. Seed 001's online errors (3.4-5.7 deg with 10 training sets, +-0.2 deg
+#: between five runs) are ten times its passive error (0.2 deg) on test sets collected like the
+#: training sets, so its online runs differed from its training in a way that persisted over
+#: the runs; its Table III shows that a placement offset along the palm axis gives exactly such
+#: steady errors. This value is the twin's calibration to seed 001's online figures with the
+#: papers' pipeline (docs/twin-calibration.md, *Online*), as the noise knobs are to its passive
+#: ones; 0 runs online where the training was.
+GR2_ONLINE_PLACEMENT_MM = -1.1
+
+
+def plans(quick: bool, online_placement_mm: float | None = None) -> list[HandPlan]:
+    """The demo's two experiments: seed 000 (M2/TacThumb) and seed 001 (GR2/TacTips); the GR2's
+    online grasps at ``online_placement_mm`` from its training placement (None: the calibrated
+    :data:`GR2_ONLINE_PLACEMENT_MM`)."""
     m2 = HandPlan(
         hand="m2", twin="deploy/rigs/m2/twin.toml", edges=("deploy/rigs/m2/edge-thumb.toml",),
         # two training sets: the improved model's calibration needs held-out sets
@@ -84,6 +104,7 @@ def plans(quick: bool) -> list[HandPlan]:
         # for 1 / 5 / 10 training sets
         paper={"passive_1": 2.1, "passive_5": 0.7, "passive_10": 0.2,
                "active_1": 5.0, "active_5": 3.8, "active_10": 3.4},
+        online_placement_mm=GR2_ONLINE_PLACEMENT_MM if online_placement_mm is None else online_placement_mm,
     )
     return [m2, gr2]
 
@@ -124,8 +145,36 @@ def _start_class(cfg: HubConfig, n: int) -> int:
     return 0 if cfg.rig.hand == "m2" else n // 2
 
 
+def _attached(rig: TwinRig, cfg: HubConfig, stack: contextlib.ExitStack) -> RigContext:
+    """The hub's side of ``rig``: its Zenoh session, the real gripper driver on the emulated
+    bus and the sensors, all closed by ``stack``."""
+    from hub.gripper import make_gripper
+
+    session = stack.enter_context(open_session(rig.zenoh_config()))
+    gripper = stack.enter_context(make_gripper(rig.gripper_config(load_rig_gripper(cfg))))
+    ctx = attach_sensors(cfg, session, gripper)
+    stack.callback(ctx.fusion.close)
+    if ctx.truth is not None:
+        stack.callback(ctx.truth.close)
+    return ctx
+
+
+def online_twin(twin: str | Path, out: Path, online_placement_mm: float) -> Path:
+    """The twin config of an online session, written to ``out``: twin config ``twin`` with the
+    object ``online_placement_mm`` further along its placement axis and the next seed (the
+    online grasps draw their own placement errors, not a replay of the training sets')."""
+    base = Path(twin)
+    cfg = load_twin_config(base)
+    return write_twin_config(base, out, placement_mm=cfg.object.placement_mm + online_placement_mm,
+                             seed=cfg.seed + 1)
+
+
 def run_hand(plan: HandPlan, out: Path, stop: StopFlag | None = None) -> dict[str, object]:
-    """Run one hand's experiment; writes datasets, figures and returns its results."""
+    """Run one hand's experiment; writes datasets, figures and returns its results.
+
+    Two sessions on the twin, as the papers collected their data and manipulated on separate
+    occasions: one collects the training and test sets, the other runs online with the object
+    at the plan's online placement (:func:`online_twin`)."""
     cfg = _configure(plan)
     hand_out = out / plan.hand
     hand_out.mkdir(parents=True, exist_ok=True)
@@ -133,37 +182,35 @@ def run_hand(plan: HandPlan, out: Path, stop: StopFlag | None = None) -> dict[st
     timings: dict[str, float] = {}
     online: dict[str, ManipulationRun] = {}
     with TwinRig(plan.twin, plan.edges, hand_out / "logs") as rig:
-        gcfg = rig.gripper_config(load_rig_gripper(cfg))
-        conf = rig.zenoh_config()
-        from hub.gripper import make_gripper
-
-        with open_session(conf) as session, make_gripper(gcfg) as gripper:
-            ctx = attach_sensors(cfg, session, gripper)
-            try:
-                timings["bring_up_s"] = time.monotonic() - t0
-                gripper.grasp()
-                t = time.monotonic()
-                train_files = run_collect(ctx, hand_out / "train", plan.train_sets, stop=stop)
-                test_files = run_collect(ctx, hand_out / "test", plan.test_sets, stop=stop)
-                timings["collect_s"] = time.monotonic() - t
-                train, _ = load_feature_sets(train_files)
-                models = models_for(train)
-                filters = filter_configs(cfg, train)
-                targets = make_targets(cfg)[:plan.run_moves]
-                n = train.n_classes
-                t = time.monotonic()
-                for name in ("paper", "improved"):
-                    gripper.move_to_class(_start_class(cfg, n))
-                    env = RigEnvironment(ctx, cfg.manipulate.frames or cfg.collect.frames_per_class)
-                    online[name] = manipulate(env, models[name], targets, train.class_values,
-                                              filters[name], units=cfg.object.units,
-                                              should_stop=stop.is_set if stop else None)
-                timings["online_s"] = time.monotonic() - t
-            finally:
-                ctx.fusion.close()
-                if ctx.truth is not None:
-                    ctx.truth.close()
+        with contextlib.ExitStack() as stack:
+            ctx = _attached(rig, cfg, stack)
+            timings["bring_up_s"] = time.monotonic() - t0
+            ctx.gripper.grasp()
+            t = time.monotonic()
+            train_files = run_collect(ctx, hand_out / "train", plan.train_sets, stop=stop)
+            test_files = run_collect(ctx, hand_out / "test", plan.test_sets, stop=stop)
+            timings["collect_s"] = time.monotonic() - t
         rig.check()
+    train, _ = load_feature_sets(train_files)
+    models = models_for(train)
+    filters = filter_configs(cfg, train)
+    targets = make_targets(cfg)[:plan.run_moves]
+    n = train.n_classes
+    t = time.monotonic()
+    twin = online_twin(plan.twin, hand_out / "twin-online.toml", plan.online_placement_mm)
+    with TwinRig(twin, plan.edges, hand_out / "logs" / "online") as rig:
+        with contextlib.ExitStack() as stack:
+            ctx = _attached(rig, cfg, stack)
+            for name in ("paper", "improved"):
+                ctx.gripper.release()  # each run from a new grasp, as the papers' runs were
+                ctx.gripper.grasp()
+                ctx.gripper.move_to_class(_start_class(cfg, n))
+                env = RigEnvironment(ctx, cfg.manipulate.frames or cfg.collect.frames_per_class)
+                online[name] = manipulate(env, models[name], targets, train.class_values,
+                                          filters[name], units=cfg.object.units,
+                                          should_stop=stop.is_set if stop else None)
+        rig.check()
+    timings["online_s"] = time.monotonic() - t
     test, _ = load_feature_sets(test_files)
     t = time.monotonic()
     passive = {name: monte_carlo(m, test, iterations=plan.iterations, seed=1,
@@ -192,6 +239,7 @@ def run_hand(plan: HandPlan, out: Path, stop: StopFlag | None = None) -> dict[st
             "perception": "paper" if name == "paper" else IMPROVED_METHOD,
             "training_sets": plan.train_sets, "test_sets": plan.test_sets, "units": units,
             "training_direction": plan.direction,
+            "online_placement_mm": plan.online_placement_mm,
             "frames_per_class": cfg.collect.frames_per_class,
             # error of the estimate against the twin's true pose, the same for both methods;
             # the papers' e(y) (decided class value vs the nominal class value) beside it

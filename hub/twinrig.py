@@ -14,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -27,6 +28,7 @@ from common.config import ZenohSection
 from common.errors import InhandError
 from common.session import free_loopback_port, make_config
 from hub.gripper.base import GripperConfig
+from hub.twin.config import load_twin_config
 
 log = logging.getLogger(__name__)
 
@@ -37,6 +39,29 @@ class TwinRigError(InhandError, RuntimeError):
     """A twin or edge process failed to start; the message holds the tail of its log."""
 
 
+def write_twin_config(base: Path, out: Path, *, placement_mm: float | None = None,
+                      seed: int | None = None) -> Path:
+    """Copy twin config ``base`` to ``out`` with another ``[object] placement_mm`` and/or
+    top-level ``seed`` (comments kept), and check that it loads with those values."""
+    text = base.read_text()
+    subs = []
+    if seed is not None:
+        subs.append((r"(?m)^seed\s*=\s*[^#\n]*", f"seed = {int(seed)}"))
+    if placement_mm is not None:
+        subs.append((r"(?m)^placement_mm\s*=\s*[^#\n]*", f"placement_mm = {float(placement_mm)!r}  "))
+    for pattern, repl in subs:
+        text, n = re.subn(pattern, repl, text, count=1)
+        if n != 1:
+            raise TwinRigError(f"{base}: no line {pattern!r} to replace; give the file a top-level "
+                               "`seed =` and an `[object] placement_mm =` line")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(text)
+    cfg = load_twin_config(out)
+    if (placement_mm is not None and cfg.object.placement_mm != float(placement_mm)) or (
+            seed is not None and cfg.seed != int(seed)):
+        raise TwinRigError(f"{out}: written, but it loads as placement {cfg.object.placement_mm} mm, "
+                           f"seed {cfg.seed}; check {base}")
+    return out
 
 
 class TwinRig:

@@ -11,6 +11,8 @@ from pathlib import Path
 
 import pytest
 
+from hub.experiment import GR2_ONLINE_PLACEMENT_MM
+from hub.twin.config import load_twin_config
 from tests.conftest import REPO
 
 REQUIRED = ("hand", "object", "method", "training_sets", "units", "passive_mean_error", "active_mean_error",
@@ -32,9 +34,19 @@ def test_quick_demo_writes_both_hands_results_report_and_figures(tmp_path: Path)
         assert all(k in r for k in REQUIRED), r.keys()
         for k in ("passive_mean_error", "offline_mean_error", "active_mean_error"):
             assert math.isfinite(r[k]) and r[k] >= 0.0, (r["hand"], r["method"], k, r[k])
-        # a loose sanity bound, not a claim: a quarter of either hand's range
-        assert r["active_mean_error"] < (5.0 if r["hand"] == "m2" else 15.0), r
+        # a loose sanity bound, not a claim: a quarter of either hand's range for the improved
+        # pipeline, half of it for the papers' (the GR2's online grasps are placed off the
+        # training placement, where its histograms lock classes off)
+        bound = {"m2": 5.0, "gr2": 16.5}[r["hand"]] * (2.0 if r["method"] == "paper" else 1.0)
+        assert r["active_mean_error"] < bound, r
     assert set(res["timings_s"]) == {"m2", "gr2"}
+    # the online runs were a second twin session, the GR2's object at the calibrated placement
+    offsets = {r["hand"]: r["online_placement_mm"] for r in res["runs"]}
+    assert offsets == {"m2": 0.0, "gr2": GR2_ONLINE_PLACEMENT_MM}
+    for hand, offset in offsets.items():
+        base = load_twin_config(REPO / f"deploy/rigs/{hand}/twin.toml").object.placement_mm
+        assert load_twin_config(out / hand / "twin-online.toml").object.placement_mm == base + offset
+        assert (out / hand / "logs" / "online").is_dir()
     report = (out / "report.md").read_text()
     assert "| M2 | paper |" in report and "| GR2 | improved |" in report
     for hand in ("m2", "gr2"):

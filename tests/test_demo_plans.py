@@ -2,10 +2,15 @@
 
 from __future__ import annotations
 
+import dataclasses
+from pathlib import Path
+
 import numpy as np
 
-from hub.experiment import _configure, plans
+from hub.experiment import GR2_ONLINE_PLACEMENT_MM, _configure, online_twin, plans
 from hub.manipulation.online import make_targets
+from hub.twin.config import load_twin_config
+from tests.conftest import REPO
 
 
 def test_quick_follows_the_start_of_the_paper_paced_sinusoid_not_a_faster_one() -> None:
@@ -24,3 +29,23 @@ def test_quick_follows_the_start_of_the_paper_paced_sinusoid_not_a_faster_one() 
 def test_both_hands_train_up_and_down_in_turn() -> None:
     for plan in plans(quick=True) + plans(quick=False):
         assert _configure(plan).collect.direction == "alternate"
+
+
+def test_the_gr2_runs_online_at_the_calibrated_placement_and_the_m2_where_it_trained() -> None:
+    for quick in (True, False):
+        by = {p.hand: p for p in plans(quick)}
+        assert by["gr2"].online_placement_mm == GR2_ONLINE_PLACEMENT_MM != 0.0
+        assert by["m2"].online_placement_mm == 0.0
+        assert {p.hand: p.online_placement_mm for p in plans(quick, 0.0)} == {"m2": 0.0, "gr2": 0.0}
+        assert {p.hand: p.online_placement_mm for p in plans(quick, -0.5)}["gr2"] == -0.5
+
+
+def test_the_online_twin_moves_the_object_and_draws_new_grasps(tmp_path: Path) -> None:
+    base = REPO / "deploy/rigs/gr2/twin.toml"
+    cfg = load_twin_config(base)
+    out = online_twin(base, tmp_path / "twin-online.toml", -1.25)
+    online = load_twin_config(out)
+    assert online.object.placement_mm == cfg.object.placement_mm - 1.25
+    assert online.seed == cfg.seed + 1  # not a replay of the training session's grasps
+    # everything else is the calibrated twin
+    assert dataclasses.replace(online, seed=cfg.seed, object=cfg.object) == cfg

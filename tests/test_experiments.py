@@ -13,10 +13,11 @@ import pytest
 
 from common.errors import UsageError
 from hub.cli import main as hub_main
+from hub.experiment import GR2_ONLINE_PLACEMENT_MM
 from hub.experiments import EXPERIMENTS
-from hub.experiments.cli import run_experiment
+from hub.experiments.cli import plan_for, run_experiment
 from hub.experiments.identification import fit_joint, identify_manipulate
-from hub.experiments.rig import ExperimentError, write_twin_config
+from hub.experiments.rig import ExperimentError
 from hub.experiments.runner import ideal_error
 from hub.experiments.seed000_tracking import TWINS, Plan
 from hub.manipulation.loop import FilterConfig, TestSetEnvironment
@@ -24,6 +25,7 @@ from hub.manipulation.trajectories import stepped
 from hub.perception.features import FeatureSet
 from hub.twin.config import load_twin_config
 from hub.twin.synth import SynthPlan, config_with, synth_sets
+from hub.twinrig import TwinRigError, write_twin_config
 
 REQUIRED = ("hand", "object", "method", "training_sets", "units", "passive_mean_error", "active_mean_error",
             "active_first30_error", "active_last30_error", "paper")
@@ -95,7 +97,7 @@ def test_twin_config_per_placement_and_seed(tmp_path: Path) -> None:
     assert load_twin_config(base).object == type(cfg.object)(diameter_mm=25.0, placement_mm=0.0)
     bare = tmp_path / "bare.toml"
     bare.write_text('[rig]\nname = "m2"\nhand = "m2"\n')
-    with pytest.raises(ExperimentError, match="placement_mm"):
+    with pytest.raises(TwinRigError, match="placement_mm"):
         write_twin_config(bare, tmp_path / "x.toml", placement_mm=1.0)
 
 
@@ -168,3 +170,12 @@ def test_a_transient_failure_is_redone_a_bounded_number_of_times(tmp_path: Path)
     with pytest.raises(ValueError):  # anything else is not retried
         rs.attempt("run 3", lambda: int("x"))
     assert rs.retries == ATTEMPTS
+
+
+def test_the_seed001_experiments_run_online_at_the_calibrated_placement_unless_told(tmp_path: Path) -> None:
+    for name in ("seed001-training-sets", "seed001-placement"):
+        assert plan_for(name).online_placement_mm == GR2_ONLINE_PLACEMENT_MM  # type: ignore[attr-defined]
+        assert plan_for(name, True, None, 0.0).online_placement_mm == 0.0  # type: ignore[attr-defined]
+    with pytest.raises(UsageError, match="no online placement"):
+        run_experiment("seed000-tracking", tmp_path / "x", quick=True, online_placement_mm=1.0)
+    assert not (tmp_path / "x").exists()  # refused before anything ran

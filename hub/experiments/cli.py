@@ -12,6 +12,7 @@ stderr; Ctrl-C stops cleanly and writes what finished. Durations: docs/experimen
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import importlib
 import logging
 import shutil
@@ -20,6 +21,7 @@ from pathlib import Path
 from common.errors import UsageError
 from common.session import StopFlag
 from hub.collect import CollectError
+from hub.experiment import GR2_ONLINE_PLACEMENT_MM
 from hub.experiments import EXPERIMENTS
 from hub.experiments.rig import Interrupted
 from hub.experiments.runner import Experiment, fmt
@@ -34,6 +36,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--runs", type=int, default=None,
                         help="online runs per condition (default: the paper's, see docs/experiments.md)")
     parser.add_argument("--out", default=None, help="output folder (default out/experiments/NAME)")
+    parser.add_argument("--online-placement", type=float, default=None, metavar="MM",
+                        help="seed001-*: put the online grasps MM along the palm axis from the training "
+                             f"placement (default {GR2_ONLINE_PLACEMENT_MM:g}: the twin's calibration to seed "
+                             "001's online figures, docs/twin-calibration.md; 0: where the training was)")
 
 
 def _prepare_out(out: Path) -> None:
@@ -45,12 +51,27 @@ def _prepare_out(out: Path) -> None:
     out.mkdir(parents=True, exist_ok=True)
 
 
+def plan_for(name: str, quick: bool = False, runs: int | None = None,
+             online_placement_mm: float | None = None) -> object:
+    """Experiment ``name``'s ``plan(quick, runs)``, with ``online_placement_mm`` in place of the
+    plan's own where given (a :class:`UsageError` for an experiment that has none)."""
+    p = importlib.import_module(EXPERIMENTS[name][0]).plan(quick, runs)
+    if online_placement_mm is None:
+        return p
+    if not any(f.name == "online_placement_mm" for f in dataclasses.fields(p)):
+        raise UsageError(f"--online-placement: {name} has no online placement to set (only the seed001-* "
+                         "experiments do)")
+    return dataclasses.replace(p, online_placement_mm=online_placement_mm)
+
+
 def run_experiment(name: str, out: Path, *, quick: bool = False, runs: int | None = None,
-                   plan: object | None = None, stop: StopFlag | None = None) -> Experiment:
+                   plan: object | None = None, stop: StopFlag | None = None,
+                   online_placement_mm: float | None = None) -> Experiment:
     """Run experiment ``name`` into ``out`` (with its ``plan(quick, runs)`` unless ``plan`` is
-    given) and write its results, partial ones too if interrupted or failed."""
+    given; ``online_placement_mm`` replaces the plan's, for the experiments that have one) and
+    write its results, partial ones too if interrupted or failed."""
     module = importlib.import_module(EXPERIMENTS[name][0])
-    p = plan if plan is not None else module.plan(quick, runs)
+    p = plan if plan is not None else plan_for(name, quick, runs, online_placement_mm)
     _prepare_out(out)
     ex = Experiment(name, out, quick, stop, plan=p)
     try:
@@ -79,7 +100,8 @@ def main(args: argparse.Namespace) -> int:
         raise UsageError(f"--runs must be 1..100, got {args.runs}")
     out = Path(args.out or f"out/experiments/{args.name}")
     with StopFlag() as stop:
-        ex = run_experiment(args.name, out, quick=args.quick, runs=args.runs, stop=stop)
+        ex = run_experiment(args.name, out, quick=args.quick, runs=args.runs, stop=stop,
+                            online_placement_mm=args.online_placement)
     for r in ex.runs:
         print(f"{args.name}: {r['hand'].upper()} {r['object']} {r['method']:<8} sets {r['training_sets']:>2} "
               + " ".join(f"{k}={v}" for k, v in (r.get("condition") or {}).items())

@@ -32,7 +32,7 @@ from hub.config import HubConfig
 from hub.dataset import load_feature_sets
 from hub.experiment import _start_class, filter_configs
 from hub.experiments.figures import plot_object_posteriors
-from hub.experiments.rig import RIGS, Interrupted, RigSession, hub_config, write_twin_config
+from hub.experiments.rig import RIGS, Interrupted, RigSession, hub_config
 from hub.experiments.runner import Experiment, PlanBase, fmt, ideal_error, pm, run_entry, table
 from hub.experiments.seed000_tracking import TWINS
 from hub.manipulation.controller import Controller
@@ -48,6 +48,7 @@ from hub.manipulation.online import RigEnvironment, make_targets
 from hub.manipulation.plots import plot_trajectories
 from hub.perception.features import FeatureSet
 from hub.perception.improved import LocationMethod, make_method
+from hub.twinrig import write_twin_config
 
 NAME = "identify"
 DEFAULT_RUNS = 3  # per true cylinder

@@ -7,7 +7,7 @@ set, as the papers' sets were separate runs) and runs online manipulation (a new
 run, as the papers' five runs were), measuring against the twin's true pose.
 
 Twin configs that differ from the shipped ones (another placement, another seed) are written
-next to the results by :func:`write_twin_config`, so every run can be repeated from the files.
+next to the results by :func:`hub.twinrig.write_twin_config`, so every run can be repeated from the files.
 """
 
 from __future__ import annotations
@@ -15,7 +15,6 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import logging
-import re
 from collections.abc import Callable
 from pathlib import Path
 from types import TracebackType
@@ -33,7 +32,6 @@ from hub.gripper.base import GripperCommError, GripperMotionError
 from hub.manipulation.loop import FilterConfig, ManipulationRun, manipulate
 from hub.manipulation.online import RigEnvironment
 from hub.perception.improved import LocationMethod
-from hub.twin.config import load_twin_config
 from hub.twinrig import REPO, TwinRig
 
 log = logging.getLogger(__name__)
@@ -83,31 +81,6 @@ def hub_config(path: Path, *, frames: int | None = None, moves: int | None = Non
         cfg = dataclasses.replace(cfg, object=dataclasses.replace(
             o, name=object_name or o.name, diameter_mm=o.diameter_mm if diameter_mm is None else diameter_mm))
     return cfg
-
-
-def write_twin_config(base: Path, out: Path, *, placement_mm: float | None = None,
-                      seed: int | None = None) -> Path:
-    """Copy twin config ``base`` to ``out`` with another ``[object] placement_mm`` and/or
-    top-level ``seed`` (comments kept), and check that it loads with those values."""
-    text = base.read_text()
-    subs = []
-    if seed is not None:
-        subs.append((r"(?m)^seed\s*=\s*[^#\n]*", f"seed = {int(seed)}"))
-    if placement_mm is not None:
-        subs.append((r"(?m)^placement_mm\s*=\s*[^#\n]*", f"placement_mm = {float(placement_mm)!r}  "))
-    for pattern, repl in subs:
-        text, n = re.subn(pattern, repl, text, count=1)
-        if n != 1:
-            raise ExperimentError(f"{base}: no line {pattern!r} to replace; give the file a top-level "
-                                  "`seed =` and an `[object] placement_mm =` line")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(text)
-    cfg = load_twin_config(out)
-    if (placement_mm is not None and cfg.object.placement_mm != float(placement_mm)) or (
-            seed is not None and cfg.seed != int(seed)):
-        raise ExperimentError(f"{out}: written, but it loads as placement {cfg.object.placement_mm} mm, "
-                              f"seed {cfg.seed}; check {base}")
-    return out
 
 
 class RigSession:

@@ -2,7 +2,8 @@
 
 GR2 with the 20 mm cylinder. The object's placement along the axis from the palm is the twin's
 ``[object] placement_mm`` (negative: towards the palm); a twin config per placement is written
-to ``OUT/twin/``. Two training regimes, the same number of training sets each:
+to ``OUT/twin/``. Each test placement is Table III's plus the plan's ``online_placement_mm``
+(the offset of the papers' online runs from their training, docs/twin-calibration.md). Two training regimes, the same number of training sets each:
 
 - **placement 0** (the paper): every set collected at 0 mm;
 - **pooled** (what seed 001 Sec. V proposes): the sets spread over several placements
@@ -20,10 +21,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from hub.dataset import load_feature_sets
-from hub.experiment import _start_class, filter_configs, models_for
+from hub.experiment import GR2_ONLINE_PLACEMENT_MM, _start_class, filter_configs, models_for
 from hub.experiments.figures import plot_errors_by, plot_mean_trajectories
 from hub.experiments.paper_values import GR2_TABLE_III, TABLE_III_SOURCE, with_source
-from hub.experiments.rig import RIGS, hub_config, write_twin_config
+from hub.experiments.rig import RIGS, hub_config
 from hub.experiments.runner import (
     Experiment,
     PlanBase,
@@ -37,6 +38,7 @@ from hub.experiments.runner import (
 from hub.manipulation.loop import ManipulationRun
 from hub.manipulation.online import make_targets
 from hub.perception.validate import monte_carlo
+from hub.twinrig import write_twin_config
 
 NAME = "seed001-placement"
 DEFAULT_RUNS = 5  # seed 001: "the experiment is run 5 times at each initial placement"
@@ -54,6 +56,9 @@ class Plan(PlanBase):
     run_moves: int | None = None  # only the first N targets of the sinusoid, at its pace
     runs: int = DEFAULT_RUNS
     iterations: int = 1000
+    # Table III's placements are the paper's, whose "0 mm" online runs erred like its other online
+    # runs (5.7 deg): each test placement's twin session holds the object this much further on
+    online_placement_mm: float = GR2_ONLINE_PLACEMENT_MM
 
     def pooled_counts(self) -> dict[float, int]:
         """Sets per training placement of the pooled regime: ``training_sets`` split as evenly
@@ -73,8 +78,8 @@ def plan(quick: bool, runs: int | None) -> Plan:
     return Plan(runs=runs or DEFAULT_RUNS)
 
 
-def _twin(ex: Experiment, placement: float, seed: int) -> Path:
-    return write_twin_config(RIGS / "gr2" / "twin.toml", ex.out / "twin" / f"twin-{placement:+g}mm.toml",
+def _twin(ex: Experiment, placement: float, seed: int, role: str) -> Path:
+    return write_twin_config(RIGS / "gr2" / "twin.toml", ex.out / "twin" / f"twin-{role}{placement:+g}mm.toml",
                              placement_mm=placement, seed=seed)
 
 
@@ -92,7 +97,7 @@ def run(ex: Experiment, p: Plan) -> None:
     for pl in sorted(need):
         ex.say(f"training at {pl:+g} mm: {need[pl]} set(s) over Zenoh")
         out = ex.out / f"train{pl:+g}mm"
-        with ex.session(cfg, _twin(ex, pl, next(seeds)), out / "logs") as rs, ex.timed("collect_s"):
+        with ex.session(cfg, _twin(ex, pl, next(seeds), "train"), out / "logs") as rs, ex.timed("collect_s"):
             files[pl] = rs.collect(out / "sets", need[pl], f"train {pl:+g} mm")
     regimes = {"placement 0": files[0.0][:p.training_sets],
                "pooled": [f for pl, n in pooled.items() for f in files[pl][:n]]}
@@ -106,7 +111,7 @@ def run(ex: Experiment, p: Plan) -> None:
     for pl in p.placements:
         out = ex.out / f"test{pl:+g}mm"
         ex.say(f"placement {pl:+g} mm: {p.test_sets} test set(s), then {p.runs} run(s) per regime and method")
-        with ex.session(cfg, _twin(ex, pl, next(seeds)), out / "logs") as rs:
+        with ex.session(cfg, _twin(ex, pl + p.online_placement_mm, next(seeds), "test"), out / "logs") as rs:
             with ex.timed("collect_s"):
                 test_files = rs.collect(out / "test", p.test_sets, f"test {pl:+g} mm")
             with ex.timed("online_s"):
@@ -130,6 +135,7 @@ def run(ex: Experiment, p: Plan) -> None:
                     row = run_entry(hand="gr2", obj=cfg.object.name, method=m, training_sets=p.training_sets,
                                     units="deg", passive=passive, online=runs_by.get((pl, reg, m), []),
                                     paper=paper, placement_mm=pl, training=reg,
+                                    online_placement_mm=pl + p.online_placement_mm,
                                     training_placements_mm=[0.0] if reg == "placement 0" else sorted(pooled),
                                     condition={"placement_mm": pl, "training": reg},
                                     frames_per_class=cfg.collect.frames_per_class, test_sets=p.test_sets,

@@ -3,7 +3,8 @@
 20 mm cylinder: one twin session collects the largest number of training sets once (10, a new
 grasp each) and a test set; models trained on the first 1, 5 and 10 sets each follow seed 001's
 sinusoid ``runs`` times (5 by default, as the paper) per pipeline, each run from a new grasp
-(Fig. 9). Then the 25, 30 and 35 mm cylinders (``deploy/rigs/gr2/hub-<d>mm.toml``: their Table I
+(Fig. 9), in a second twin session with the object at the plan's ``online_placement_mm`` from
+the training placement (docs/twin-calibration.md). Then the 25, 30 and 35 mm cylinders (``deploy/rigs/gr2/hub-<d>mm.toml``: their Table I
 ranges; ``twin-<d>mm.toml``), 10 sets each, the same runs (Fig. 10). Table II: per cylinder the
 error over the full trajectory, its first 30 and last 30 moves, mean ± spread over runs.
 """
@@ -14,7 +15,13 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from hub.dataset import load_feature_sets
-from hub.experiment import _start_class, filter_configs, models_for
+from hub.experiment import (
+    GR2_ONLINE_PLACEMENT_MM,
+    _start_class,
+    filter_configs,
+    models_for,
+    online_twin,
+)
 from hub.experiments.figures import plot_mean_trajectories
 from hub.experiments.paper_values import (
     GR2_TABLE_II,
@@ -61,6 +68,8 @@ class Plan(PlanBase):
     run_moves: int | None = None
     runs: int = DEFAULT_RUNS
     iterations: int = 1000
+    # the online runs' twin session holds the object this far from the training placement
+    online_placement_mm: float = GR2_ONLINE_PLACEMENT_MM
 
 
 def plan(quick: bool, runs: int | None) -> Plan:
@@ -92,7 +101,10 @@ def run(ex: Experiment, p: Plan) -> None:
     ex.intro = (f"Training sets collected over Zenoh, a new grasp each; {p.runs} online run(s) per condition "
                 f"and pipeline, each from a new grasp, along {f'the first {p.run_moves} moves of ' if p.run_moves else ''}"
                 f"the {p.moves or 200}-move sinusoid. Errors in degrees, "
-                "mean ± spread (standard deviation) over runs.")
+                "mean ± spread (standard deviation) over runs. The online runs are a second twin session "
+                f"with the object {p.online_placement_mm:+g} mm along the palm axis from where the training "
+                "and test sets were collected (the twin's calibration to the paper's online conditions, "
+                "docs/twin-calibration.md).")
     runs_by: dict[tuple[float, int, str], list[ManipulationRun]] = {}
     rows: list[dict] = []
     for d in p.cylinders:
@@ -103,26 +115,27 @@ def run(ex: Experiment, p: Plan) -> None:
         conds = p.training_sets if d == 20.0 else (top,)
         ex.say(f"{name}: {top} training + {p.test_sets} test set(s) over Zenoh, then {p.runs} run(s) per "
                f"method for {', '.join(map(str, conds))} training set(s)")
-        with ex.session(cfg, twin_toml, out / "logs") as rs:
-            with ex.timed("collect_s"):
-                train_files = rs.collect(out / "train", top, f"{name} train")
-                test_files = rs.collect(out / "test", p.test_sets, f"{name} test")
-            targets = make_targets(cfg)[:p.run_moves]
-            fitted = {}
-            for n_sets in conds:
-                train, _ = load_feature_sets(train_files[:n_sets])
-                fitted[n_sets] = (train, models_for(train), filter_configs(cfg, train))
-            with ex.timed("online_s"):
-                for r in range(p.runs):
-                    for n_sets in conds:
-                        train, models, filters = fitted[n_sets]
-                        for m in p.methods:
-                            key = (d, n_sets, m)
-                            run_ = rs.online(models[m], filters[m], targets, train.class_values,
-                                             _start_class(cfg, train.n_classes),
-                                             f"{name} {n_sets} set(s) {m} run {r + 1}")
-                            runs_by.setdefault(key, []).append(run_)
-                            ex.say(f"{name} {n_sets} set(s) {m} run {r + 1}: {run_.summary()['mean_error']:.2f} deg")
+        with ex.session(cfg, twin_toml, out / "logs") as rs, ex.timed("collect_s"):
+            train_files = rs.collect(out / "train", top, f"{name} train")
+            test_files = rs.collect(out / "test", p.test_sets, f"{name} test")
+        targets = make_targets(cfg)[:p.run_moves]
+        fitted = {}
+        for n_sets in conds:
+            train, _ = load_feature_sets(train_files[:n_sets])
+            fitted[n_sets] = (train, models_for(train), filter_configs(cfg, train))
+        # the online runs are a second session on the hand, the object at the online placement
+        online_toml = online_twin(twin_toml, out / "twin-online.toml", p.online_placement_mm)
+        with ex.session(cfg, online_toml, out / "logs" / "online") as rs, ex.timed("online_s"):
+            for r in range(p.runs):
+                for n_sets in conds:
+                    train, models, filters = fitted[n_sets]
+                    for m in p.methods:
+                        key = (d, n_sets, m)
+                        run_ = rs.online(models[m], filters[m], targets, train.class_values,
+                                         _start_class(cfg, train.n_classes),
+                                         f"{name} {n_sets} set(s) {m} run {r + 1}")
+                        runs_by.setdefault(key, []).append(run_)
+                        ex.say(f"{name} {n_sets} set(s) {m} run {r + 1}: {run_.summary()['mean_error']:.2f} deg")
         test, _ = load_feature_sets(test_files)
         with ex.timed("validate_s"):
             for n_sets in conds:
@@ -134,6 +147,7 @@ def run(ex: Experiment, p: Plan) -> None:
                                     passive=passive, online=runs_by.get((d, n_sets, m), []),
                                     paper=_paper(d, n_sets, top) if m == "paper" else {}, diameter_mm=d,
                                     test_sets=p.test_sets, frames_per_class=cfg.collect.frames_per_class,
+                                    online_placement_mm=p.online_placement_mm,
                                     active_ideal_error=ideal_error(targets, test.class_values,
                                                                    _start_class(cfg, test.n_classes),
                                                                    cfg.manipulate.max_step))
