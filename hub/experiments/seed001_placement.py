@@ -88,7 +88,9 @@ def run(ex: Experiment, p: Plan) -> None:
     pooled = p.pooled_counts()
     ex.intro = (f"20 mm cylinder. *placement 0*: {p.training_sets} training sets at 0 mm (the paper); *pooled*: "
                 f"the same number spread over {', '.join(f'{k:+g} mm ({v})' for k, v in pooled.items())}. "
-                f"{p.runs} online run(s) per placement, regime and pipeline, each from a new grasp. Degrees.")
+                f"{p.runs} online run(s) per placement, regime and pipeline, each from a new grasp. Degrees. "
+                f"Each placement is Table III's; its twin session holds the object {p.online_placement_mm:+g} mm "
+                "further on (where the paper's online runs sat relative to its training, docs/twin-calibration.md).")
     cfg = hub_config(RIGS / "gr2" / "hub.toml", frames=p.frames, moves=p.moves, direction=p.direction)
     need = {pl: max(pooled.get(pl, 0), p.training_sets if pl == 0.0 else 0) for pl in {0.0, *pooled}}
     files: dict[float, list] = {}
