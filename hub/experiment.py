@@ -63,8 +63,8 @@ class HandPlan:
     # same sets.
     direction: Literal["up", "alternate"] = "alternate"
     # Where the online grasps sit relative to the training placement (mm along the twin's
-    # placement axis). The online runs are a second session on the hand, as the papers' were:
-    # see GR2_ONLINE_PLACEMENT_MM.
+    # placement axis); the online runs are a second session on the hand. See
+    # GR2_ONLINE_PLACEMENT_MM.
     online_placement_mm: float = 0.0
 
 
@@ -172,9 +172,9 @@ def online_twin(twin: str | Path, out: Path, online_placement_mm: float) -> Path
 def run_hand(plan: HandPlan, out: Path, stop: StopFlag | None = None) -> dict[str, object]:
     """Run one hand's experiment; writes datasets, figures and returns its results.
 
-    Two sessions on the twin, as the papers collected their data and manipulated on separate
-    occasions: one collects the training and test sets, the other runs online with the object
-    at the plan's online placement (:func:`online_twin`)."""
+    Two sessions on the twin: one collects the training and test sets, the other runs online
+    with the object at the plan's online placement (:func:`online_twin`; why the GR2's is not
+    0: :data:`GR2_ONLINE_PLACEMENT_MM`)."""
     cfg = _configure(plan)
     hand_out = out / plan.hand
     hand_out.mkdir(parents=True, exist_ok=True)
