@@ -24,10 +24,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
-from common.session import StopFlag, open_session
-from hub.collect import RigContext, attach_sensors, run_collect
-from hub.config import HubConfig, load_hub_config, load_rig_gripper
+from common.session import StopFlag
+from hub.collect import run_collect
+from hub.config import HubConfig, load_hub_config
 from hub.dataset import load_feature_sets
+from hub.experiments.rig import attach_hub
 from hub.manipulation.loop import FilterConfig, ManipulationRun, TestSetEnvironment, manipulate
 from hub.manipulation.online import RigEnvironment, make_targets, motion_kernel
 from hub.manipulation.plots import plot_class_errors, plot_trajectories
@@ -145,20 +146,6 @@ def _start_class(cfg: HubConfig, n: int) -> int:
     return 0 if cfg.rig.hand == "m2" else n // 2
 
 
-def _attached(rig: TwinRig, cfg: HubConfig, stack: contextlib.ExitStack) -> RigContext:
-    """The hub's side of ``rig``: its Zenoh session, the real gripper driver on the emulated
-    bus and the sensors, all closed by ``stack``."""
-    from hub.gripper import make_gripper
-
-    session = stack.enter_context(open_session(rig.zenoh_config()))
-    gripper = stack.enter_context(make_gripper(rig.gripper_config(load_rig_gripper(cfg))))
-    ctx = attach_sensors(cfg, session, gripper)
-    stack.callback(ctx.fusion.close)
-    if ctx.truth is not None:
-        stack.callback(ctx.truth.close)
-    return ctx
-
-
 def online_twin(twin: str | Path, out: Path, online_placement_mm: float) -> Path:
     """The twin config of an online session, written to ``out``: twin config ``twin`` with the
     object ``online_placement_mm`` further along its placement axis and the next seed (the
@@ -178,12 +165,14 @@ def run_hand(plan: HandPlan, out: Path, stop: StopFlag | None = None) -> dict[st
     cfg = _configure(plan)
     hand_out = out / plan.hand
     hand_out.mkdir(parents=True, exist_ok=True)
+    # written first: an online placement the twin refuses fails before anything is collected
+    online_toml = online_twin(plan.twin, hand_out / "twin-online.toml", plan.online_placement_mm)
     t0 = time.monotonic()
     timings: dict[str, float] = {}
     online: dict[str, ManipulationRun] = {}
     with TwinRig(plan.twin, plan.edges, hand_out / "logs") as rig:
         with contextlib.ExitStack() as stack:
-            ctx = _attached(rig, cfg, stack)
+            ctx = attach_hub(rig, cfg, stack)
             timings["bring_up_s"] = time.monotonic() - t0
             ctx.gripper.grasp()
             t = time.monotonic()
@@ -197,10 +186,9 @@ def run_hand(plan: HandPlan, out: Path, stop: StopFlag | None = None) -> dict[st
     targets = make_targets(cfg)[:plan.run_moves]
     n = train.n_classes
     t = time.monotonic()
-    twin = online_twin(plan.twin, hand_out / "twin-online.toml", plan.online_placement_mm)
-    with TwinRig(twin, plan.edges, hand_out / "logs" / "online") as rig:
+    with TwinRig(online_toml, plan.edges, hand_out / "logs" / "online") as rig:
         with contextlib.ExitStack() as stack:
-            ctx = _attached(rig, cfg, stack)
+            ctx = attach_hub(rig, cfg, stack)
             for name in ("paper", "improved"):
                 ctx.gripper.release()  # each run from a new grasp, as the papers' runs were
                 ctx.gripper.grasp()

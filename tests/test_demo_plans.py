@@ -6,8 +6,10 @@ import dataclasses
 from pathlib import Path
 
 import numpy as np
+import pytest
 
-from hub.experiment import GR2_ONLINE_PLACEMENT_MM, _configure, online_twin, plans
+from common.errors import ConfigError
+from hub.experiment import GR2_ONLINE_PLACEMENT_MM, _configure, online_twin, plans, run_hand
 from hub.manipulation.online import make_targets
 from hub.twin.config import load_twin_config
 from tests.conftest import REPO
@@ -49,3 +51,10 @@ def test_the_online_twin_moves_the_object_and_draws_new_grasps(tmp_path: Path) -
     assert online.seed == cfg.seed + 1  # not a replay of the training session's grasps
     # everything else is the calibrated twin
     assert dataclasses.replace(online, seed=cfg.seed, object=cfg.object) == cfg
+
+
+def test_an_online_placement_the_twin_refuses_fails_before_anything_is_collected(tmp_path: Path) -> None:
+    gr2 = next(p for p in plans(quick=True, online_placement_mm=20.0) if p.hand == "gr2")
+    with pytest.raises(ConfigError, match="placement_mm"):
+        run_hand(gr2, tmp_path)
+    assert not (tmp_path / "gr2" / "logs").exists()  # no twin was started

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from common.errors import UsageError
+from common.errors import ConfigError, UsageError
 from hub.cli import main as hub_main
 from hub.experiment import GR2_ONLINE_PLACEMENT_MM
 from hub.experiments import EXPERIMENTS
@@ -179,3 +179,12 @@ def test_the_seed001_experiments_run_online_at_the_calibrated_placement_unless_t
     with pytest.raises(UsageError, match="no online placement"):
         run_experiment("seed000-tracking", tmp_path / "x", quick=True, online_placement_mm=1.0)
     assert not (tmp_path / "x").exists()  # refused before anything ran
+
+
+@pytest.mark.parametrize("name", ["seed001-training-sets", "seed001-placement"])
+def test_an_online_placement_the_twin_refuses_stops_the_experiment_before_collecting(name: str,
+                                                                                   tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="placement_mm"):
+        run_experiment(name, tmp_path / "x", quick=True, online_placement_mm=-20.0)
+    assert not list((tmp_path / "x").rglob("*.npz"))  # nothing collected
+    assert json.loads((tmp_path / "x" / "results.json").read_text())["runs"] == []

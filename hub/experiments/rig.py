@@ -83,6 +83,20 @@ def hub_config(path: Path, *, frames: int | None = None, moves: int | None = Non
     return cfg
 
 
+def attach_hub(rig: TwinRig, cfg: HubConfig, stack: contextlib.ExitStack) -> RigContext:
+    """The hub's side of a running ``rig``: its Zenoh session, the real gripper driver on the
+    emulated bus and the sensors (and the twin's truth), all closed by ``stack``."""
+    from hub.gripper import make_gripper
+
+    session = stack.enter_context(open_session(rig.zenoh_config()))
+    gripper = stack.enter_context(make_gripper(rig.gripper_config(load_rig_gripper(cfg))))
+    ctx = attach_sensors(cfg, session, gripper)
+    stack.callback(ctx.fusion.close)
+    if ctx.truth is not None:
+        stack.callback(ctx.truth.close)
+    return ctx
+
+
 class RigSession:
     """``with RigSession(cfg, twin_toml, logdir, stop) as rs: rs.collect(...); rs.online(...)``."""
 
@@ -101,15 +115,7 @@ class RigSession:
     def __enter__(self) -> RigSession:
         try:
             self.rig = self._stack.enter_context(TwinRig(self.twin, EDGES[self.cfg.rig.hand], self.logdir))
-            gcfg = self.rig.gripper_config(load_rig_gripper(self.cfg))
-            session = self._stack.enter_context(open_session(self.rig.zenoh_config()))
-            from hub.gripper import make_gripper
-
-            gripper = self._stack.enter_context(make_gripper(gcfg))
-            ctx = attach_sensors(self.cfg, session, gripper)
-            self._stack.callback(ctx.fusion.close)
-            if ctx.truth is not None:
-                self._stack.callback(ctx.truth.close)
+            ctx = attach_hub(self.rig, self.cfg, self._stack)
             if ctx.truth is None:
                 raise ExperimentError(f"{self.twin}: the twin publishes no ground truth; the experiments "
                                       "score against the twin's true pose")

@@ -96,10 +96,13 @@ def run(ex: Experiment, p: Plan) -> None:
     files: dict[float, list] = {}
     # Each twin session gets its own seed: no two sessions draw the same grasp placements.
     seeds = iter(range(100, 1000))
+    # every session's twin config written first: a placement the twin refuses fails at once
+    train_twins = {pl: _twin(ex, pl, next(seeds), "train") for pl in sorted(need)}
+    test_twins = {pl: _twin(ex, pl + p.online_placement_mm, next(seeds), "test") for pl in p.placements}
     for pl in sorted(need):
         ex.say(f"training at {pl:+g} mm: {need[pl]} set(s) over Zenoh")
         out = ex.out / f"train{pl:+g}mm"
-        with ex.session(cfg, _twin(ex, pl, next(seeds), "train"), out / "logs") as rs, ex.timed("collect_s"):
+        with ex.session(cfg, train_twins[pl], out / "logs") as rs, ex.timed("collect_s"):
             files[pl] = rs.collect(out / "sets", need[pl], f"train {pl:+g} mm")
     regimes = {"placement 0": files[0.0][:p.training_sets],
                "pooled": [f for pl, n in pooled.items() for f in files[pl][:n]]}
@@ -113,7 +116,7 @@ def run(ex: Experiment, p: Plan) -> None:
     for pl in p.placements:
         out = ex.out / f"test{pl:+g}mm"
         ex.say(f"placement {pl:+g} mm: {p.test_sets} test set(s), then {p.runs} run(s) per regime and method")
-        with ex.session(cfg, _twin(ex, pl + p.online_placement_mm, next(seeds), "test"), out / "logs") as rs:
+        with ex.session(cfg, test_twins[pl], out / "logs") as rs:
             with ex.timed("collect_s"):
                 test_files = rs.collect(out / "test", p.test_sets, f"test {pl:+g} mm")
             with ex.timed("online_s"):

@@ -115,6 +115,8 @@ def run(ex: Experiment, p: Plan) -> None:
         conds = p.training_sets if d == 20.0 else (top,)
         ex.say(f"{name}: {top} training + {p.test_sets} test set(s) over Zenoh, then {p.runs} run(s) per "
                f"method for {', '.join(map(str, conds))} training set(s)")
+        # written first: an online placement the twin refuses fails before anything is collected
+        online_toml = online_twin(twin_toml, out / "twin-online.toml", p.online_placement_mm)
         with ex.session(cfg, twin_toml, out / "logs") as rs, ex.timed("collect_s"):
             train_files = rs.collect(out / "train", top, f"{name} train")
             test_files = rs.collect(out / "test", p.test_sets, f"{name} test")
@@ -124,7 +126,6 @@ def run(ex: Experiment, p: Plan) -> None:
             train, _ = load_feature_sets(train_files[:n_sets])
             fitted[n_sets] = (train, models_for(train), filter_configs(cfg, train))
         # the online runs are a second session on the hand, the object at the online placement
-        online_toml = online_twin(twin_toml, out / "twin-online.toml", p.online_placement_mm)
         with ex.session(cfg, online_toml, out / "logs" / "online") as rs, ex.timed("online_s"):
             for r in range(p.runs):
                 for n_sets in conds:
