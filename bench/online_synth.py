@@ -8,13 +8,15 @@ both pipelines follow the GR2 sinusoid (or the M2 stepped trajectory) online fro
 grasp (``hub.twin.synth_env.SynthEnvironment``), and the error |target - true pose| is
 measured against the twin's truth.
 
-- paper: histogram model, MAP decision, shifted prior with uniform fill (the baseline);
+- paper: histogram model, MAP decision, shifted prior with uniform fill, each move's log
+  likelihood averaged over its K frames and F features (the papers' form,
+  ``hub.manipulation.filter.weigh_evidence``; the baseline);
 - improved: ``hub.experiment.models_for`` / ``filter_configs`` (the improved model, the motion
   kernel learnt from the training runs' truth, the local continuous estimate);
-- paper-mean (only when asked for): the papers' pipeline with each move's log likelihood
-  averaged over its K frames and F features instead of summed, as some re-implementations of
-  the histogram method do. The decision is the same; the posterior is far softer, so the shifted
-  prior weighs as much as one move's evidence.
+- paper-sum (only when asked for): the papers' pipeline with the move's log likelihood summed
+  instead (independent evidence), as this project's baseline was until session 7. The decision
+  of a move is the same; the posterior is near-certain after every move, so the shifted prior
+  hardly counts.
 
 No Zenoh, processes or servo bus: the over-Zenoh figures come from ``inhand-hub demo`` and
 ``inhand-hub experiment``; this is the quick way to compare protocols and filters.
@@ -60,7 +62,7 @@ from hub.twin.synth import SynthPlan, TwinSynth  # noqa: E402
 from hub.twin.synth_env import SynthEnvironment  # noqa: E402
 from hub.validate_cmd import measured_class_values  # noqa: E402
 
-PIPELINES = ("paper", "improved", "paper-mean")
+PIPELINES = ("paper", "improved", "paper-sum")
 
 
 def ints(text: str) -> list[int]:
@@ -100,9 +102,9 @@ def run_seed(hand: str, seed: int, direction: str, sets: list[int], frames: int,
             filters["improved"] = dataclasses.replace(filters["improved"], kernel=None)
         if improved_ll_scale != 1.0:
             models["improved"] = ScaledLikelihood(models["improved"], improved_ll_scale)  # type: ignore[assignment]
-        # the same histogram model, its move log likelihood averaged over K frames and F features
-        models["paper-mean"] = ScaledLikelihood(models["paper"], 1.0 / (frames * train.X.shape[1]))  # type: ignore[assignment]
-        filters["paper-mean"] = filters["paper"]
+        # the same histogram model, its move log likelihood summed over K frames and F features
+        models["paper-sum"] = models["paper"]
+        filters["paper-sum"] = dataclasses.replace(filters["paper"], evidence="sum")
         targets = make_targets(hub)
         start = train.n_classes // 2 if hand == "gr2" else 0
         for offset in online_placements:
@@ -160,7 +162,7 @@ def main() -> None:
     ap.add_argument("--moves", type=int, default=200, help="length of the sinusoid (GR2)")
     ap.add_argument("--direction", default="up,alternate", help="'up', 'alternate' or both")
     ap.add_argument("--pipelines", default="paper,improved",
-                    help="comma-separated: 'paper', 'improved', 'paper-mean' (default: the first two)")
+                    help="comma-separated: 'paper', 'improved', 'paper-sum' (default: the first two)")
     ap.add_argument("--twin", default=None, help="twin TOML (default: the rig's deploy/rigs/HAND/twin.toml)")
     ap.add_argument("--hub", default=None,
                     help="hub TOML (default: the rig's deploy/rigs/HAND/hub.toml; another cylinder's "

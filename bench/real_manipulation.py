@@ -11,9 +11,10 @@ a fifth of each class's taps (``hub.perception.validate.stratified_split``), so 
 environment has every class; one tap is one move's data (K = 1: each tap is a new contact with
 its own random shear, the nuisance of these data).
 
-Pipelines: *paper* (histogram model, MAP, shifted prior with uniform fill), *paper-mean* (the
-same with the move's log likelihood averaged over its features instead of summed, as some
-re-implementations do: an ablation) and *improved* (the registry's improved model and the
+Pipelines: *paper* (histogram model, MAP, shifted prior with uniform fill, the move's log
+likelihood averaged over its features: the papers' form, ``hub.manipulation.filter.weigh_evidence``),
+*paper-sum* (the same with the log likelihood summed instead, as this project's papers'
+pipeline did until session 7: an ablation) and *improved* (the registry's improved model and the
 local continuous estimate; no motion kernel, since the virtual hand lands exactly where it
 is told). Errors are |target - true class value| per move, in the label's units; the grid
 floor (a perfect estimate, whole-class moves) is about a quarter of a class.
@@ -45,7 +46,7 @@ from hub.manipulation.plots import plot_trajectories  # noqa: E402
 from hub.manipulation.trajectories import sinusoid  # noqa: E402
 from hub.perception.features import FeatureSet  # noqa: E402
 from hub.perception.improved import make_method  # noqa: E402
-from hub.perception.method import LocationMethod, ScaledLikelihood  # noqa: E402
+from hub.perception.method import LocationMethod  # noqa: E402
 from hub.perception.validate import stratified_split  # noqa: E402
 
 # where tests/conftest.py looks too: $INHAND_SHARED, beside the checkout, the workplace's
@@ -55,7 +56,7 @@ REAL = next((p / "data" / "tactip-127-surface2d" for p in _SHARED
              if (p / "data" / "tactip-127-surface2d" / "targets.csv").is_file()),
             _SHARED[0] / "data" / "tactip-127-surface2d")
 UNITS = {"pose_6": "deg", "pose_2": "mm"}
-PIPELINES = ("paper", "paper-mean", "improved")
+PIPELINES = ("paper", "paper-sum", "improved")
 
 
 def load(real: Path, label: str, n_classes: int = 40) -> FeatureSet:
@@ -72,11 +73,10 @@ def pipelines(train: FeatureSet, max_step: int) -> dict[str, tuple[LocationMetho
                                           class_values=train.class_values, groups=train.groups,
                                           moves=train.moves)
               for name in ("paper", "improved")}
-    paper = FilterConfig(max_step=max_step)
     return {
-        "paper": (fitted["paper"], paper),
-        # one frame per move here, so the mean is over the F features only
-        "paper-mean": (ScaledLikelihood(fitted["paper"], 1.0 / train.X.shape[1]), paper),  # type: ignore[dict-item]
+        # one frame per move here, so the papers' mean is over the F features only
+        "paper": (fitted["paper"], FilterConfig(max_step=max_step, evidence="mean")),
+        "paper-sum": (fitted["paper"], FilterConfig(max_step=max_step, evidence="sum")),
         "improved": (fitted["improved"], FilterConfig(estimator="local", max_step=max_step)),
     }
 

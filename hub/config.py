@@ -77,6 +77,10 @@ class ManipulateSection:
     step_mm: float = setting(5.0, lo=0.0, hi=1000.0)  # stepped: size of each step, label units
     fill: Literal["uniform", "edge", "zero"] = "uniform"
     estimator: Literal["map", "mean", "local", "median"] = "map"
+    # how a move's log likelihood enters Bayes rule: "mean" over its frames and features (the
+    # papers' histogram method), "sum" (as the model gives it), "auto": "mean" for the papers'
+    # model, "sum" for the calibrated ones (hub.manipulation.loop.evidence_for)
+    evidence: Literal["auto", "mean", "sum"] = "auto"
     max_step: int = setting(5, lo=1, hi=40)
     # learn the motion-noise kernel from the training sets' true poses (what each step added to
     # the landing error); sets that hold only nominal class values give none (warned)

@@ -9,7 +9,7 @@ along the paper's trajectory with the papers' filter and with the improved one, 
 error against the twin's true pose.
 
 The "paper" pipeline is exactly the seed papers' (histogram likelihood, MAP decision, shifted
-prior with uniform fill). The "improved" one uses the best calibrated method of
+prior with uniform fill, each move's log likelihood averaged over its frames and features). The "improved" one uses the best calibrated method of
 :mod:`hub.perception.improved`, a continuous estimate and a motion-noise prediction step
 learnt from the training runs' true landing positions.
 """
@@ -129,8 +129,9 @@ def fit(name: str, train: FeatureSet) -> LocationMethod:
 def filter_configs(cfg: HubConfig, train: FeatureSet) -> dict[str, FilterConfig]:
     """The manipulation filter of each pipeline ("paper", "improved") for a training run."""
     return {
-        "paper": FilterConfig(max_step=cfg.manipulate.max_step, turn_classes=cfg.manipulate.turn_classes),
-        "improved": FilterConfig(kernel=motion_kernel(train), estimator="local",
+        "paper": FilterConfig(evidence="mean", max_step=cfg.manipulate.max_step,
+                              turn_classes=cfg.manipulate.turn_classes),
+        "improved": FilterConfig(kernel=motion_kernel(train), estimator="local", evidence="sum",
                                  max_step=cfg.manipulate.max_step, turn_classes=cfg.manipulate.turn_classes),
     }
 

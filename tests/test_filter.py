@@ -9,7 +9,14 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hub.manipulation.filter import estimate, learn_motion_kernel, predict, shift, update
+from hub.manipulation.filter import (
+    estimate,
+    learn_motion_kernel,
+    predict,
+    shift,
+    update,
+    weigh_evidence,
+)
 
 
 def naive_shift_int(p, m, fill):
@@ -71,6 +78,23 @@ def test_update_is_safe() -> None:
         update(prior, np.zeros(4))
     with pytest.raises(ValueError, match="non-negative"):
         update(np.array([0.5, -0.1, 0.6]), np.zeros(3))
+
+
+def test_weigh_evidence_matches_naive_mean_and_sum(rng) -> None:
+    k, f, c = 10, 508, 40
+    per = rng.normal(-3.0, 1.0, (k, f, c))  # per frame, feature and class log probabilities
+    move = per.sum(axis=(0, 1))  # what a model gives: the move's summed log likelihood (C,)
+    naive = [sum(per[i, j, n] for i in range(k) for j in range(f)) / (k * f) for n in range(c)]
+    assert np.allclose(weigh_evidence(move, k * f, "mean"), naive)
+    assert np.array_equal(weigh_evidence(move, k * f, "sum"), move)
+    # the move's own decision is the same either way; the posterior is far softer
+    assert np.argmax(weigh_evidence(move, k * f, "mean")) == np.argmax(move)
+    flat = np.full(c, 1.0 / c)
+    assert update(flat, weigh_evidence(move, k * f, "mean")).max() < update(flat, move).max()
+    with pytest.raises(ValueError, match="evidence"):
+        weigh_evidence(move, k * f, "median")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="n_values"):
+        weigh_evidence(move, 0, "mean")
 
 
 def test_predict_blur_matches_naive_convolution(rng) -> None:

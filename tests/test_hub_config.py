@@ -35,3 +35,16 @@ def test_hub_config_errors(tmp_path: Path) -> None:
     p.write_text(f'sensors = ["a"]\ngripper = "{DEPLOY / "gr2" / "gripper.toml"}"\n[rig]\nname = "x"\nhand = "m2"\n')
     with pytest.raises(ConfigError, match="does not match rig hand"):
         load_rig_gripper(load_hub_config(p))
+
+
+def test_manipulate_evidence_is_checked_and_reaches_the_filter(tmp_path: Path) -> None:
+    from hub.manipulation.online import filter_config
+
+    p = tmp_path / "hub.toml"
+    base = 'sensors = ["a"]\n[rig]\nname = "x"\nhand = "m2"\n[manipulate]\n'
+    p.write_text(base + 'evidence = "median"\n')
+    with pytest.raises(ConfigError, match="evidence"):
+        load_hub_config(p)
+    assert load_hub_config(DEPLOY / "gr2" / "hub.toml").manipulate.evidence == "auto"
+    p.write_text(base + 'evidence = "sum"\n')
+    assert filter_config(load_hub_config(p)).evidence == "sum"

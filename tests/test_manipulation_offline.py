@@ -47,6 +47,31 @@ def test_offline_tracks_a_separable_world(method: str) -> None:
     assert np.all(np.abs(run.commands) <= 5)
 
 
+def test_the_papers_model_weighs_a_move_by_its_mean_log_likelihood() -> None:
+    """"auto" evidence: the papers' uncalibrated histogram averages each move's log likelihood
+    over its K frames and F features; a calibrated model's is used as it is."""
+    from hub.manipulation.loop import evidence_for
+
+    rng = np.random.default_rng(5)
+    train, test = synthetic_world(rng, 3, 1.2), synthetic_world(rng, 1, 1.2)
+    paper = make_method("paper").fit(train.X, train.classes, 40, class_values=train.class_values)
+    cal = make_method("paper+cal").fit(train.X, train.classes, 40, class_values=train.class_values,
+                                       groups=train.groups, moves=train.moves)
+    assert evidence_for(paper) == "mean" and evidence_for(cal) == "sum"
+    assert evidence_for(paper, "sum") == "sum" and evidence_for(cal, "mean") == "mean"
+    targets = np.full(3, 9.5)
+    runs = {e: manipulate(TestSetEnvironment(test, seed=2), paper, targets, train.class_values,
+                          FilterConfig(evidence=e)) for e in ("auto", "mean", "sum")}
+    np.testing.assert_allclose(runs["auto"].posteriors, runs["mean"].posteriors)
+    # the first posterior is Bayes rule on a flat prior with the move's mean log likelihood
+    frames = TestSetEnvironment(test, seed=2).observe()
+    ll = paper.log_likelihood(frames) / frames.size
+    want = np.exp(ll - ll.max()) / np.exp(ll - ll.max()).sum()
+    np.testing.assert_allclose(runs["mean"].posteriors[0], want, rtol=1e-9)
+    # summed, one noisy move is near-certain; averaged, the belief stays open to the next moves
+    assert runs["sum"].posteriors[0].max() > 0.99 > runs["mean"].posteriors[0].max()
+
+
 def test_noisy_world_tracks_worse_and_the_filter_helps() -> None:
     rng = np.random.default_rng(4)
     train, test = synthetic_world(rng, 3, 1.2), synthetic_world(rng, 2, 1.2)

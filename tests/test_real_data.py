@@ -59,20 +59,25 @@ def test_offset_pose_2_in_mm(pose6):
 def test_manipulation_on_real_taps_in_the_papers_virtual_environment(pose6):
     """Seed 001's 200-move sinusoid over the 40 pose_6 classes (1.5 deg), the hand replaced by
     the held-out taps (one random tap of the true class per move, K = 1), as the papers'
-    offline manipulation. Measured when written with ``bench/real_manipulation.py`` (3 splits
-    x 5 runs): paper 5.02 deg (worst run 10.0), improved 0.39 deg (the grid floor is 0.37).
-    Here one split and 3 runs each; the bounds leave room for that."""
+    offline manipulation. Measured with ``bench/real_manipulation.py --splits 10`` (10 splits x
+    5 runs): paper 1.91 deg (first 30 moves 3.05, last 30 1.60; worst run 3.1), improved 0.40
+    deg (the grid floor is 0.37); ``--splits 1 --runs 3``, this test's runs: 1.77 (3.07 ->
+    1.53) and 0.39. The bounds leave room for that."""
     train, test = stratified_split(pose6.feature_set(), 0.2, seed=0)
     cv = train.class_values
     targets = sinusoid(float(cv[0]), float(cv[-1]), 200)
-    errors = {}
+    errors, first, last = {}, {}, {}
     for name, cfg in (("paper", FilterConfig()), ("improved", FilterConfig(estimator="local"))):
         m = make_method(name).fit(train.X, train.classes, train.n_classes, class_values=cv,
                                   groups=train.groups, moves=train.moves)
         runs = [manipulate(TestSetEnvironment(test, start=20, frames=1, seed=r), m, targets, cv, cfg)
                 for r in range(3)]
         errors[name] = float(np.mean([r.summary()["mean_error"] for r in runs]))
-    # the papers' pipeline struggles on real taps (hardware-like errors), the improved one tracks
-    assert errors["paper"] > 2.0
+        first[name] = float(np.mean([r.summary()["first30_error"] for r in runs]))
+        last[name] = float(np.mean([r.summary()["last30_error"] for r in runs]))
+    # the papers' pipeline errs on real taps by about a class, and its error falls over the run
+    # as the belief gathers evidence (seed 001 Table II); the improved one tracks at the floor
+    assert errors["paper"] > 1.0
+    assert first["paper"] > 1.5 * last["paper"]
     assert errors["improved"] < 0.6
     assert errors["improved"] < 0.5 * errors["paper"]

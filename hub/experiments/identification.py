@@ -36,6 +36,7 @@ from hub.experiments.rig import RIGS, Interrupted, RigSession, hub_config
 from hub.experiments.runner import Experiment, PlanBase, fmt, ideal_error, pm, run_entry, table
 from hub.experiments.seed000_tracking import TWINS
 from hub.manipulation.controller import Controller
+from hub.manipulation.filter import weigh_evidence
 from hub.manipulation.identify import (
     certain_at,
     joint_estimate,
@@ -43,7 +44,7 @@ from hub.manipulation.identify import (
     joint_update,
     uniform_beliefs,
 )
-from hub.manipulation.loop import Environment, FilterConfig, ManipulationRun, Travel
+from hub.manipulation.loop import Environment, FilterConfig, ManipulationRun, Travel, evidence_for
 from hub.manipulation.online import RigEnvironment, make_targets
 from hub.manipulation.plots import plot_trajectories
 from hub.perception.features import FeatureSet
@@ -128,10 +129,12 @@ def identify_manipulate(env: Environment, model: LocationMethod, n_objects: int,
     rows: dict[str, list] = {k: [] for k in ("targets", "true", "estimates", "commands", "posteriors", "probs")}
     start = env.true_location()
     travel = Travel(env, cfg.turn_classes)
+    weigh = evidence_for(model, cfg.evidence)
     for t, target in enumerate(np.asarray(targets, dtype=np.float64)):
         if should_stop is not None and should_stop():
             break
-        ll = np.asarray(model.log_likelihood(*travel.observe()), dtype=np.float64).reshape(n_objects, c)
+        frames, direction = travel.observe()
+        ll = weigh_evidence(model.log_likelihood(frames, direction), np.size(frames), weigh).reshape(n_objects, c)
         post, evidence = joint_update(priors, evidence, ll)
         obj, est_cls, probs = joint_estimate(post, evidence, cfg.estimator)
         cmd = ctl.command((target - values[0]) / spacing, est_cls, env.position())

@@ -4,11 +4,13 @@ Beliefs are (C,) float64 probability vectors over C location classes (class inde
 spaced uniformly along the manipulation range). The papers' active loop is::
 
     prior     = shift(posterior, move)        # egocentric: the belief moves with the object
-    posterior = update(prior, log_likelihood) # Bayes rule with the new move's evidence
+    posterior = update(prior, evidence)       # Bayes rule with the new move's evidence
 
-with the classes uncovered by the shift filled per ``fill``. :func:`predict` adds what the
-papers lack: a motion-noise kernel (the spread of where a commanded move really lands,
-learnt from training runs) blurring the shifted prior.
+with the classes uncovered by the shift filled per ``fill``, and the move's evidence its log
+likelihood weighed per :func:`weigh_evidence` (the papers' histogram method: averaged over the
+move's frames and features). :func:`predict` adds what the papers lack: a motion-noise kernel
+(the spread of where a commanded move really lands, learnt from training runs) blurring the
+shifted prior.
 """
 
 from __future__ import annotations
@@ -18,8 +20,10 @@ from typing import Literal
 import numpy as np
 
 Fill = Literal["uniform", "edge", "zero"]
+Evidence = Literal["mean", "sum"]
 
-__all__ = ["Estimator", "estimate", "learn_motion_kernel", "normalise", "predict", "shift", "update"]
+__all__ = ["Estimator", "Evidence", "estimate", "learn_motion_kernel", "normalise", "predict", "shift",
+           "update", "weigh_evidence"]
 
 
 def _check_belief(p: np.ndarray, name: str = "belief") -> np.ndarray:
@@ -120,6 +124,27 @@ def update(prior: np.ndarray, log_likelihood: np.ndarray) -> np.ndarray:
         return normalise(prior)
     post = np.exp(lp - top)
     return post / post.sum()
+
+
+def weigh_evidence(log_likelihood: np.ndarray, n_values: int, evidence: Evidence = "mean") -> np.ndarray:
+    """A move's log likelihood ``(C,)`` as it enters :func:`update`.
+
+    ``n_values`` = K frames x F features of the move. ``"sum"``: as given (the frames' and
+    features' log likelihoods summed: independent evidence). ``"mean"``: divided by
+    ``n_values``, their average, as the histogram method of the papers' group normalises it;
+    the decision of the move alone (its argmax) is the same, but one move no longer swamps
+    the shifted prior, so the belief gathers evidence over moves (seed 001: errors fall "as
+    more test data is collected, a consequence of our use of Bayesian update algorithms",
+    which the summed form's near-certain posteriors cannot give). Returns (C,) float64.
+    """
+    ll = np.asarray(log_likelihood, dtype=np.float64)
+    if evidence == "sum":
+        return ll
+    if evidence != "mean":
+        raise ValueError(f"evidence must be 'mean' or 'sum', got {evidence!r}")
+    if n_values < 1:
+        raise ValueError(f"n_values must be at least 1, got {n_values}")
+    return ll / float(n_values)
 
 
 Estimator = Literal["map", "mean", "local", "median"]

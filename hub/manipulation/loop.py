@@ -15,14 +15,22 @@ from __future__ import annotations
 import logging
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Literal, Protocol
 
 import numpy as np
 
 from hub.manipulation.controller import Controller
-from hub.manipulation.filter import Estimator, Fill, estimate, predict, update
+from hub.manipulation.filter import (
+    Estimator,
+    Evidence,
+    Fill,
+    estimate,
+    predict,
+    update,
+    weigh_evidence,
+)
 from hub.perception.features import FeatureSet
-from hub.perception.improved import LocationMethod
+from hub.perception.improved import LocationMethod, PaperMethod
 
 log = logging.getLogger(__name__)
 
@@ -51,11 +59,15 @@ class Environment(Protocol):
 class FilterConfig:
     """How the belief is carried from move to move.
 
-    The papers: ``fill="uniform"``, no kernel, ``estimator="map"``. Improvements:
-    ``kernel`` (the motion-noise prediction step), ``estimator="local"`` (continuous).
+    The papers: ``fill="uniform"``, no kernel, ``estimator="map"``, each move's log likelihood
+    averaged over its frames and features (``evidence="mean"``,
+    :func:`hub.manipulation.filter.weigh_evidence`). Improvements: ``kernel`` (the
+    motion-noise prediction step), ``estimator="local"`` (continuous). ``evidence="auto"``
+    takes the form that suits the model (:func:`evidence_for`).
     """
 
     fill: Fill = "uniform"
+    evidence: Literal["auto", "mean", "sum"] = "auto"
     kernel: tuple[float, ...] | None = None
     estimator: Estimator = "map"
     max_step: int = 5
@@ -66,6 +78,17 @@ class FilterConfig:
     @property
     def kernel_array(self) -> np.ndarray | None:
         return None if self.kernel is None else np.asarray(self.kernel, dtype=np.float64)
+
+
+def evidence_for(method: LocationMethod, evidence: Literal["auto", "mean", "sum"] = "auto") -> Evidence:
+    """How ``method``'s move log likelihood enters Bayes rule: ``evidence`` unless "auto";
+    "auto" is "mean" for the papers' histogram model as the papers use it (uncalibrated: its
+    summed log likelihood of hundreds of independent-looking features makes every posterior
+    near-certain) and "sum" for every other model, whose move log likelihood is calibrated as
+    it is (a temperature from held-out sets, frames of a move modelled as correlated)."""
+    if evidence != "auto":
+        return evidence
+    return "mean" if isinstance(method, PaperMethod) and not method.calibrate else "sum"
 
 
 @dataclass
@@ -177,11 +200,13 @@ def manipulate(
     rows: dict[str, list] = {k: [] for k in ("targets", "true", "estimates", "commands", "posteriors")}
     start = env.true_location()
     travel = Travel(env, cfg.turn_classes)
+    weigh = evidence_for(method, cfg.evidence)
     for t, target in enumerate(np.asarray(targets, dtype=np.float64)):
         if should_stop is not None and should_stop():
             log.info("manipulation stopped at move %d of %d", t, len(targets))
             break
-        ll = method.log_likelihood(*travel.observe())
+        frames, direction = travel.observe()
+        ll = weigh_evidence(method.log_likelihood(frames, direction), np.size(frames), weigh)
         posterior = update(prior, ll)
         est_cls = estimate(posterior, cfg.estimator)
         est = class_values[0] + spacing * est_cls

@@ -179,8 +179,8 @@ def filter_config(cfg: HubConfig, train: FeatureSet | None = None) -> FilterConf
             log.warning("motion_kernel = true, but the training sets hold no true poses (only nominal "
                         "class values): manipulating without the motion kernel; record the poses "
                         "(a tracker, or the twin) to learn it")
-    return FilterConfig(fill=m.fill, kernel=kernel, estimator=m.estimator, max_step=m.max_step,
-                        turn_classes=m.turn_classes)
+    return FilterConfig(fill=m.fill, kernel=kernel, estimator=m.estimator, evidence=m.evidence,
+                        max_step=m.max_step, turn_classes=m.turn_classes)
 
 
 def train_method(name: str, train_files: list[str],
