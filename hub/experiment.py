@@ -75,9 +75,10 @@ class HandPlan:
 #: training sets, so its online runs differed from its training in a way that persisted over
 #: the runs; its Table III shows that a placement offset along the palm axis gives exactly such
 #: steady errors. This value is the twin's calibration to seed 001's online figures with the
-#: papers' pipeline (docs/twin-calibration.md, *Online*), as the noise knobs are to its passive
-#: ones; 0 runs online where the training was.
-GR2_ONLINE_PLACEMENT_MM = -1.1
+#: papers' pipeline (docs/twin-calibration.md, *Online*; -1.2 with each move's log likelihood
+#: averaged, the papers' form, as since session 7; -1.1 was the fit with it summed), as the
+#: noise knobs are to its passive ones; 0 runs online where the training was.
+GR2_ONLINE_PLACEMENT_MM = -1.2
 
 
 def plans(quick: bool, online_placement_mm: float | None = None) -> list[HandPlan]:
