@@ -9,9 +9,10 @@ along the paper's trajectory with the papers' filter and with the improved one, 
 error against the twin's true pose.
 
 The "paper" pipeline is exactly the seed papers' (histogram likelihood, MAP decision, shifted
-prior with uniform fill, each move's log likelihood averaged over its frames and features). The "improved" one uses the best calibrated method of
-:mod:`hub.perception.improved`, a continuous estimate and a motion-noise prediction step
-learnt from the training runs' true landing positions.
+prior with uniform fill, each move's log likelihood averaged over its frames and features). The
+"improved" one uses the best calibrated method of :mod:`hub.perception.improved`, a continuous
+estimate and a motion-noise prediction step learnt from the training runs' true landing
+positions.
 """
 
 from __future__ import annotations
