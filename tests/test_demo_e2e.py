@@ -36,7 +36,7 @@ def test_quick_demo_writes_both_hands_results_report_and_figures(tmp_path: Path)
             assert math.isfinite(r[k]) and r[k] >= 0.0, (r["hand"], r["method"], k, r[k])
         # a loose sanity bound, not a claim: a quarter of either hand's range for the improved
         # pipeline, half of it for the papers' (the GR2's online grasps are placed off the
-        # training placement, where its histograms lock classes off)
+        # training placement, where its histograms read it classes off)
         bound = {"m2": 5.0, "gr2": 16.5}[r["hand"]] * (2.0 if r["method"] == "paper" else 1.0)
         assert r["active_mean_error"] < bound, r
     assert set(res["timings_s"]) == {"m2", "gr2"}
