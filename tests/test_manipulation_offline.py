@@ -59,6 +59,8 @@ def test_the_papers_model_weighs_a_move_by_its_mean_log_likelihood() -> None:
                                        groups=train.groups, moves=train.moves)
     assert evidence_for(paper) == "mean" and evidence_for(cal) == "sum"
     assert evidence_for(paper, "sum") == "sum" and evidence_for(cal, "mean") == "mean"
+    with pytest.raises(ValueError, match="evidence"):
+        FilterConfig(evidence="median")  # type: ignore[arg-type]
     targets = np.full(3, 9.5)
     runs = {e: manipulate(TestSetEnvironment(test, seed=2), paper, targets, train.class_values,
                           FilterConfig(evidence=e)) for e in ("auto", "mean", "sum")}

@@ -67,13 +67,18 @@ class FilterConfig:
     """
 
     fill: Fill = "uniform"
-    evidence: Literal["auto", "mean", "sum"] = "auto"
     kernel: tuple[float, ...] | None = None
     estimator: Estimator = "map"
     max_step: int = 5
     # after a reversal, frames count as of unknown direction until the hand has gone this many
     # classes the new way (:class:`Travel`); 0: the new direction at once
     turn_classes: int = 2
+    # how each move's log likelihood enters Bayes rule (:func:`evidence_for`)
+    evidence: Literal["auto", "mean", "sum"] = "auto"
+
+    def __post_init__(self) -> None:
+        if self.evidence not in ("auto", "mean", "sum"):
+            raise ValueError(f"evidence must be 'auto', 'mean' or 'sum', got {self.evidence!r}")
 
     @property
     def kernel_array(self) -> np.ndarray | None:
