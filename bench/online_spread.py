@@ -1,0 +1,100 @@
+"""Run-to-run spread of the online error within one twin session, against each grasp's placement.
+
+Seed 001's five online runs of a condition agree to +-0.2-0.6 deg; on the twin two runs of one
+condition can differ by 5 deg (docs/experiments.md, session 7). This measures why: one twin
+session (``hub.twin.synth.TwinSynth``, in process, simulated clock) collects ``--sets``
+training sets (a new grasp each, stepped up and down in turn), both pipelines are fitted on
+them, then ``--runs`` online runs follow the GR2 sinusoid, each from a new grasp with the
+object ``--online-placement`` mm from the training placement. For each run: where that grasp
+put the object relative to the training grasps' mean (``plant.placement_now``), and each
+pipeline's online error (each pipeline's run from its own grasp).
+
+    .venv/bin/python bench/online_spread.py [--seed 0] [--sets 10] [--runs 12]
+        [--online-placement=-1.2]
+
+Prints each pipeline's runs sorted by the grasp's offset, their spread and the correlation of
+the error with the offset; then one JSON object on the last line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from common.logs import setup_logging  # noqa: E402
+from hub.config import load_hub_config  # noqa: E402
+from hub.dataset import join_feature_sets  # noqa: E402
+from hub.experiment import filter_configs, models_for  # noqa: E402
+from hub.manipulation.loop import manipulate  # noqa: E402
+from hub.manipulation.online import make_targets  # noqa: E402
+from hub.twin.config import load_twin_config  # noqa: E402
+from hub.twin.synth import POSE_FIELDS, SynthPlan, TwinSynth  # noqa: E402
+from hub.twin.synth_env import SynthEnvironment  # noqa: E402
+
+PIPELINES = ("paper", "improved")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--seed", type=int, default=0, help="twin seed (one session)")
+    ap.add_argument("--sets", type=int, default=10, help="training sets (alternating up and down)")
+    ap.add_argument("--frames", type=int, default=10, help="frames per class and per move (K)")
+    ap.add_argument("--runs", type=int, default=12, help="online runs, each from a new grasp")
+    ap.add_argument("--online-placement", type=float, default=-1.2,
+                    help="mm along the placement axis from the training placement (default -1.2)")
+    ap.add_argument("--twin", default=str(REPO / "deploy/rigs/gr2/twin.toml"), help="twin TOML")
+    ap.add_argument("--hub", default=str(REPO / "deploy/rigs/gr2/hub.toml"), help="hub TOML")
+    args = ap.parse_args()
+    if args.sets < 1 or args.runs < 2 or args.frames < 1:
+        ap.error("--sets and --frames must be >= 1 and --runs >= 2")
+    setup_logging("warning")
+    t0 = time.perf_counter()
+    twin = dataclasses.replace(load_twin_config(args.twin), seed=args.seed)
+    hub = load_hub_config(args.hub)
+    synth = TwinSynth(twin, SynthPlan(frames_per_class=args.frames, direction="alternate"))
+    sets = [synth.collect_set(i) for i in range(args.sets)]
+    placement = POSE_FIELDS.index("placement_mm")
+    trained_at = float(np.mean([ds.true_pose[:, placement].mean() for ds in sets]))
+    train = join_feature_sets(sets)
+    models, filters = models_for(train), filter_configs(hub, train)
+    targets = make_targets(hub)
+    start = train.n_classes // 2
+    rows: dict[str, list[tuple[float, float]]] = {n: [] for n in PIPELINES}
+    synth.plant.placement_mm = twin.object.placement_mm + args.online_placement
+    for r in range(args.runs):
+        for name in PIPELINES:
+            env = SynthEnvironment(synth, args.frames, start)  # a new grasp: a new placement error
+            offset = synth.plant.placement_now - trained_at
+            run = manipulate(env, models[name], targets, train.class_values, filters[name], units=train.units)
+            rows[name].append((offset, float(run.summary()["mean_error"])))
+            print(f"  run {r + 1}/{args.runs} {name}: grasp offset {offset:+.2f} mm, error {rows[name][-1][1]:.2f}",
+                  file=sys.stderr, flush=True)
+    out: dict[str, object] = {"seed": args.seed, "sets": args.sets, "frames": args.frames, "runs": args.runs,
+                              "online_placement_mm": args.online_placement, "trained_at_mm": round(trained_at, 3)}
+    for n in PIPELINES:
+        pairs = sorted(rows[n])
+        off, e = np.array([p[0] for p in pairs]), np.array([p[1] for p in pairs])
+        print(f"{n}: grasp offset from the training placement (mm) -> online error ({train.units})")
+        print("  " + ", ".join(f"{o:+.2f} -> {x:.2f}" for o, x in pairs))
+        corr = float(np.corrcoef(off, e)[0, 1]) if e.std() > 0 and off.std() > 0 else None
+        print(f"  mean {e.mean():.2f}, spread {e.std(ddof=1):.2f} (min {e.min():.2f}, max {e.max():.2f}), "
+              f"correlation with the offset {'-' if corr is None else f'{corr:+.2f}'}")
+        out[n] = {"mean_error": round(float(e.mean()), 3), "spread": round(float(e.std(ddof=1)), 3),
+                  "min": round(float(e.min()), 3), "max": round(float(e.max()), 3),
+                  "corr_with_offset": None if corr is None else round(corr, 3),
+                  "runs": [[round(o, 3), round(x, 3)] for o, x in pairs]}
+    out["elapsed_s"] = round(time.perf_counter() - t0, 1)
+    print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    main()
