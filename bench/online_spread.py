@@ -12,8 +12,9 @@ pipeline's online error (each pipeline's run from its own grasp).
     .venv/bin/python bench/online_spread.py [--seed 0] [--sets 10] [--runs 12]
         [--online-placement=-1.2]
 
-Prints each pipeline's runs sorted by the grasp's offset, their spread and the correlation of
-the error with the offset; then one JSON object on the last line.
+Prints each pipeline's runs sorted by the grasp's offset, their spread, the correlation of the
+error with the offset and its least-squares slope over the grasps below ``--slope-below`` mm;
+then one JSON object on the last line. About 7 minutes here.
 """
 
 from __future__ import annotations
@@ -53,6 +54,8 @@ def main() -> None:
                     help="mm along the placement axis from the training placement (default -1.2)")
     ap.add_argument("--twin", default=str(REPO / "deploy/rigs/gr2/twin.toml"), help="twin TOML")
     ap.add_argument("--hub", default=str(REPO / "deploy/rigs/gr2/hub.toml"), help="hub TOML")
+    ap.add_argument("--slope-below", type=float, default=-0.8,
+                    help="fit the error's slope (per mm) over the runs whose grasp sat below this offset (mm)")
     args = ap.parse_args()
     if args.sets < 1 or args.runs < 2 or args.frames < 1:
         ap.error("--sets and --frames must be >= 1 and --runs >= 2")
@@ -86,11 +89,17 @@ def main() -> None:
         print(f"{n}: grasp offset from the training placement (mm) -> online error ({train.units})")
         print("  " + ", ".join(f"{o:+.2f} -> {x:.2f}" for o, x in pairs))
         corr = float(np.corrcoef(off, e)[0, 1]) if e.std() > 0 and off.std() > 0 else None
+        # least squares over the grasps past the dead zone near the training placement
+        far = off < args.slope_below
+        slope = float(np.polyfit(off[far], e[far], 1)[0]) if np.unique(off[far]).size >= 2 else None
         print(f"  mean {e.mean():.2f}, spread {e.std(ddof=1):.2f} (min {e.min():.2f}, max {e.max():.2f}), "
-              f"correlation with the offset {'-' if corr is None else f'{corr:+.2f}'}")
+              f"correlation with the offset {'-' if corr is None else f'{corr:+.2f}'}, slope below "
+              f"{args.slope_below:+g} mm {'-' if slope is None else f'{slope:+.1f} {train.units}/mm'} "
+              f"({int(far.sum())} runs)")
         out[n] = {"mean_error": round(float(e.mean()), 3), "spread": round(float(e.std(ddof=1)), 3),
                   "min": round(float(e.min()), 3), "max": round(float(e.max()), 3),
                   "corr_with_offset": None if corr is None else round(corr, 3),
+                  "slope_per_mm": None if slope is None else round(slope, 3), "slope_runs": int(far.sum()),
                   "runs": [[round(o, 3), round(x, 3)] for o, x in pairs]}
     out["elapsed_s"] = round(time.perf_counter() - t0, 1)
     print(json.dumps(out))

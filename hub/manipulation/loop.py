@@ -34,6 +34,9 @@ from hub.perception.improved import LocationMethod, PaperMethod
 
 log = logging.getLogger(__name__)
 
+#: ``FilterConfig.evidence``: a form of :data:`hub.manipulation.filter.Evidence`, or "auto"
+EvidenceSetting = Literal["auto", "mean", "sum"]
+
 
 class Environment(Protocol):
     """Where the loop acts: the real rig (online) or a test set (offline)."""
@@ -74,7 +77,7 @@ class FilterConfig:
     # classes the new way (:class:`Travel`); 0: the new direction at once
     turn_classes: int = 2
     # how each move's log likelihood enters Bayes rule (:func:`evidence_for`)
-    evidence: Literal["auto", "mean", "sum"] = "auto"
+    evidence: EvidenceSetting = "auto"
 
     def __post_init__(self) -> None:
         if self.evidence not in ("auto", "mean", "sum"):
@@ -85,7 +88,7 @@ class FilterConfig:
         return None if self.kernel is None else np.asarray(self.kernel, dtype=np.float64)
 
 
-def evidence_for(method: LocationMethod, evidence: Literal["auto", "mean", "sum"] = "auto") -> Evidence:
+def evidence_for(method: LocationMethod, evidence: EvidenceSetting = "auto") -> Evidence:
     """How ``method``'s move log likelihood enters Bayes rule: ``evidence`` unless "auto";
     "auto" is "mean" for the papers' histogram model as the papers use it (uncalibrated: its
     summed log likelihood of hundreds of independent-looking features makes every posterior

@@ -2,7 +2,8 @@
 
 :class:`LocationMethod` is what the validation and the manipulation loop use: ``fit`` on
 training features, ``frame_log_likelihood`` per frame and class, ``log_likelihood`` of K
-frames (their sum: frames are independent given the class, as in the papers), ``decide``
+frames (their sum: frames independent given the class; how the manipulation filter weighs it:
+:func:`hub.manipulation.filter.weigh_evidence`), ``decide``
 (most likely class), ``estimate`` (a continuous location in label units) and ``posterior``.
 :class:`BaseMethod` implements it around two hooks a concrete method fills (``_fit``,
 ``_raw_frame_ll``): input checks, the continuous estimators (pure functions below), the
@@ -400,10 +401,10 @@ class ScaledLikelihood:
     """A location method whose move log likelihoods (C,) are multiplied by ``scale`` > 0.
 
     For ablations of how much one move's evidence weighs against the shifted prior: the
-    decision of a move is unchanged, its posterior is not. ``scale = 1 / (K * F)`` turns the
-    papers' summed log likelihood of K frames and F features into their mean, as some
-    re-implementations of the histogram method compute it. Every other attribute is the
-    wrapped method's.
+    decision of a move is unchanged, its posterior is not (``bench/online_synth.py
+    --improved-ll-scale``). The papers' mean over K frames and F features is not done here but
+    in the manipulation filter, :func:`hub.manipulation.filter.weigh_evidence`. Every other
+    attribute is the wrapped method's.
     """
 
     def __init__(self, method: LocationMethod, scale: float) -> None:
