@@ -7,10 +7,13 @@ training sets (a new grasp each, stepped up and down in turn), both pipelines ar
 them, then ``--runs`` online runs follow the GR2 sinusoid, each from a new grasp with the
 object ``--online-placement`` mm from the training placement. For each run: where that grasp
 put the object relative to the training grasps' mean (``plant.placement_now``), and each
-pipeline's online error (each pipeline's run from its own grasp).
+pipeline's online error (each pipeline's run from its own grasp). With ``--grasp successive``
+every run of both pipelines starts from one grasp instead, the hand walking the object back to
+the start between runs (the experiments' default, seed 001's "five successive runs"): what is
+left is the spread that slip and the sensors' noise make between runs of one placement.
 
     .venv/bin/python bench/online_spread.py [--seed 0] [--sets 10] [--runs 12]
-        [--online-placement=-1.2]
+        [--online-placement=-1.2] [--grasp each|successive]
 
 Prints each pipeline's runs sorted by the grasp's offset, their spread, the correlation of the
 error with the offset and its least-squares slope over the grasps below ``--slope-below`` mm;
@@ -49,7 +52,9 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0, help="twin seed (one session)")
     ap.add_argument("--sets", type=int, default=10, help="training sets (alternating up and down)")
     ap.add_argument("--frames", type=int, default=10, help="frames per class and per move (K)")
-    ap.add_argument("--runs", type=int, default=12, help="online runs, each from a new grasp")
+    ap.add_argument("--runs", type=int, default=12, help="online runs per pipeline")
+    ap.add_argument("--grasp", choices=("each", "successive"), default="each",
+                    help="each (default): every run from a new grasp; successive: all runs from one grasp")
     ap.add_argument("--online-placement", type=float, default=-1.2,
                     help="mm along the placement axis from the training placement (default -1.2)")
     ap.add_argument("--twin", default=str(REPO / "deploy/rigs/gr2/twin.toml"), help="twin TOML")
@@ -73,18 +78,23 @@ def main() -> None:
     start = train.n_classes // 2
     rows: dict[str, list[tuple[float, float]]] = {n: [] for n in PIPELINES}
     synth.plant.placement_mm = twin.object.placement_mm + args.online_placement
+    holding: int | None = None  # successive runs: where the previous run left the object
     for r in range(args.runs):
         for name in PIPELINES:
-            env = SynthEnvironment(synth, args.frames, start)  # a new grasp: a new placement error
+            # a new grasp draws a new placement error; a held one keeps it
+            env = SynthEnvironment(synth, args.frames, start, holding=holding)
             offset = synth.plant.placement_now - trained_at
             run = manipulate(env, models[name], targets, train.class_values, filters[name], units=train.units)
             rows[name].append((offset, float(run.summary()["mean_error"])))
+            if args.grasp == "successive":
+                holding = env.position()
             print(f"  run {r + 1}/{args.runs} {name}: grasp offset {offset:+.2f} mm, error {rows[name][-1][1]:.2f}",
                   file=sys.stderr, flush=True)
     out: dict[str, object] = {"seed": args.seed, "sets": args.sets, "frames": args.frames, "runs": args.runs,
+                              "grasp": args.grasp,
                               "online_placement_mm": args.online_placement, "trained_at_mm": round(trained_at, 3)}
     for n in PIPELINES:
-        pairs = sorted(rows[n])
+        pairs = sorted(rows[n]) if args.grasp == "each" else rows[n]  # successive: in run order
         off, e = np.array([p[0] for p in pairs]), np.array([p[1] for p in pairs])
         print(f"{n}: grasp offset from the training placement (mm) -> online error ({train.units})")
         print("  " + ", ".join(f"{o:+.2f} -> {x:.2f}" for o, x in pairs))

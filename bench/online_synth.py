@@ -78,7 +78,7 @@ def run_seed(hand: str, seed: int, direction: str, sets: list[int], frames: int,
              class_values: str = "nominal", improved_estimator: str | None = None,
              improved_kernel: str = "learnt", improved_ll_scale: float = 1.0,
              turn_classes: int | None = None, online_placements: tuple[float, ...] = (0.0,),
-             hub_file: str | None = None) -> dict:
+             hub_file: str | None = None, grasp: str = "each") -> dict:
     """One twin session: ``{(n_sets, online placement offset mm): {pipeline: figures}}``."""
     twin = load_twin_config(twin_file or REPO / f"deploy/rigs/{hand}/twin.toml")
     hub = load_hub_config(hub_file or REPO / f"deploy/rigs/{hand}/hub.toml")
@@ -109,14 +109,17 @@ def run_seed(hand: str, seed: int, direction: str, sets: list[int], frames: int,
         start = train.n_classes // 2 if hand == "gr2" else 0
         for offset in online_placements:
             by = out.setdefault((n, offset), {})
+            holding: int | None = None  # --grasp successive: the pipelines share one grasp
             for name in pipelines:
                 # the online grasps sit `offset` mm from the training placement (a new grasp
                 # draws its own error around it, as in training)
                 synth.plant.placement_mm = twin.object.placement_mm + offset
                 try:
-                    env = SynthEnvironment(synth, frames, start)
+                    env = SynthEnvironment(synth, frames, start, holding=holding)
                     run = manipulate(env, models[name], targets, train.class_values, filters[name],
                                      units=train.units)
+                    if grasp == "successive":
+                        holding = env.position()  # the next pipeline walks back from here
                 finally:
                     synth.plant.placement_mm = twin.object.placement_mm
                 spacing = float(np.mean(np.diff(train.class_values)))
@@ -183,6 +186,9 @@ def main() -> None:
                     help="comma-separated offsets (mm, along the placement axis; GR2: + away from the "
                          "palm) of the online grasps from the training placement, each run on the same "
                          "training sets (default 0)")
+    ap.add_argument("--grasp", choices=("each", "successive"), default="each",
+                    help="each (default): every pipeline's run from its own new grasp; successive: the "
+                         "pipelines of a condition share one grasp (paired), as the experiments do")
     a = ap.parse_args()
     setup_logging("ERROR")
     directions = [d for d in a.direction.split(",") if d]
@@ -193,7 +199,8 @@ def main() -> None:
             pipelines = tuple(p for p in a.pipelines.split(",") if p in PIPELINES)
             for n, by in run_seed(a.hand, seed, d, a.sets, a.frames, a.moves, pipelines, a.twin,
                                   a.class_values, a.improved_estimator, a.improved_kernel,
-                                  a.improved_ll_scale, a.turn_classes, tuple(a.online_placement), a.hub).items():
+                                  a.improved_ll_scale, a.turn_classes, tuple(a.online_placement), a.hub,
+                                  a.grasp).items():
                 for name, summary in by.items():
                     results.setdefault(d, {}).setdefault(n, {}).setdefault(name, []).append(summary)
             print(f"  {d} seed {seed} done ({time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)
@@ -227,7 +234,7 @@ def main() -> None:
                       "hub": a.hub or f"deploy/rigs/{a.hand}/hub.toml", "units": units, "seeds": a.seeds, "frames": a.frames, "moves": a.moves,
                       "class_values": a.class_values, "improved_estimator": a.improved_estimator,
                       "improved_kernel": a.improved_kernel, "improved_ll_scale": a.improved_ll_scale,
-                      "online_placements_mm": a.online_placement,
+                      "online_placements_mm": a.online_placement, "grasp": a.grasp,
                       "elapsed_s": round(time.perf_counter() - t0, 1), "results": figures}))
 
 

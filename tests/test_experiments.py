@@ -172,6 +172,75 @@ def test_a_transient_failure_is_redone_a_bounded_number_of_times(tmp_path: Path)
     assert rs.retries == ATTEMPTS
 
 
+def test_successive_online_runs_keep_the_grasp_and_a_retry_regrasps(tmp_path: Path,
+                                                                    monkeypatch: pytest.MonkeyPatch) -> None:
+    """``regrasp=False`` brings the held object back to the start class without releasing it
+    (seed 001's successive runs); a hand holding nothing, or a run redone after a transient
+    failure, grasps afresh first."""
+    from types import SimpleNamespace
+
+    from hub.experiments import rig
+    from hub.fusion import GatherError
+
+    log: list[object] = []
+
+    class Hand:
+        grasped = False
+
+        def state(self) -> SimpleNamespace:
+            return SimpleNamespace(grasped=self.grasped)
+
+        def release(self) -> None:
+            log.append("release")
+            self.grasped = False
+
+        def grasp(self) -> None:
+            log.append("grasp")
+            self.grasped = True
+
+        def move_to_class(self, c: int) -> None:
+            log.append(("to", c))
+
+    rs = rig.RigSession(rig.hub_config(rig.RIGS / "m2" / "hub.toml"), TWINS[25.0], tmp_path)
+    rs.ctx = SimpleNamespace(gripper=Hand(), fusion=SimpleNamespace(wait_alive=lambda t: None))  # type: ignore[assignment]
+    outcomes = iter(["run", GatherError("thumb: no frames", ["thumb"], {"thumb": 0}), "run", "run", "run"])
+
+    def fake_manipulate(*a: object, **k: object) -> SimpleNamespace:
+        v = next(outcomes)
+        if isinstance(v, Exception):
+            raise v
+        n = len(a[2])  # type: ignore[arg-type]
+        return SimpleNamespace(targets=np.zeros(n), true=np.zeros(n))
+
+    monkeypatch.setattr(rig, "manipulate", fake_manipulate)
+    monkeypatch.setattr(rig, "RigEnvironment", lambda ctx, frames: None)
+    targets = np.zeros(3)
+
+    def go(regrasp: bool) -> list[object]:
+        log.clear()
+        rs.online(None, None, targets, np.arange(4.0), 2, "run", regrasp=regrasp)  # type: ignore[arg-type]
+        return list(log)
+
+    assert go(False) == ["release", "grasp", ("to", 2)]  # nothing held: a (new) grasp first
+    # a transient failure: the first try keeps the grasp, the redo grasps afresh
+    assert go(False) == [("to", 2), "release", "grasp", ("to", 2)]
+    assert go(False) == [("to", 2)]  # held: back to the start, no release
+    assert go(True) == ["release", "grasp", ("to", 2)]
+    assert rs.retries == 1
+
+
+def test_the_experiments_run_successive_online_runs_unless_told(tmp_path: Path) -> None:
+    for name in EXPERIMENTS:
+        p = plan_for(name)
+        assert p.online_grasp == "successive"  # type: ignore[attr-defined]
+        assert p.regrasp(True) and not p.regrasp(False)  # type: ignore[attr-defined]
+        each = plan_for(name, True, None, None, "each")
+        assert each.regrasp(True) and each.regrasp(False)  # type: ignore[attr-defined]
+        assert "new grasp" in each.grasp_text() and "successive" in p.grasp_text()  # type: ignore[attr-defined]
+    with pytest.raises(UsageError, match="online-grasp"):
+        plan_for("seed000-tracking", True, None, None, "sometimes")
+
+
 def test_the_seed001_experiments_run_online_at_the_calibrated_placement_unless_told(tmp_path: Path) -> None:
     for name in ("seed001-training-sets", "seed001-placement"):
         assert plan_for(name).online_placement_mm == GR2_ONLINE_PLACEMENT_MM  # type: ignore[attr-defined]

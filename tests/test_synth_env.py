@@ -51,3 +51,21 @@ def test_the_loop_follows_targets_on_the_class_grid(session: tuple[TwinSynth, Fe
     run = manipulate(SynthEnvironment(synth, frames=3, start=4), model, targets, v, FilterConfig(max_step=4))
     # 8 classes ~9.5 deg apart: the hand lands on the target class each time, within slip
     assert run.errors.max() < 0.5 * float(np.diff(v).mean())
+
+
+def test_a_held_grasp_keeps_its_placement_and_a_new_one_draws_another(
+        session: tuple[TwinSynth, FeatureSet]) -> None:
+    """Successive runs (``holding``) start from the grasp the last run left: the same placement
+    error, the object walked back to the start class; a new environment without it regrasps."""
+    synth, _train = session
+    assert synth.plant._slip_params.placement_sigma_mm > 0  # the shipped twin scatters its grasps
+    first = SynthEnvironment(synth, frames=1, start=4)
+    placed = synth.plant.placement_now
+    first.move(2)
+    again = SynthEnvironment(synth, frames=1, start=4, holding=first.position())
+    assert again.position() == 4 and synth.plant.placement_now == placed
+    assert synth.plant.state().in_contact
+    fresh = SynthEnvironment(synth, frames=1, start=4)
+    assert fresh.position() == 4 and synth.plant.placement_now != placed
+    with pytest.raises(ValueError, match="holding class 9"):
+        SynthEnvironment(synth, frames=1, start=4, holding=9)

@@ -40,6 +40,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="seed001-*: put the online grasps MM along the palm axis from the training "
                              f"placement (default {GR2_ONLINE_PLACEMENT_MM:g}: the twin's calibration to seed "
                              "001's online figures, docs/twin-calibration.md; 0: where the training was)")
+    parser.add_argument("--online-grasp", choices=("successive", "each"), default=None,
+                        help="successive (default): a condition's online runs from one grasp, shared by the "
+                             "pipelines, the hand returning the object to the start between runs (seed 001's "
+                             "\"five successive runs\"); each: a new grasp, so a new placement, before every run")
 
 
 def _prepare_out(out: Path) -> None:
@@ -52,10 +56,17 @@ def _prepare_out(out: Path) -> None:
 
 
 def plan_for(name: str, quick: bool = False, runs: int | None = None,
-             online_placement_mm: float | None = None) -> object:
-    """Experiment ``name``'s ``plan(quick, runs)``, with ``online_placement_mm`` in place of the
-    plan's own where given (a :class:`UsageError` for an experiment that has none)."""
+             online_placement_mm: float | None = None, online_grasp: str | None = None) -> object:
+    """Experiment ``name``'s ``plan(quick, runs)``, with ``online_placement_mm`` and
+    ``online_grasp`` in place of the plan's own where given (a :class:`UsageError` for an
+    experiment that has none)."""
     p = importlib.import_module(EXPERIMENTS[name][0]).plan(quick, runs)
+    if online_grasp is not None:
+        if not any(f.name == "online_grasp" for f in dataclasses.fields(p)):
+            raise UsageError(f"--online-grasp: {name} grasps its own way (it has no online_grasp setting)")
+        if online_grasp not in ("successive", "each"):
+            raise UsageError(f"--online-grasp must be 'successive' or 'each', got {online_grasp!r}")
+        p = dataclasses.replace(p, online_grasp=online_grasp)
     if online_placement_mm is None:
         return p
     if not any(f.name == "online_placement_mm" for f in dataclasses.fields(p)):
@@ -66,12 +77,12 @@ def plan_for(name: str, quick: bool = False, runs: int | None = None,
 
 def run_experiment(name: str, out: Path, *, quick: bool = False, runs: int | None = None,
                    plan: object | None = None, stop: StopFlag | None = None,
-                   online_placement_mm: float | None = None) -> Experiment:
+                   online_placement_mm: float | None = None, online_grasp: str | None = None) -> Experiment:
     """Run experiment ``name`` into ``out`` (with its ``plan(quick, runs)`` unless ``plan`` is
     given; ``online_placement_mm`` replaces the plan's, for the experiments that have one) and
     write its results, partial ones too if interrupted or failed."""
     module = importlib.import_module(EXPERIMENTS[name][0])
-    p = plan if plan is not None else plan_for(name, quick, runs, online_placement_mm)
+    p = plan if plan is not None else plan_for(name, quick, runs, online_placement_mm, online_grasp)
     _prepare_out(out)
     ex = Experiment(name, out, quick, stop, plan=p)
     try:
@@ -101,7 +112,7 @@ def main(args: argparse.Namespace) -> int:
     out = Path(args.out or f"out/experiments/{args.name}")
     with StopFlag() as stop:
         ex = run_experiment(args.name, out, quick=args.quick, runs=args.runs, stop=stop,
-                            online_placement_mm=args.online_placement)
+                            online_placement_mm=args.online_placement, online_grasp=args.online_grasp)
     for r in ex.runs:
         print(f"{args.name}: {r['hand'].upper()} {r['object']} {r['method']:<8} sets {r['training_sets']:>2} "
               + " ".join(f"{k}={v}" for k, v in (r.get("condition") or {}).items())

@@ -171,7 +171,8 @@ def run(ex: Experiment, p: Plan) -> None:
     names = [f"cylinder-{d:g}mm" for d in p.cylinders]
     ex.intro = (f"Candidates: {', '.join(names)}; one model per cylinder ({p.train_sets} training set(s) each, "
                 f"over Zenoh). Then {p.runs} online run(s) per cylinder with the cylinder unknown to the hub, "
-                f"along the stepped trajectory; certain = p(object) >= {p.threshold} from that move on.")
+                f"along the stepped trajectory, {p.grasp_text('cylinder')}; certain = p(object) >= "
+                f"{p.threshold} from that move on.")
     seeds = iter(range(200, 1000))
     trains: list[FeatureSet] = []
     cfgs = {}
@@ -194,10 +195,10 @@ def run(ex: Experiment, p: Plan) -> None:
         ex.say(f"unknown object (truly {name}): {p.runs} run(s) per method")
         with ex.session(cfg, _twin(ex, d, next(seeds), "online"), out / "logs") as rs, ex.timed("online_s"):
             for r in range(p.runs):
-                for m in p.methods:
+                for i, m in enumerate(p.methods):
                     results.setdefault((d, m), []).append(_online(ex, rs, models[m], len(p.cylinders), targets,
                                                                   values, filters[m], cfg, f"{name} {m} run {r + 1}",
-                                                                  names, p.threshold))
+                                                                  names, p.threshold, p.regrasp(r == 0 and i == 0)))
     c0 = cfgs[p.cylinders[0]]
     ideal = ideal_error(make_targets(c0), values, _start_class(c0, values.size), c0.manipulate.max_step)
     _rows(ex, p, names, results, ideal)
@@ -205,14 +206,16 @@ def run(ex: Experiment, p: Plan) -> None:
 
 def _online(ex: Experiment, rs: RigSession, model: LocationMethod, n_obj: int, targets: np.ndarray,
             values: np.ndarray, filt: FilterConfig, cfg: HubConfig, label: str, names: list[str],
-            threshold: float) -> IdentifyRun:
+            threshold: float, regrasp: bool) -> IdentifyRun:
     ctx = rs.ctx
     if ctx is None:
         raise RuntimeError("the rig session is not open")
+    tries = 0
 
     def one() -> IdentifyRun:
-        rs.regrasp()
-        ctx.gripper.move_to_class(_start_class(cfg, values.size))
+        nonlocal tries
+        tries += 1  # a run redone after a transient failure starts from a new grasp
+        rs.start_run(_start_class(cfg, values.size), regrasp=regrasp or tries > 1)
         progress = Progress(len(targets), label)
         env = RigEnvironment(ctx, cfg.manipulate.frames or cfg.collect.frames_per_class)
         return identify_manipulate(env, model, n_obj, targets, values, filt, units="mm",

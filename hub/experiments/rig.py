@@ -3,8 +3,10 @@
 :class:`RigSession` brings up :class:`hub.twinrig.TwinRig` (the twin's servo bus and world,
 one edge agent per sensor), opens the hub's Zenoh session and the real gripper driver on the
 emulated bus, and attaches the sensors. It then collects training/test sets (a new grasp per
-set, as the papers' sets were separate runs) and runs online manipulation (a new grasp per
-run, as the papers' five runs were), measuring against the twin's true pose.
+set, as the papers' sets were separate runs) and runs online manipulation, measuring against
+the twin's true pose: each run from a new grasp, or (``regrasp=False``) from the grasp the
+previous run left, the hand first bringing the object back to the start class (seed 001's
+"five successive runs of the experiment", :data:`OnlineGrasp`).
 
 Twin configs that differ from the shipped ones (another placement, another seed) are written
 next to the results by :func:`hub.twinrig.write_twin_config`, so every run can be repeated from the files.
@@ -37,6 +39,12 @@ from hub.twinrig import REPO, TwinRig
 log = logging.getLogger(__name__)
 
 T = TypeVar("T")
+
+#: How an experiment's online runs of one condition are grasped: "successive" grasps once per
+#: condition and runs every run (and every pipeline) from that grasp, the hand returning the
+#: object to the start between runs (seed 001 Fig. 10: "five successive runs of the
+#: experiment"); "each" regrasps before every run (a new placement each time).
+OnlineGrasp = Literal["successive", "each"]
 
 #: What a loaded shared machine does to a twin session now and then (a process starved for a
 #: second: a missed status packet, a sensor's liveliness lapsing). A set or run that hits one is
@@ -167,6 +175,14 @@ class RigSession:
         g.release()
         g.grasp()
 
+    def start_run(self, start_class: int, *, regrasp: bool) -> None:
+        """Ready an online run: a new grasp if ``regrasp`` (or if the hand holds nothing), then
+        the object to ``start_class``."""
+        g = self._context().gripper
+        if regrasp or not g.state().grasped:
+            self.regrasp()
+        g.move_to_class(start_class)
+
     def collect(self, out: Path, sets: int, label: str) -> list[Path]:
         """``sets`` sets into ``out`` (set_01.npz ...), a new grasp before each."""
         ctx = self._context()
@@ -182,14 +198,20 @@ class RigSession:
         return files
 
     def online(self, model: LocationMethod, filt: FilterConfig, targets: np.ndarray,
-               class_values: np.ndarray, start_class: int, label: str) -> ManipulationRun:
-        """One online run from a new grasp, starting at ``start_class``; raises
+               class_values: np.ndarray, start_class: int, label: str, *,
+               regrasp: bool = True) -> ManipulationRun:
+        """One online run starting at ``start_class``: from a new grasp, or with ``regrasp=False``
+        from the grasp the hand holds (grasping first if it holds none), the object brought back
+        to ``start_class`` by the gripper's own moves. A run redone after a transient failure
+        always starts from a new grasp (the hand's state is not known then). Raises
         :class:`Interrupted` if stopped (a partial run is never scored)."""
         ctx = self._context()
+        tries = 0
 
         def one() -> ManipulationRun:
-            self.regrasp()
-            ctx.gripper.move_to_class(start_class)
+            nonlocal tries
+            tries += 1
+            self.start_run(start_class, regrasp=regrasp or tries > 1)
             progress = Progress(len(targets), label)
             env = RigEnvironment(ctx, self.cfg.manipulate.frames or self.cfg.collect.frames_per_class)
             return manipulate(env, model, targets, class_values, filt, units=self.cfg.object.units,

@@ -24,7 +24,7 @@ import numpy as np
 from common import __version__
 from common.session import StopFlag
 from hub.config import HubConfig
-from hub.experiments.rig import RigSession
+from hub.experiments.rig import OnlineGrasp, RigSession
 from hub.manipulation.controller import Controller
 from hub.manipulation.loop import ManipulationRun
 from hub.perception.validate import ValidationResult
@@ -43,6 +43,21 @@ class PlanBase:
     # Training sets step up and down in turn, as the demo's (hub/experiment.py HandPlan): the
     # hand rolls the object both ways online, and a model trained one way misreads the other.
     direction: Literal["up", "alternate"] = "alternate"
+    # A condition's online runs from one grasp, the hand returning the object to the start
+    # between them (seed 001: "five successive runs"), or each from a new grasp.
+    online_grasp: OnlineGrasp = "successive"
+
+    def regrasp(self, first: bool) -> bool:
+        """Whether an online run grasps afresh: always with "each"; with "successive" only the
+        ``first`` run of its condition."""
+        return self.online_grasp == "each" or first
+
+    def grasp_text(self, condition: str = "condition") -> str:
+        """How the online runs were grasped, for a report's introduction."""
+        if self.online_grasp == "each":
+            return "each online run from a new grasp"
+        return (f"the online runs of a {condition} from one grasp, shared by the pipelines, the hand bringing "
+                "the object back to the start between runs (seed 001: \"five successive runs\")")
 
 
 @dataclass

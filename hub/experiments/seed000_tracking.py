@@ -4,7 +4,8 @@ For each of the 20, 25 and 30 mm cylinders on the M2 with its TacThumb (twin con
 ``deploy/rigs/m2/twin{-20mm,,-30mm}.toml``; the hub config is the same for all, the classes being
 0.5 mm rolling steps whatever the diameter): one twin session collects the training and test
 sets over Zenoh (a new grasp per set), then the hand follows seed 000's stepped trajectory
-online ``runs`` times per pipeline ("paper", "improved"), each run from a new grasp. After the
+online ``runs`` times per pipeline ("paper", "improved"), by default from one grasp per cylinder
+(``online_grasp``). After the
 session: passive validation (Monte Carlo on the test set) and the papers' offline tracking on
 the test set (Fig. 9). Figures: per cylinder, target vs offline and online actual (Figs. 9-10),
 and the three cylinders' online runs together (Fig. 11).
@@ -69,7 +70,8 @@ def run(ex: Experiment, p: Plan) -> None:
     ex.title = "seed 000, Figs. 9-11: offline and online tracking of three cylinders (M2, TacThumb)"
     ex.intro = ("Per cylinder: training and test sets collected over Zenoh (a new grasp per set), the "
                 "papers' offline tracking on the test set (Fig. 9) and the hand following the stepped "
-                "trajectory online (Figs. 10-11), with the papers' pipeline and the improved one.")
+                "trajectory online (Figs. 10-11), with the papers' pipeline and the improved one; "
+                f"{p.grasp_text('cylinder')}.")
     onlines: dict[float, dict[str, list[ManipulationRun]]] = {}
     rows = []
     for d in p.cylinders:
@@ -90,9 +92,10 @@ def run(ex: Experiment, p: Plan) -> None:
             targets = make_targets(cfg)
             with ex.timed("online_s"):
                 for r in range(p.runs):
-                    for m in p.methods:
+                    for i, m in enumerate(p.methods):
                         online[m].append(rs.online(models[m], filters[m], targets, train.class_values,
-                                                   _start_class(cfg, train.n_classes), f"{name} {m} run {r + 1}"))
+                                                   _start_class(cfg, train.n_classes), f"{name} {m} run {r + 1}",
+                                                   regrasp=p.regrasp(r == 0 and i == 0)))
                         ex.say(f"{name} {m} run {r + 1}: online {online[m][-1].summary()['mean_error']:.2f} mm")
         test, _ = load_feature_sets(test_files)
         offline: dict[str, ManipulationRun] = {}

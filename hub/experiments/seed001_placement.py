@@ -11,7 +11,7 @@ to ``OUT/twin/``. Each test placement is Table III's plus the plan's ``online_pl
 
 Pass 1 collects the training sets (one twin session per training placement); pass 2 runs, at
 each test placement, one test set (passive error there) and ``runs`` online runs per regime and
-pipeline, each from a new grasp, along the sinusoid. Table III: mean ± spread over runs per
+pipeline along the sinusoid (by default all from one grasp per placement, ``online_grasp``). Table III: mean ± spread over runs per
 placement, both regimes side by side.
 """
 
@@ -88,7 +88,7 @@ def run(ex: Experiment, p: Plan) -> None:
     pooled = p.pooled_counts()
     ex.intro = (f"20 mm cylinder. *placement 0*: {p.training_sets} training sets at 0 mm (the paper); *pooled*: "
                 f"the same number spread over {', '.join(f'{k:+g} mm ({v})' for k, v in pooled.items())}. "
-                f"{p.runs} online run(s) per placement, regime and pipeline, each from a new grasp. Degrees. "
+                f"{p.runs} online run(s) per placement, regime and pipeline, {p.grasp_text('placement')}. Degrees. "
                 f"Each placement is Table III's; its twin session holds the object {p.online_placement_mm:+g} mm "
                 "further on (where the paper's online runs sat relative to its training, docs/twin-calibration.md).")
     cfg = hub_config(RIGS / "gr2" / "hub.toml", frames=p.frames, moves=p.moves, direction=p.direction)
@@ -121,11 +121,13 @@ def run(ex: Experiment, p: Plan) -> None:
                 test_files = rs.collect(out / "test", p.test_sets, f"test {pl:+g} mm")
             with ex.timed("online_s"):
                 for r in range(p.runs):
-                    for reg in REGIMES:
+                    for j, reg in enumerate(REGIMES):
                         train, models, filters = fitted[reg]
-                        for m in p.methods:
+                        for i, m in enumerate(p.methods):
+                            # one condition per placement: its regimes and pipelines share the grasp
                             run_ = rs.online(models[m], filters[m], targets, train.class_values,
-                                             _start_class(cfg, train.n_classes), f"{pl:+g} mm {reg} {m} run {r + 1}")
+                                             _start_class(cfg, train.n_classes), f"{pl:+g} mm {reg} {m} run {r + 1}",
+                                             regrasp=p.regrasp(r == 0 and j == 0 and i == 0))
                             runs_by.setdefault((pl, reg, m), []).append(run_)
                             ex.say(f"placement {pl:+g} mm, {reg}, {m}, run {r + 1}: "
                                    f"{run_.summary()['mean_error']:.2f} deg")

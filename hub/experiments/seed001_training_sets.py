@@ -2,8 +2,8 @@
 
 20 mm cylinder: one twin session collects the largest number of training sets once (10, a new
 grasp each) and a test set; models trained on the first 1, 5 and 10 sets each follow seed 001's
-sinusoid ``runs`` times (5 by default, as the paper) per pipeline, each run from a new grasp
-(Fig. 9), in a second twin session with the object at the plan's ``online_placement_mm`` from
+sinusoid ``runs`` times (5 by default, as the paper) per pipeline (Fig. 9): by default the runs
+of a condition from one grasp, as the paper's "five successive runs" (``online_grasp``), in a second twin session with the object at the plan's ``online_placement_mm`` from
 the training placement (docs/twin-calibration.md). Then the 25, 30 and 35 mm cylinders (``deploy/rigs/gr2/hub-<d>mm.toml``: their Table I
 ranges; ``twin-<d>mm.toml``), 10 sets each, the same runs (Fig. 10). Table II: per cylinder the
 error over the full trajectory, its first 30 and last 30 moves, mean ± spread over runs.
@@ -99,7 +99,7 @@ def run(ex: Experiment, p: Plan) -> None:
     ex.title = "seed 001, Figs. 9-10 and Table II: training sets and cylinders (GR2, two TacTips)"
     top = max(p.training_sets)
     ex.intro = (f"Training sets collected over Zenoh, a new grasp each; {p.runs} online run(s) per condition "
-                f"and pipeline, each from a new grasp, along {f'the first {p.run_moves} moves of ' if p.run_moves else ''}"
+                f"and pipeline, {p.grasp_text()}, along {f'the first {p.run_moves} moves of ' if p.run_moves else ''}"
                 f"the {p.moves or 200}-move sinusoid. Errors in degrees, "
                 "mean ± spread (standard deviation) over runs. The online runs are a second twin session "
                 f"with the object {p.online_placement_mm:+g} mm along the palm axis from where the training "
@@ -127,14 +127,15 @@ def run(ex: Experiment, p: Plan) -> None:
             fitted[n_sets] = (train, models_for(train), filter_configs(cfg, train))
         # the online runs are a second session on the hand, the object at the online placement
         with ex.session(cfg, online_toml, out / "logs" / "online") as rs, ex.timed("online_s"):
-            for r in range(p.runs):
-                for n_sets in conds:
-                    train, models, filters = fitted[n_sets]
-                    for m in p.methods:
+            for n_sets in conds:
+                train, models, filters = fitted[n_sets]
+                for r in range(p.runs):
+                    for i, m in enumerate(p.methods):
                         key = (d, n_sets, m)
                         run_ = rs.online(models[m], filters[m], targets, train.class_values,
                                          _start_class(cfg, train.n_classes),
-                                         f"{name} {n_sets} set(s) {m} run {r + 1}")
+                                         f"{name} {n_sets} set(s) {m} run {r + 1}",
+                                         regrasp=p.regrasp(r == 0 and i == 0))
                         runs_by.setdefault(key, []).append(run_)
                         ex.say(f"{name} {n_sets} set(s) {m} run {r + 1}: {run_.summary()['mean_error']:.2f} deg")
         test, _ = load_feature_sets(test_files)

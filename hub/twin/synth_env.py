@@ -24,11 +24,14 @@ class SynthEnvironment:
     """:class:`hub.manipulation.loop.Environment` on a :class:`TwinSynth` session.
 
     Grasps afresh (open, grasp: a new placement error) and walks from the grasp to class
-    ``start``. :meth:`observe` returns K = ``frames`` frames of deflections (K, F) px after
-    the move settled; :meth:`true_location` the plant's true pose (label units).
+    ``start``; or, given ``holding`` (the class where a previous run on this session left the
+    object, its :meth:`position`), keeps that grasp and walks from there to ``start`` (the
+    successive runs of :data:`hub.experiments.rig.OnlineGrasp`). :meth:`observe` returns K =
+    ``frames`` frames of deflections (K, F) px after the move settled; :meth:`true_location`
+    the plant's true pose (label units).
     """
 
-    def __init__(self, synth: TwinSynth, frames: int, start: int) -> None:
+    def __init__(self, synth: TwinSynth, frames: int, start: int, holding: int | None = None) -> None:
         self.synth = synth
         self.route = synth.plant.range_positions(synth.plan.classes)
         if not 0 <= start < len(self.route):
@@ -37,10 +40,15 @@ class SynthEnvironment:
             raise ValueError(f"frames must be >= 1, got {frames}")
         self.frames = frames
         self.reference = np.concatenate([synth.references[n] for n in synth.names])
-        synth.go(synth.plant.open_positions())
-        synth.go(synth.plant.grasp_positions())
-        # The M2 grasps at class 0, the GR2 in the centre of its range.
-        self._cls = len(self.route) // 2 if synth.hand == "gr2" else 0
+        if holding is None:
+            synth.go(synth.plant.open_positions())
+            synth.go(synth.plant.grasp_positions())
+            # The M2 grasps at class 0, the GR2 in the centre of its range.
+            self._cls = len(self.route) // 2 if synth.hand == "gr2" else 0
+        elif not 0 <= holding < len(self.route):
+            raise ValueError(f"holding class {holding} is outside 0..{len(self.route) - 1}")
+        else:
+            self._cls = int(holding)
         self._walk(start)
         self.moves = 0
 
