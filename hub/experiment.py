@@ -5,8 +5,9 @@ process is the hub: it grasps through the real gripper driver on the emulated bu
 training and test sets over Zenoh, validates the papers' method and the improved one by
 Monte Carlo, runs the papers' virtual environment (offline manipulation on the test sets),
 then, in a second twin session (the object at the plan's online placement), manipulates online
-along the paper's trajectory with the papers' filter and with the improved one, measuring the
-error against the twin's true pose.
+along the paper's trajectory with the papers' filter and then the improved one, both from one
+grasp (paired, as the experiments' successive runs), measuring the error against the twin's
+true pose.
 
 The "paper" pipeline is exactly the seed papers' (histogram likelihood, MAP decision, shifted
 prior with uniform fill, each move's log likelihood averaged over its frames and features). The
@@ -80,6 +81,21 @@ class HandPlan:
 #: averaged, the papers' form, as since session 7; -1.1 was the fit with it summed), as the
 #: noise knobs are to its passive ones; 0 runs online where the training was.
 GR2_ONLINE_PLACEMENT_MM = -1.2
+
+#: The cylinder :data:`GR2_ONLINE_PLACEMENT_MM` was fitted on (seed 001 Fig. 9: 20 mm).
+GR2_ONLINE_REFERENCE_MM = 20.0
+
+
+def gr2_online_placement_mm(diameter_mm: float, at_reference_mm: float = GR2_ONLINE_PLACEMENT_MM) -> float:
+    """The online offset (mm) for a ``diameter_mm`` cylinder: ``at_reference_mm`` (the 20 mm
+    cylinder's) scaled with the radius, the same fraction of it for every cylinder (-0.12 r at
+    -1.2 mm). Why the radius: in mm, the one offset fitted on the 20 mm cylinder leaves the 30
+    and 35 mm ones 55-63 % easier than Table II, where scaled it puts all four within ±50 %
+    of its full-range row; a choice made after seeing that, not a derivation, and one rule
+    rather than four knobs (docs/twin-calibration.md, *Online*)."""
+    if not diameter_mm > 0:
+        raise ValueError(f"cylinder diameter must be > 0 mm, got {diameter_mm}")
+    return at_reference_mm * diameter_mm / GR2_ONLINE_REFERENCE_MM
 
 
 def plans(quick: bool, online_placement_mm: float | None = None) -> list[HandPlan]:
@@ -192,9 +208,11 @@ def run_hand(plan: HandPlan, out: Path, stop: StopFlag | None = None) -> dict[st
     with TwinRig(online_toml, plan.edges, hand_out / "logs" / "online") as rig:
         with contextlib.ExitStack() as stack:
             ctx = attach_hub(rig, cfg, stack)
+            # both pipelines' runs from one grasp, one after the other (seed 001's successive
+            # runs; the experiments' default): the same placement, so the two compare paired
+            ctx.gripper.release()
+            ctx.gripper.grasp()
             for name in ("paper", "improved"):
-                ctx.gripper.release()  # each run from a new grasp, as the papers' runs were
-                ctx.gripper.grasp()
                 ctx.gripper.move_to_class(_start_class(cfg, n))
                 env = RigEnvironment(ctx, cfg.manipulate.frames or cfg.collect.frames_per_class)
                 online[name] = manipulate(env, models[name], targets, train.class_values,

@@ -101,6 +101,22 @@ def test_twin_config_per_placement_and_seed(tmp_path: Path) -> None:
         write_twin_config(bare, tmp_path / "x.toml", placement_mm=1.0)
 
 
+def test_the_larger_cylinders_run_online_at_the_same_fraction_of_their_radius(tmp_path: Path) -> None:
+    from hub.experiment import GR2_ONLINE_REFERENCE_MM, gr2_online_placement_mm, online_twin
+    from hub.experiments.seed001_training_sets import rig_files
+
+    assert gr2_online_placement_mm(GR2_ONLINE_REFERENCE_MM) == GR2_ONLINE_PLACEMENT_MM
+    for d in (20.0, 25.0, 30.0, 35.0):
+        offset = gr2_online_placement_mm(d)
+        assert offset / (d / 2) == pytest.approx(GR2_ONLINE_PLACEMENT_MM / (GR2_ONLINE_REFERENCE_MM / 2))
+        assert gr2_online_placement_mm(d, 0.0) == 0.0  # --online-placement 0: every cylinder where trained
+        # the twin accepts every cylinder's online session at its offset
+        twin = load_twin_config(online_twin(rig_files(d)[1], tmp_path / f"{d:g}.toml", offset))
+        assert (twin.object.diameter_mm, twin.object.placement_mm) == (d, pytest.approx(offset))
+    with pytest.raises(ValueError, match="diameter"):
+        gr2_online_placement_mm(0.0)
+
+
 def test_cli_lists_the_experiments_and_refuses_a_foreign_out_folder(tmp_path: Path,
                                                                     capsys: pytest.CaptureFixture[str]) -> None:
     with pytest.raises(SystemExit) as e:

@@ -1,12 +1,16 @@
 """``seed001-training-sets``: seed 001 Figs. 9-10 and Table II on the GR2 with two TacTips.
 
 20 mm cylinder: one twin session collects the largest number of training sets once (10, a new
-grasp each) and a test set; models trained on the first 1, 5 and 10 sets each follow seed 001's
-sinusoid ``runs`` times (5 by default, as the paper) per pipeline (Fig. 9): by default the runs
-of a condition from one grasp, as the paper's "five successive runs" (``online_grasp``), in a second twin session with the object at the plan's ``online_placement_mm`` from
-the training placement (docs/twin-calibration.md). Then the 25, 30 and 35 mm cylinders (``deploy/rigs/gr2/hub-<d>mm.toml``: their Table I
-ranges; ``twin-<d>mm.toml``), 10 sets each, the same runs (Fig. 10). Table II: per cylinder the
-error over the full trajectory, its first 30 and last 30 moves, mean ± spread over runs.
+grasp each) and the test sets; models trained on the first 1, 5 and 10 sets each follow seed
+001's sinusoid ``runs`` times (5 by default, as the paper) per pipeline (Fig. 9), in a second
+twin session with the object at the plan's ``online_placement_mm`` from the training placement;
+by default a condition's runs (both pipelines') start from one grasp, the paper's "five
+successive runs" (``online_grasp``). Then the 25, 30 and 35 mm cylinders
+(``deploy/rigs/gr2/hub-<d>mm.toml``: their Table I ranges; ``twin-<d>mm.toml``), 10 sets each,
+the same runs (Fig. 10), their online offset the 20 mm one scaled with the radius
+(:func:`hub.experiment.gr2_online_placement_mm`; docs/twin-calibration.md). Table II: per
+cylinder the error over the full trajectory, its first 30 and last 30 moves, mean ± spread
+over runs.
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ from hub.experiment import (
     GR2_ONLINE_PLACEMENT_MM,
     _start_class,
     filter_configs,
+    gr2_online_placement_mm,
     models_for,
     online_twin,
 )
@@ -102,7 +107,10 @@ def run(ex: Experiment, p: Plan) -> None:
                 f"and pipeline, {p.grasp_text()}, along {f'the first {p.run_moves} moves of ' if p.run_moves else ''}"
                 f"the {p.moves or 200}-move sinusoid. Errors in degrees, "
                 "mean ± spread (standard deviation) over runs. The online runs are a second twin session "
-                f"with the object {p.online_placement_mm:+g} mm along the palm axis from where the training "
+                f"with the object {p.online_placement_mm:+g} mm (20 mm cylinder; "
+                + ", ".join(f"{d:g} mm: {gr2_online_placement_mm(d, p.online_placement_mm):+.2g}"
+                            for d in p.cylinders if d != 20.0)
+                + ", the same fraction of the radius) along the palm axis from where the training "
                 "and test sets were collected (the twin's calibration to the paper's online conditions, "
                 "docs/twin-calibration.md).")
     runs_by: dict[tuple[float, int, str], list[ManipulationRun]] = {}
@@ -116,7 +124,9 @@ def run(ex: Experiment, p: Plan) -> None:
         ex.say(f"{name}: {top} training + {p.test_sets} test set(s) over Zenoh, then {p.runs} run(s) per "
                f"method for {', '.join(map(str, conds))} training set(s)")
         # written first: an online placement the twin refuses fails before anything is collected
-        online_toml = online_twin(twin_toml, out / "twin-online.toml", p.online_placement_mm)
+        # the plan's offset is the 20 mm cylinder's; the others' scale with the radius
+        offset = gr2_online_placement_mm(d, p.online_placement_mm)
+        online_toml = online_twin(twin_toml, out / "twin-online.toml", offset)
         with ex.session(cfg, twin_toml, out / "logs") as rs, ex.timed("collect_s"):
             train_files = rs.collect(out / "train", top, f"{name} train")
             test_files = rs.collect(out / "test", p.test_sets, f"{name} test")
@@ -149,7 +159,7 @@ def run(ex: Experiment, p: Plan) -> None:
                                     passive=passive, online=runs_by.get((d, n_sets, m), []),
                                     paper=_paper(d, n_sets, top) if m == "paper" else {}, diameter_mm=d,
                                     test_sets=p.test_sets, frames_per_class=cfg.collect.frames_per_class,
-                                    online_placement_mm=p.online_placement_mm,
+                                    online_placement_mm=gr2_online_placement_mm(d, p.online_placement_mm),
                                     active_ideal_error=ideal_error(targets, test.class_values,
                                                                    _start_class(cfg, test.n_classes),
                                                                    cfg.manipulate.max_step))
