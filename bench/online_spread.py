@@ -98,7 +98,8 @@ def main() -> None:
         off, e = np.array([p[0] for p in pairs]), np.array([p[1] for p in pairs])
         print(f"{n}: grasp offset from the training placement (mm) -> online error ({train.units})")
         print("  " + ", ".join(f"{o:+.2f} -> {x:.2f}" for o, x in pairs))
-        corr = float(np.corrcoef(off, e)[0, 1]) if e.std() > 0 and off.std() > 0 else None
+        # (successive runs share one offset: no correlation to speak of)
+        corr = float(np.corrcoef(off, e)[0, 1]) if e.std() > 0 and np.ptp(off) > 1e-6 else None
         # least squares over the grasps past the dead zone near the training placement
         far = off < args.slope_below
         slope = float(np.polyfit(off[far], e[far], 1)[0]) if np.unique(off[far]).size >= 2 else None
