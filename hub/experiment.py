@@ -79,7 +79,8 @@ class HandPlan:
 #: steady errors. This value is the twin's calibration to seed 001's online figures with the
 #: papers' pipeline (docs/twin-calibration.md, *Online*; -1.2 with each move's log likelihood
 #: averaged, the papers' form, as since session 7; -1.1 was the fit with it summed), as the
-#: noise knobs are to its passive ones; 0 runs online where the training was.
+#: noise knobs are to its passive ones; 0 runs online where the training was. It is the 20 mm
+#: cylinder's (the demo's, seed 001 Fig. 9); :func:`gr2_online_placement_mm` scales it to others.
 GR2_ONLINE_PLACEMENT_MM = -1.2
 
 #: The cylinder :data:`GR2_ONLINE_PLACEMENT_MM` was fitted on (seed 001 Fig. 9: 20 mm).
