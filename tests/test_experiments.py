@@ -273,3 +273,31 @@ def test_an_online_placement_the_twin_refuses_stops_the_experiment_before_collec
         run_experiment(name, tmp_path / "x", quick=True, online_placement_mm=-20.0)
     assert not list((tmp_path / "x").rglob("*.npz"))  # nothing collected
     assert json.loads((tmp_path / "x" / "results.json").read_text())["runs"] == []
+
+
+def test_each_online_run_records_where_its_grasp_held_the_object() -> None:
+    """The rows carry each run's twin placement and the grasps' offset from the training sets'
+    mean placement; sets without the twin's truth give None, not a made-up zero."""
+    from types import SimpleNamespace
+
+    from hub.experiments.runner import grasp_offset_mm, online_summary, training_placement_mm
+    from hub.manipulation.loop import ManipulationRun
+
+    fields = ("pose", "grip_force", "placement_mm", "world_seq")
+    sets = [SimpleNamespace(true_pose=np.column_stack([np.zeros(4), np.ones(4), np.full(4, v), np.arange(4)]),
+                            true_pose_fields=fields) for v in (0.2, -0.4)]
+    assert training_placement_mm(sets) == pytest.approx(-0.1)  # type: ignore[arg-type]
+    assert training_placement_mm([SimpleNamespace(true_pose=None, true_pose_fields=())]) is None  # type: ignore[list-item]
+
+    def run(placed: float | None) -> ManipulationRun:
+        t = np.zeros(40)
+        r = ManipulationRun(t, t + 1.0, t, t.astype(int), np.zeros((40, 2)), "deg")
+        if placed is not None:
+            r.extras["placement_mm"] = placed
+        return r
+
+    row = online_summary([run(-1.3), run(-1.3)])
+    assert [r["placement_mm"] for r in row["online_runs"]] == [-1.3, -1.3]
+    assert grasp_offset_mm({**row, "training_placement_mm": -0.1}) == pytest.approx(-1.2)
+    assert grasp_offset_mm({**row, "training_placement_mm": None}) is None
+    assert "placement_mm" not in online_summary([run(None)])["online_runs"][0]

@@ -214,9 +214,15 @@ class RigSession:
             self.start_run(start_class, regrasp=regrasp or tries > 1)
             progress = Progress(len(targets), label)
             env = RigEnvironment(ctx, self.cfg.manipulate.frames or self.cfg.collect.frames_per_class)
-            return manipulate(env, model, targets, class_values, filt, units=self.cfg.object.units,
-                              on_move=lambda t, *_: progress.advance(),
-                              should_stop=self.stop.is_set if self.stop is not None else None)
+            run = manipulate(env, model, targets, class_values, filt, units=self.cfg.object.units,
+                             on_move=lambda t, *_: progress.advance(),
+                             should_stop=self.stop.is_set if self.stop is not None else None)
+            # where this run's grasp held the object (the twin's truth): what sets the papers'
+            # error of a condition (docs/twin-calibration.md, *Online*)
+            w = ctx.truth.latest() if ctx.truth is not None else None
+            if w is not None:
+                run.extras["placement_mm"] = float(w.placement_mm)
+            return run
 
         run = self.attempt(label, one)
         if run.targets.size < len(targets):

@@ -24,6 +24,7 @@ import numpy as np
 from common import __version__
 from common.session import StopFlag
 from hub.config import HubConfig
+from hub.dataset import Dataset
 from hub.experiments.rig import OnlineGrasp, RigSession
 from hub.manipulation.controller import Controller
 from hub.manipulation.loop import ManipulationRun
@@ -173,7 +174,34 @@ def online_summary(runs: Sequence[ManipulationRun]) -> dict[str, Any]:
     out["n_runs"] = len(runs)
     out["moves"] = int(runs[0].targets.size)
     out["online_runs"] = [{k: round(v, 4) for k, v in p.items()} for p in per]
+    for row, r in zip(out["online_runs"], runs, strict=True):
+        placed = r.extras.get("placement_mm")
+        if isinstance(placed, int | float):
+            row["placement_mm"] = round(float(placed), 4)  # the twin's, where that run's grasp held it
     return out
+
+
+def training_placement_mm(datasets: Sequence[Dataset]) -> float | None:
+    """The mean placement (mm, the twin's truth) over the frames of training ``datasets``, or
+    None if they hold no placement (collected without the twin's ground truth)."""
+    vals = []
+    for d in datasets:
+        if d.true_pose is None or "placement_mm" not in d.true_pose_fields:
+            return None
+        vals.append(d.true_pose[:, d.true_pose_fields.index("placement_mm")])
+    if not vals:
+        return None
+    v = np.concatenate(vals)
+    return float(v.mean()) if v.size and np.isfinite(v).all() else None
+
+
+def grasp_offset_mm(row: Mapping[str, Any]) -> float | None:
+    """A row's online grasps' mean offset (mm) from its training placement, or None."""
+    trained = row.get("training_placement_mm")
+    placed = [r["placement_mm"] for r in row.get("online_runs", []) if "placement_mm" in r]
+    if trained is None or not placed:
+        return None
+    return float(np.mean(placed)) - float(trained)
 
 
 def ideal_error(targets: np.ndarray, class_values: np.ndarray, start_class: int, max_step: int) -> float:

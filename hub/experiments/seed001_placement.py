@@ -29,11 +29,13 @@ from hub.experiments.runner import (
     Experiment,
     PlanBase,
     fmt,
+    grasp_offset_mm,
     ideal_error,
     paper_pm,
     pm,
     run_entry,
     table,
+    training_placement_mm,
 )
 from hub.manipulation.loop import ManipulationRun
 from hub.manipulation.online import make_targets
@@ -107,9 +109,11 @@ def run(ex: Experiment, p: Plan) -> None:
     regimes = {"placement 0": files[0.0][:p.training_sets],
                "pooled": [f for pl, n in pooled.items() for f in files[pl][:n]]}
     fitted = {}
+    trained_at = {}
     for reg, fl in regimes.items():
-        train, _ = load_feature_sets(fl)
+        train, datasets = load_feature_sets(fl)
         fitted[reg] = (train, models_for(train), filter_configs(cfg, train))
+        trained_at[reg] = training_placement_mm(datasets)
     targets = make_targets(cfg)[:p.run_moves]
     runs_by: dict[tuple[float, str, str], list[ManipulationRun]] = {}
     rows = []
@@ -144,11 +148,13 @@ def run(ex: Experiment, p: Plan) -> None:
                                     paper=paper, placement_mm=pl, training=reg,
                                     online_placement_mm=pl + p.online_placement_mm,
                                     training_placements_mm=[0.0] if reg == "placement 0" else sorted(pooled),
+                                    training_placement_mm=trained_at[reg],
                                     condition={"placement_mm": pl, "training": reg},
                                     frames_per_class=cfg.collect.frames_per_class, test_sets=p.test_sets,
                                     active_ideal_error=ideal_error(targets, test.class_values,
                                                                    _start_class(cfg, test.n_classes),
                                                                    cfg.manipulate.max_step))
+                    row["grasp_offset_mm"] = grasp_offset_mm(row)
                     ex.runs.append(row)
                     rows.append(row)
     _report(ex, p, rows, runs_by)

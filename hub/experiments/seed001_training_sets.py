@@ -40,11 +40,13 @@ from hub.experiments.runner import (
     Experiment,
     PlanBase,
     fmt,
+    grasp_offset_mm,
     ideal_error,
     paper_pm,
     pm,
     run_entry,
     table,
+    training_placement_mm,
 )
 from hub.manipulation.loop import ManipulationRun
 from hub.manipulation.online import make_targets
@@ -132,9 +134,11 @@ def run(ex: Experiment, p: Plan) -> None:
             test_files = rs.collect(out / "test", p.test_sets, f"{name} test")
         targets = make_targets(cfg)[:p.run_moves]
         fitted = {}
+        trained_at = {}
         for n_sets in conds:
-            train, _ = load_feature_sets(train_files[:n_sets])
+            train, datasets = load_feature_sets(train_files[:n_sets])
             fitted[n_sets] = (train, models_for(train), filter_configs(cfg, train))
+            trained_at[n_sets] = training_placement_mm(datasets)
         # the online runs are a second session on the hand, the object at the online placement
         with ex.session(cfg, online_toml, out / "logs" / "online") as rs, ex.timed("online_s"):
             for n_sets in conds:
@@ -160,9 +164,11 @@ def run(ex: Experiment, p: Plan) -> None:
                                     paper=_paper(d, n_sets, top) if m == "paper" else {}, diameter_mm=d,
                                     test_sets=p.test_sets, frames_per_class=cfg.collect.frames_per_class,
                                     online_placement_mm=gr2_online_placement_mm(d, p.online_placement_mm),
+                                    training_placement_mm=trained_at[n_sets],
                                     active_ideal_error=ideal_error(targets, test.class_values,
                                                                    _start_class(cfg, test.n_classes),
                                                                    cfg.manipulate.max_step))
+                    row["grasp_offset_mm"] = grasp_offset_mm(row)
                     ex.runs.append(row)
                     rows.append(row)
     _report(ex, p, rows, runs_by, top)
@@ -184,20 +190,26 @@ def _report(ex: Experiment, p: Plan, rows: list[dict], runs_by: dict, top: int) 
     t2_rows = [r for r in rows if r["training_sets"] == top]
     ex.sections += [
         "## Training sets, 20 mm cylinder (Fig. 9)", "",
-        table(["training sets", "method", "passive", "online (full)", "paper passive", "paper online"],
+        table(["training sets", "method", "passive", "online (full)", "paper passive", "paper online",
+               "grasp offset (mm)"],
               [[str(r["training_sets"]), r["method"], fmt(r["passive_mean_error"]), pm(r, "active_mean_error"),
                 paper_pm(r, "passive_mean_error_fig7") or paper_pm(r, "passive_mean_error"), paper_pm(r, "active_mean_error_fig9") or paper_pm(
-                    r, "active_mean_error")] for r in sets_rows]),
+                    r, "active_mean_error"), fmt(r.get("grasp_offset_mm"))] for r in sets_rows]),
         "", f"![Fig. 9]({f9})", "",
         f"## Table II: cylinders, {top} training sets", "",
         table(["cylinder", "method", "full range", "first 30", "last 30", "paper full", "paper first 30",
-               "paper last 30", "passive", "paper passive (Table I)"],
+               "paper last 30", "passive", "paper passive (Table I)", "online offset (mm)", "grasp offset (mm)"],
               [[r["object"], r["method"], pm(r, "active_mean_error"), pm(r, "active_first30_error"),
                 pm(r, "active_last30_error"), paper_pm(r, "active_mean_error"), paper_pm(r, "active_first30_error"),
                 paper_pm(r, "active_last30_error"), fmt(r["passive_mean_error"]),
-                paper_pm(r, "passive_mean_error")] for r in t2_rows]),
+                paper_pm(r, "passive_mean_error"), fmt(r.get("online_placement_mm")),
+                fmt(r.get("grasp_offset_mm"))] for r in t2_rows]),
         "", "The paper's column is its Table II (five runs each); with fewer training sets than ten "
-        "(--quick) the paper has no matching row.", "",
+        "(--quick) the paper has no matching row. *online offset*: where the online session held the "
+        "object relative to the training placement (the twin's calibration, scaled with the radius); "
+        "*grasp offset*: where the condition's grasp(s) actually held it relative to the training sets' "
+        "mean placement (the twin's truth; each grasp adds its own error). The papers' error follows "
+        "the grasp offset steeply (docs/twin-calibration.md, *Online*).", "",
         f"![Fig. 10]({f10})", "",
         "*ideal* (the error of a hand that always knows the true class, with the same controller: "
         "its lag where the target moves faster than 5 classes per move, and the quantisation to classes): "
