@@ -218,7 +218,9 @@ def test_successive_online_runs_keep_the_grasp_and_a_retry_regrasps(tmp_path: Pa
             log.append(("to", c))
 
     rs = rig.RigSession(rig.hub_config(rig.RIGS / "m2" / "hub.toml"), TWINS[25.0], tmp_path)
-    rs.ctx = SimpleNamespace(gripper=Hand(), fusion=SimpleNamespace(wait_alive=lambda t: None))  # type: ignore[assignment]
+    world = SimpleNamespace(latest=lambda: SimpleNamespace(placement_mm=-1.3))  # the twin's truth
+    rs.ctx = SimpleNamespace(gripper=Hand(), fusion=SimpleNamespace(wait_alive=lambda t: None),  # type: ignore[assignment]
+                             truth=world)
     outcomes = iter(["run", GatherError("thumb: no frames", ["thumb"], {"thumb": 0}), "run", "run", "run"])
 
     def fake_manipulate(*a: object, **k: object) -> SimpleNamespace:
@@ -226,7 +228,7 @@ def test_successive_online_runs_keep_the_grasp_and_a_retry_regrasps(tmp_path: Pa
         if isinstance(v, Exception):
             raise v
         n = len(a[2])  # type: ignore[arg-type]
-        return SimpleNamespace(targets=np.zeros(n), true=np.zeros(n))
+        return SimpleNamespace(targets=np.zeros(n), true=np.zeros(n), extras={})
 
     monkeypatch.setattr(rig, "manipulate", fake_manipulate)
     monkeypatch.setattr(rig, "RigEnvironment", lambda ctx, frames: None)
@@ -234,7 +236,8 @@ def test_successive_online_runs_keep_the_grasp_and_a_retry_regrasps(tmp_path: Pa
 
     def go(regrasp: bool) -> list[object]:
         log.clear()
-        rs.online(None, None, targets, np.arange(4.0), 2, "run", regrasp=regrasp)  # type: ignore[arg-type]
+        run = rs.online(None, None, targets, np.arange(4.0), 2, "run", regrasp=regrasp)  # type: ignore[arg-type]
+        assert run.extras["placement_mm"] == -1.3  # where the grasp held the object, recorded
         return list(log)
 
     assert go(False) == ["release", "grasp", ("to", 2)]  # nothing held: a (new) grasp first
