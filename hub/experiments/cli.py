@@ -80,8 +80,8 @@ def run_experiment(name: str, out: Path, *, quick: bool = False, runs: int | Non
                    plan: object | None = None, stop: StopFlag | None = None,
                    online_placement_mm: float | None = None, online_grasp: str | None = None) -> Experiment:
     """Run experiment ``name`` into ``out`` (with its ``plan(quick, runs)`` unless ``plan`` is
-    given; ``online_placement_mm`` replaces the plan's, for the experiments that have one) and
-    write its results, partial ones too if interrupted or failed."""
+    given; ``online_placement_mm`` and ``online_grasp`` replace the plan's, see :func:`plan_for`)
+    and write its results, partial ones too if interrupted or failed."""
     module = importlib.import_module(EXPERIMENTS[name][0])
     p = plan if plan is not None else plan_for(name, quick, runs, online_placement_mm, online_grasp)
     _prepare_out(out)

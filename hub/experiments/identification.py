@@ -210,19 +210,15 @@ def _online(ex: Experiment, rs: RigSession, model: LocationMethod, n_obj: int, t
     ctx = rs.ctx
     if ctx is None:
         raise RuntimeError("the rig session is not open")
-    tries = 0
 
     def one() -> IdentifyRun:
-        nonlocal tries
-        tries += 1  # a run redone after a transient failure starts from a new grasp
-        rs.start_run(_start_class(cfg, values.size), regrasp=regrasp or tries > 1)
         progress = Progress(len(targets), label)
         env = RigEnvironment(ctx, cfg.manipulate.frames or cfg.collect.frames_per_class)
         return identify_manipulate(env, model, n_obj, targets, values, filt, units="mm",
                                    on_move=lambda t: progress.advance(),
                                    should_stop=rs.stop.is_set if rs.stop is not None else None)
 
-    res = rs.attempt(label, one)
+    res = rs.attempt_run(label, _start_class(cfg, values.size), regrasp, one)
     if res.location.targets.size < len(targets):
         raise Interrupted(f"interrupted after {res.location.targets.size} of {len(targets)} moves")
     t = certain_at(res.object_probs, threshold)

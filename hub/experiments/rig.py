@@ -175,13 +175,22 @@ class RigSession:
         g.release()
         g.grasp()
 
-    def start_run(self, start_class: int, *, regrasp: bool) -> None:
-        """Ready an online run: a new grasp if ``regrasp`` (or if the hand holds nothing), then
-        the object to ``start_class``."""
-        g = self._context().gripper
-        if regrasp or not g.state().grasped:
-            self.regrasp()
-        g.move_to_class(start_class)
+    def attempt_run(self, label: str, start_class: int, regrasp: bool, body: Callable[[], T]) -> T:
+        """An online run ``body()`` through :meth:`attempt`, readied first: a new grasp if
+        ``regrasp`` (or if the hand holds nothing, or when redoing it after a transient failure:
+        the hand's state is not known then), then the object to ``start_class``."""
+        tries = 0
+
+        def one() -> T:
+            nonlocal tries
+            tries += 1
+            g = self._context().gripper
+            if regrasp or tries > 1 or not g.state().grasped:
+                self.regrasp()
+            g.move_to_class(start_class)
+            return body()
+
+        return self.attempt(label, one)
 
     def collect(self, out: Path, sets: int, label: str) -> list[Path]:
         """``sets`` sets into ``out`` (set_01.npz ...), a new grasp before each."""
@@ -206,12 +215,8 @@ class RigSession:
         always starts from a new grasp (the hand's state is not known then). Raises
         :class:`Interrupted` if stopped (a partial run is never scored)."""
         ctx = self._context()
-        tries = 0
 
         def one() -> ManipulationRun:
-            nonlocal tries
-            tries += 1
-            self.start_run(start_class, regrasp=regrasp or tries > 1)
             progress = Progress(len(targets), label)
             env = RigEnvironment(ctx, self.cfg.manipulate.frames or self.cfg.collect.frames_per_class)
             run = manipulate(env, model, targets, class_values, filt, units=self.cfg.object.units,
@@ -224,7 +229,7 @@ class RigSession:
                 run.extras["placement_mm"] = float(w.placement_mm)
             return run
 
-        run = self.attempt(label, one)
+        run = self.attempt_run(label, start_class, regrasp, one)
         if run.targets.size < len(targets):
             raise Interrupted(f"interrupted after {run.targets.size} of {len(targets)} moves")
         if not np.isfinite(run.true).all():

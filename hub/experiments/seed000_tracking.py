@@ -5,9 +5,8 @@ For each of the 20, 25 and 30 mm cylinders on the M2 with its TacThumb (twin con
 0.5 mm rolling steps whatever the diameter): one twin session collects the training and test
 sets over Zenoh (a new grasp per set), then the hand follows seed 000's stepped trajectory
 online ``runs`` times per pipeline ("paper", "improved"), by default from one grasp per cylinder
-(``online_grasp``). After the
-session: passive validation (Monte Carlo on the test set) and the papers' offline tracking on
-the test set (Fig. 9). Figures: per cylinder, target vs offline and online actual (Figs. 9-10),
+(``online_grasp``). After the session: passive validation (Monte Carlo on the test set) and the
+papers' offline tracking on the test set (Fig. 9). Figures: per cylinder, target vs offline and online actual (Figs. 9-10),
 and the three cylinders' online runs together (Fig. 11).
 """
 

@@ -11,8 +11,8 @@ to ``OUT/twin/``. Each test placement is Table III's plus the plan's ``online_pl
 
 Pass 1 collects the training sets (one twin session per training placement); pass 2 runs, at
 each test placement, one test set (passive error there) and ``runs`` online runs per regime and
-pipeline along the sinusoid (by default all from one grasp per placement, ``online_grasp``). Table III: mean ± spread over runs per
-placement, both regimes side by side.
+pipeline along the sinusoid (by default all from one grasp per placement, ``online_grasp``).
+Table III: mean ± spread over runs per placement, both regimes side by side.
 """
 
 from __future__ import annotations
