@@ -58,7 +58,7 @@ from hub.manipulation.online import make_targets  # noqa: E402
 from hub.perception.features import FeatureSet  # noqa: E402
 from hub.perception.method import ScaledLikelihood  # noqa: E402
 from hub.twin.config import load_twin_config  # noqa: E402
-from hub.twin.synth import SynthPlan, TwinSynth  # noqa: E402
+from hub.twin.synth import POSE_FIELDS, SynthPlan, TwinSynth  # noqa: E402
 from hub.twin.synth_env import SynthEnvironment  # noqa: E402
 from hub.validate_cmd import measured_class_values  # noqa: E402
 
@@ -78,8 +78,13 @@ def run_seed(hand: str, seed: int, direction: str, sets: list[int], frames: int,
              class_values: str = "nominal", improved_estimator: str | None = None,
              improved_kernel: str = "learnt", improved_ll_scale: float = 1.0,
              turn_classes: int | None = None, online_placements: tuple[float, ...] = (0.0,),
-             hub_file: str | None = None, grasp: str = "each") -> dict:
-    """One twin session: ``{(n_sets, online placement offset mm): {pipeline: figures}}``."""
+             hub_file: str | None = None, grasp: str = "each", reference: str = "nominal",
+             online_sigma_mm: float | None = None) -> dict:
+    """One twin session: ``{(n_sets, online placement offset mm): {pipeline: figures}}``.
+
+    The online grasps sit ``offset`` mm from the twin's configured placement (``reference``
+    "nominal") or from the mean placement of the collected training sets' grasps ("training"),
+    each drawing its error with ``online_sigma_mm`` (None: the twin's own, as in training)."""
     twin = load_twin_config(twin_file or REPO / f"deploy/rigs/{hand}/twin.toml")
     hub = load_hub_config(hub_file or REPO / f"deploy/rigs/{hand}/hub.toml")
     m = hub.manipulate
@@ -88,6 +93,10 @@ def run_seed(hand: str, seed: int, direction: str, sets: list[int], frames: int,
     synth = TwinSynth(dataclasses.replace(twin, seed=seed),
                       SynthPlan(frames_per_class=frames, direction=direction))
     collected = [synth.collect_set(i) for i in range(max(sets))]
+    placed = POSE_FIELDS.index("placement_mm")
+    base = (float(np.mean([ds.true_pose[:, placed].mean() for ds in collected])) if reference == "training"
+            else twin.object.placement_mm)
+    sigma0 = synth.plant.placement_sigma_mm  # the training grasps'
     out: dict[tuple[int, float], dict[str, dict[str, float]]] = {}
     for n in sets:
         train = join_feature_sets(collected[:n])
@@ -113,7 +122,9 @@ def run_seed(hand: str, seed: int, direction: str, sets: list[int], frames: int,
             for name in pipelines:
                 # the online grasps sit `offset` mm from the training placement (a new grasp
                 # draws its own error around it, as in training)
-                synth.plant.placement_mm = twin.object.placement_mm + offset
+                synth.plant.placement_mm = base + offset
+                if online_sigma_mm is not None:
+                    synth.plant.placement_sigma_mm = online_sigma_mm
                 try:
                     env = SynthEnvironment(synth, frames, start, holding=holding)
                     run = manipulate(env, models[name], targets, train.class_values, filters[name],
@@ -122,6 +133,7 @@ def run_seed(hand: str, seed: int, direction: str, sets: list[int], frames: int,
                         holding = env.position()  # the next pipeline walks back from here
                 finally:
                     synth.plant.placement_mm = twin.object.placement_mm
+                    synth.plant.placement_sigma_mm = sigma0
                 spacing = float(np.mean(np.diff(train.class_values)))
                 # moves whose estimate was more than half a class off the true pose: misreads
                 bad = np.abs(run.estimates - run.true_before) > 0.5 * abs(spacing)
@@ -189,7 +201,16 @@ def main() -> None:
     ap.add_argument("--grasp", choices=("each", "successive"), default="each",
                     help="each (default): every pipeline's run from its own new grasp; successive: the "
                          "pipelines of a condition share one grasp (paired), as the experiments do")
+    ap.add_argument("--online-reference", choices=("nominal", "training"), default="nominal",
+                    help="what --online-placement is measured from: the twin's configured placement "
+                         "(default), or where the session's training grasps sat on average, as the "
+                         "experiments place their online grasps since session 9")
+    ap.add_argument("--online-sigma", type=float, default=None, metavar="MM",
+                    help="rms placement error of each online grasp (mm; default: the twin's own, as its "
+                         "training grasps'; the experiments' jig: 0.1)")
     a = ap.parse_args()
+    if a.online_sigma is not None and not 0 <= a.online_sigma <= 10:
+        ap.error(f"--online-sigma must be within 0..10 mm, got {a.online_sigma}")
     setup_logging("ERROR")
     directions = [d for d in a.direction.split(",") if d]
     t0 = time.perf_counter()
@@ -200,7 +221,7 @@ def main() -> None:
             for n, by in run_seed(a.hand, seed, d, a.sets, a.frames, a.moves, pipelines, a.twin,
                                   a.class_values, a.improved_estimator, a.improved_kernel,
                                   a.improved_ll_scale, a.turn_classes, tuple(a.online_placement), a.hub,
-                                  a.grasp).items():
+                                  a.grasp, a.online_reference, a.online_sigma).items():
                 for name, summary in by.items():
                     results.setdefault(d, {}).setdefault(n, {}).setdefault(name, []).append(summary)
             print(f"  {d} seed {seed} done ({time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)
@@ -235,6 +256,7 @@ def main() -> None:
                       "class_values": a.class_values, "improved_estimator": a.improved_estimator,
                       "improved_kernel": a.improved_kernel, "improved_ll_scale": a.improved_ll_scale,
                       "online_placements_mm": a.online_placement, "grasp": a.grasp,
+                      "online_reference": a.online_reference, "online_sigma_mm": a.online_sigma,
                       "elapsed_s": round(time.perf_counter() - t0, 1), "results": figures}))
 
 

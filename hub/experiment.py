@@ -31,6 +31,7 @@ from hub.collect import run_collect
 from hub.config import HubConfig, load_hub_config
 from hub.dataset import load_feature_sets
 from hub.experiments.rig import attach_hub
+from hub.experiments.runner import training_placement_mm
 from hub.manipulation.loop import FilterConfig, ManipulationRun, TestSetEnvironment, manipulate
 from hub.manipulation.online import RigEnvironment, make_targets, motion_kernel
 from hub.manipulation.plots import plot_class_errors, plot_trajectories
@@ -69,6 +70,9 @@ class HandPlan:
     # placement axis); the online runs are a second session on the hand. See
     # GR2_ONLINE_PLACEMENT_MM.
     online_placement_mm: float = 0.0
+    # How tightly each online grasp is placed (rms, mm; None: as the twin's training grasps);
+    # see GR2_ONLINE_PLACEMENT_SIGMA_MM.
+    online_placement_sigma_mm: float | None = None
 
 
 #: The GR2's online grasps sit this far (mm, + away from the palm) from where its training sets
@@ -82,6 +86,17 @@ class HandPlan:
 #: noise knobs are to its passive ones; 0 runs online where the training was. It is the 20 mm
 #: cylinder's (the demo's, seed 001 Fig. 9); :func:`gr2_online_placement_mm` scales it to others.
 GR2_ONLINE_PLACEMENT_MM = -1.2
+
+#: How closely (rms, mm) the GR2's online grasps are placed at their offset from where the
+#: training grasps sat. Seed 001 placed its online object "relative to the training data"
+#: (Table III; its palm axis "easier to control experimentally") and measured the 20 mm
+#: cylinder with 10 sets three times: 3.4 (Fig. 9), 3.9 (Table II) and 5.7 deg (Table III, 0 mm),
+#: 1.2 deg rms between them. On the twin's error curve near the online offset (7-15 deg/mm,
+#: docs/twin-calibration.md) that allows ~0.1-0.17 mm rms between sessions, of which the mean
+#: of ten training grasps at 0.45 mm rms already gives 0.14: the online placement itself adds
+#: ~0.1 mm (a jig), not the 0.45 mm of the twin's training grasps. Derived from those three
+#: figures' spread, not fitted to their values.
+GR2_ONLINE_PLACEMENT_SIGMA_MM = 0.1
 
 #: The cylinder :data:`GR2_ONLINE_PLACEMENT_MM` was fitted on (seed 001 Fig. 9: 20 mm).
 GR2_ONLINE_REFERENCE_MM = 20.0
@@ -125,6 +140,7 @@ def plans(quick: bool, online_placement_mm: float | None = None) -> list[HandPla
         paper={"passive_1": 2.1, "passive_5": 0.7, "passive_10": 0.2,
                "active_1": 5.0, "active_5": 3.8, "active_10": 3.4},
         online_placement_mm=GR2_ONLINE_PLACEMENT_MM if online_placement_mm is None else online_placement_mm,
+        online_placement_sigma_mm=GR2_ONLINE_PLACEMENT_SIGMA_MM,
     )
     return [m2, gr2]
 
@@ -166,14 +182,20 @@ def _start_class(cfg: HubConfig, n: int) -> int:
     return 0 if cfg.rig.hand == "m2" else n // 2
 
 
-def online_twin(twin: str | Path, out: Path, online_placement_mm: float) -> Path:
+def online_twin(twin: str | Path, out: Path, online_placement_mm: float, *, reference_mm: float | None = None,
+                placement_sigma_mm: float | None = None) -> Path:
     """The twin config of an online session, written to ``out``: twin config ``twin`` with the
-    object ``online_placement_mm`` further along its placement axis and the next seed (the
-    online grasps draw their own placement errors, not a replay of the training sets')."""
+    object ``online_placement_mm`` from ``reference_mm`` (where the training grasps sat, mm
+    along the placement axis, :func:`hub.experiments.runner.training_placement_mm`: seed 001
+    Table III places "relative to the training data"; None, as for sets without the twin's
+    truth: the config's placement), each grasp placed within
+    ``placement_sigma_mm`` rms of it (None: the config's), and the next seed (the online
+    grasps draw their own placement errors, not a replay of the training sets')."""
     base = Path(twin)
     cfg = load_twin_config(base)
-    return write_twin_config(base, out, placement_mm=cfg.object.placement_mm + online_placement_mm,
-                             seed=cfg.seed + 1)
+    at = cfg.object.placement_mm if reference_mm is None else reference_mm
+    return write_twin_config(base, out, placement_mm=at + online_placement_mm, seed=cfg.seed + 1,
+                             placement_sigma_mm=placement_sigma_mm)
 
 
 def run_hand(plan: HandPlan, out: Path, stop: StopFlag | None = None) -> dict[str, object]:
@@ -186,7 +208,9 @@ def run_hand(plan: HandPlan, out: Path, stop: StopFlag | None = None) -> dict[st
     hand_out = out / plan.hand
     hand_out.mkdir(parents=True, exist_ok=True)
     # written first: an online placement the twin refuses fails before anything is collected
-    online_toml = online_twin(plan.twin, hand_out / "twin-online.toml", plan.online_placement_mm)
+    # (rewritten once the training sets say where their grasps sat)
+    online_twin(plan.twin, hand_out / "twin-online.toml", plan.online_placement_mm,
+                placement_sigma_mm=plan.online_placement_sigma_mm)
     t0 = time.monotonic()
     timings: dict[str, float] = {}
     online: dict[str, ManipulationRun] = {}
@@ -200,7 +224,10 @@ def run_hand(plan: HandPlan, out: Path, stop: StopFlag | None = None) -> dict[st
             test_files = run_collect(ctx, hand_out / "test", plan.test_sets, stop=stop)
             timings["collect_s"] = time.monotonic() - t
         rig.check()
-    train, _ = load_feature_sets(train_files)
+    train, trained = load_feature_sets(train_files)
+    trained_at = training_placement_mm(trained)
+    online_toml = online_twin(plan.twin, hand_out / "twin-online.toml", plan.online_placement_mm,
+                              reference_mm=trained_at, placement_sigma_mm=plan.online_placement_sigma_mm)
     models = models_for(train)
     filters = filter_configs(cfg, train)
     targets = make_targets(cfg)[:plan.run_moves]
@@ -250,6 +277,8 @@ def run_hand(plan: HandPlan, out: Path, stop: StopFlag | None = None) -> dict[st
             "training_sets": plan.train_sets, "test_sets": plan.test_sets, "units": units,
             "training_direction": plan.direction,
             "online_placement_mm": plan.online_placement_mm,
+            "online_placement_sigma_mm": plan.online_placement_sigma_mm,
+            "training_placement_mm": trained_at,
             "frames_per_class": cfg.collect.frames_per_class,
             # error of the estimate against the twin's true pose, the same for both methods;
             # the papers' e(y) (decided class value vs the nominal class value) beside it

@@ -40,27 +40,34 @@ class TwinRigError(InhandError, RuntimeError):
 
 
 def write_twin_config(base: Path, out: Path, *, placement_mm: float | None = None,
-                      seed: int | None = None) -> Path:
-    """Copy twin config ``base`` to ``out`` with another ``[object] placement_mm`` and/or
-    top-level ``seed`` (comments kept), and check that it loads with those values."""
+                      seed: int | None = None, placement_sigma_mm: float | None = None) -> Path:
+    """Copy twin config ``base`` to ``out`` with another ``[object] placement_mm``, top-level
+    ``seed`` and/or the hand's ``[plant.<hand>.slip] placement_sigma_mm`` (comments kept), and
+    check that it loads with those values."""
     text = base.read_text()
     subs = []
     if seed is not None:
-        subs.append((r"(?m)^seed\s*=\s*[^#\n]*", f"seed = {int(seed)}"))
+        subs.append((r"(?m)^seed\s*=\s*[^#\n]*", f"seed = {int(seed)}", "a top-level `seed =`"))
     if placement_mm is not None:
-        subs.append((r"(?m)^placement_mm\s*=\s*[^#\n]*", f"placement_mm = {float(placement_mm)!r}  "))
-    for pattern, repl in subs:
+        subs.append((r"(?m)^placement_mm\s*=\s*[^#\n]*", f"placement_mm = {float(placement_mm)!r}  ",
+                     "an `[object] placement_mm =`"))
+    if placement_sigma_mm is not None:
+        subs.append((r"(?m)^placement_sigma_mm\s*=\s*[^#\n]*", f"placement_sigma_mm = {float(placement_sigma_mm)!r}  ",
+                     "a `[plant.<hand>.slip] placement_sigma_mm =`"))
+    for pattern, repl, what in subs:
         text, n = re.subn(pattern, repl, text, count=1)
         if n != 1:
-            raise TwinRigError(f"{base}: no line {pattern!r} to replace; give the file a top-level "
-                               "`seed =` and an `[object] placement_mm =` line")
+            raise TwinRigError(f"{base}: no line {pattern!r} to replace; give the file {what} line")
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(text)
     cfg = load_twin_config(out)
+    sigma = (cfg.plant.m2 if cfg.rig.hand == "m2" else cfg.plant.gr2).slip.placement_sigma_mm
     if (placement_mm is not None and cfg.object.placement_mm != float(placement_mm)) or (
-            seed is not None and cfg.seed != int(seed)):
+            seed is not None and cfg.seed != int(seed)) or (
+            placement_sigma_mm is not None and sigma != float(placement_sigma_mm)):
         raise TwinRigError(f"{out}: written, but it loads as placement {cfg.object.placement_mm} mm, "
-                           f"seed {cfg.seed}; check {base}")
+                           f"seed {cfg.seed}, placement sigma {sigma} mm; check {base} (is the "
+                           "placement_sigma_mm line in its hand's slip table?)")
     return out
 
 

@@ -9,7 +9,15 @@ import numpy as np
 import pytest
 
 from common.errors import ConfigError
-from hub.experiment import GR2_ONLINE_PLACEMENT_MM, _configure, online_twin, plans, run_hand
+from hub.experiment import (
+    GR2_ONLINE_PLACEMENT_MM,
+    GR2_ONLINE_PLACEMENT_SIGMA_MM,
+    _configure,
+    online_twin,
+    plans,
+    run_hand,
+)
+from hub.twinrig import TwinRigError
 from hub.manipulation.online import make_targets
 from hub.twin.config import load_twin_config
 from tests.conftest import REPO
@@ -51,6 +59,26 @@ def test_the_online_twin_moves_the_object_and_draws_new_grasps(tmp_path: Path) -
     assert online.seed == cfg.seed + 1  # not a replay of the training session's grasps
     # everything else is the calibrated twin
     assert dataclasses.replace(online, seed=cfg.seed, object=cfg.object) == cfg
+
+
+def test_the_online_twin_places_the_object_from_the_training_grasps_within_a_jig(tmp_path: Path) -> None:
+    base = REPO / "deploy/rigs/gr2/twin.toml"
+    cfg = load_twin_config(base)
+    out = online_twin(base, tmp_path / "twin-online.toml", -1.25, reference_mm=0.3,
+                      placement_sigma_mm=GR2_ONLINE_PLACEMENT_SIGMA_MM)
+    online = load_twin_config(out)
+    assert online.object.placement_mm == pytest.approx(0.3 - 1.25)
+    assert online.plant.gr2.slip.placement_sigma_mm == GR2_ONLINE_PLACEMENT_SIGMA_MM
+    assert cfg.plant.gr2.slip.placement_sigma_mm > GR2_ONLINE_PLACEMENT_SIGMA_MM  # tighter than training
+    # the rest of the slip model is the calibrated twin's
+    assert dataclasses.replace(online.plant.gr2.slip, placement_sigma_mm=cfg.plant.gr2.slip.placement_sigma_mm) \
+        == cfg.plant.gr2.slip
+    gr2 = next(p for p in plans(quick=True) if p.hand == "gr2")
+    assert gr2.online_placement_sigma_mm == GR2_ONLINE_PLACEMENT_SIGMA_MM
+    assert next(p for p in plans(quick=True) if p.hand == "m2").online_placement_sigma_mm is None
+    # the M2's twin has no placement scatter to set: said, not written silently
+    with pytest.raises(TwinRigError, match="placement_sigma_mm"):
+        online_twin(REPO / "deploy/rigs/m2/twin.toml", tmp_path / "m2.toml", 0.0, placement_sigma_mm=0.1)
 
 
 def test_an_online_placement_the_twin_refuses_fails_before_anything_is_collected(tmp_path: Path) -> None:

@@ -13,7 +13,7 @@ import pytest
 
 from common.errors import ConfigError, UsageError
 from hub.cli import main as hub_main
-from hub.experiment import GR2_ONLINE_PLACEMENT_MM
+from hub.experiment import GR2_ONLINE_PLACEMENT_MM, GR2_ONLINE_PLACEMENT_SIGMA_MM
 from hub.experiments import EXPERIMENTS
 from hub.experiments.cli import plan_for, run_experiment
 from hub.experiments.identification import fit_joint, identify_manipulate
@@ -264,6 +264,12 @@ def test_the_seed001_experiments_run_online_at_the_calibrated_placement_unless_t
     for name in ("seed001-training-sets", "seed001-placement"):
         assert plan_for(name).online_placement_mm == GR2_ONLINE_PLACEMENT_MM  # type: ignore[attr-defined]
         assert plan_for(name, True, None, 0.0).online_placement_mm == 0.0  # type: ignore[attr-defined]
+        assert plan_for(name).online_placement_sigma_mm == GR2_ONLINE_PLACEMENT_SIGMA_MM  # type: ignore[attr-defined]
+        assert plan_for(name, True, None, None, None, 0.45).online_placement_sigma_mm == 0.45  # type: ignore[attr-defined]
+        with pytest.raises(UsageError, match="online-sigma"):
+            plan_for(name, True, None, None, None, -0.1)
+    with pytest.raises(UsageError, match="no online placement"):
+        plan_for("identify", True, None, None, None, 0.1)
     with pytest.raises(UsageError, match="no online placement"):
         run_experiment("seed000-tracking", tmp_path / "x", quick=True, online_placement_mm=1.0)
     assert not (tmp_path / "x").exists()  # refused before anything ran

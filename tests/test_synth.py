@@ -161,6 +161,17 @@ def test_each_grasp_places_the_object_off_by_the_configured_rms() -> None:
     assert {st.placement_mm for st in _grasps(plain, 5)} == {1.0}
 
 
+def test_a_session_can_place_its_grasps_more_tightly_than_its_training_grasps() -> None:
+    slip = replace(NO_SLIP, placement_sigma_mm=0.45)
+    plant = Gr2Plant(Gr2Params(slip=slip), diameter_mm=20.0, placement_mm=-1.2, seed=5)
+    assert plant.placement_sigma_mm == 0.45  # the slip parameters' by default
+    plant.placement_sigma_mm = 0.1  # an online session's jig
+    jig = np.array([s.placement_mm for s in _grasps(plant, 400)])
+    assert abs(jig.mean() + 1.2) < 0.02 and jig.std() == pytest.approx(0.1, rel=0.12)
+    plant.placement_sigma_mm = 0.0
+    assert {s.placement_mm for s in _grasps(plant, 3)} == {-1.2}  # exactly, the last error dropped
+
+
 @pytest.mark.parametrize("slices", [1, 7])
 def test_grip_noise_has_the_configured_rms_however_moves_are_sliced(slices: int) -> None:
     slip = replace(NO_SLIP, force_rms=0.05, force_corr_steps=0.3)

@@ -21,7 +21,7 @@ from pathlib import Path
 from common.errors import UsageError
 from common.session import StopFlag
 from hub.collect import CollectError
-from hub.experiment import GR2_ONLINE_PLACEMENT_MM
+from hub.experiment import GR2_ONLINE_PLACEMENT_MM, GR2_ONLINE_PLACEMENT_SIGMA_MM
 from hub.experiments import EXPERIMENTS
 from hub.experiments.rig import Interrupted
 from hub.experiments.runner import Experiment, fmt
@@ -37,14 +37,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="online runs per condition (default: the paper's, see docs/experiments.md)")
     parser.add_argument("--out", default=None, help="output folder (default out/experiments/NAME)")
     parser.add_argument("--online-placement", type=float, default=None, metavar="MM",
-                        help="seed001-*: put the online grasps MM along the palm axis from the training "
-                             f"placement (default {GR2_ONLINE_PLACEMENT_MM:g}: the twin's calibration to seed "
+                        help="seed001-*: put the online grasps MM along the palm axis from where the "
+                             f"training grasps sat (default {GR2_ONLINE_PLACEMENT_MM:g}: the twin's calibration to seed "
                              "001's online figures, docs/twin-calibration.md; 0: where the training was); "
                              "MM is the 20 mm cylinder's, the larger ones' scaled with the radius")
     parser.add_argument("--online-grasp", choices=("successive", "each"), default=None,
                         help="successive (default): a condition's online runs from one grasp, shared by the "
                              "pipelines, the hand returning the object to the start between runs (seed 001's "
                              "\"five successive runs\"); each: a new grasp, so a new placement, before every run")
+    parser.add_argument("--online-sigma", type=float, default=None, metavar="MM",
+                        help="seed001-*: rms error (mm) of each online grasp's placement about its offset "
+                             f"(default {GR2_ONLINE_PLACEMENT_SIGMA_MM:g}: a jig, docs/twin-calibration.md; the "
+                             "twin's training grasps scatter 0.33-0.45)")
 
 
 def _prepare_out(out: Path) -> None:
@@ -57,10 +61,11 @@ def _prepare_out(out: Path) -> None:
 
 
 def plan_for(name: str, quick: bool = False, runs: int | None = None,
-             online_placement_mm: float | None = None, online_grasp: str | None = None) -> object:
-    """Experiment ``name``'s ``plan(quick, runs)``, with ``online_placement_mm`` and
-    ``online_grasp`` in place of the plan's own where given (a :class:`UsageError` for an
-    experiment that has none)."""
+             online_placement_mm: float | None = None, online_grasp: str | None = None,
+             online_sigma_mm: float | None = None) -> object:
+    """Experiment ``name``'s ``plan(quick, runs)``, with ``online_placement_mm``,
+    ``online_grasp`` and ``online_sigma_mm`` (its ``online_placement_sigma_mm``) in place of the
+    plan's own where given (a :class:`UsageError` for an experiment that has none)."""
     p = importlib.import_module(EXPERIMENTS[name][0]).plan(quick, runs)
     if online_grasp is not None:
         if not any(f.name == "online_grasp" for f in dataclasses.fields(p)):
@@ -68,6 +73,13 @@ def plan_for(name: str, quick: bool = False, runs: int | None = None,
         if online_grasp not in ("successive", "each"):
             raise UsageError(f"--online-grasp must be 'successive' or 'each', got {online_grasp!r}")
         p = dataclasses.replace(p, online_grasp=online_grasp)
+    if online_sigma_mm is not None:
+        if not any(f.name == "online_placement_sigma_mm" for f in dataclasses.fields(p)):
+            raise UsageError(f"--online-sigma: {name} has no online placement to set (only the seed001-* "
+                             "experiments do)")
+        if not 0.0 <= online_sigma_mm <= 10.0:
+            raise UsageError(f"--online-sigma must be within 0..10 mm, got {online_sigma_mm}")
+        p = dataclasses.replace(p, online_placement_sigma_mm=online_sigma_mm)
     if online_placement_mm is None:
         return p
     if not any(f.name == "online_placement_mm" for f in dataclasses.fields(p)):
@@ -78,12 +90,15 @@ def plan_for(name: str, quick: bool = False, runs: int | None = None,
 
 def run_experiment(name: str, out: Path, *, quick: bool = False, runs: int | None = None,
                    plan: object | None = None, stop: StopFlag | None = None,
-                   online_placement_mm: float | None = None, online_grasp: str | None = None) -> Experiment:
+                   online_placement_mm: float | None = None, online_grasp: str | None = None,
+                   online_sigma_mm: float | None = None) -> Experiment:
     """Run experiment ``name`` into ``out`` (with its ``plan(quick, runs)`` unless ``plan`` is
-    given; ``online_placement_mm`` and ``online_grasp`` replace the plan's, see :func:`plan_for`)
+    given; ``online_placement_mm``, ``online_grasp`` and ``online_sigma_mm`` replace the plan's,
+    see :func:`plan_for`)
     and write its results, partial ones too if interrupted or failed."""
     module = importlib.import_module(EXPERIMENTS[name][0])
-    p = plan if plan is not None else plan_for(name, quick, runs, online_placement_mm, online_grasp)
+    p = plan if plan is not None else plan_for(name, quick, runs, online_placement_mm, online_grasp,
+                                                          online_sigma_mm)
     _prepare_out(out)
     ex = Experiment(name, out, quick, stop, plan=p)
     try:
@@ -113,7 +128,8 @@ def main(args: argparse.Namespace) -> int:
     out = Path(args.out or f"out/experiments/{args.name}")
     with StopFlag() as stop:
         ex = run_experiment(args.name, out, quick=args.quick, runs=args.runs, stop=stop,
-                            online_placement_mm=args.online_placement, online_grasp=args.online_grasp)
+                            online_placement_mm=args.online_placement, online_grasp=args.online_grasp,
+                            online_sigma_mm=args.online_sigma)
     for r in ex.runs:
         print(f"{args.name}: {r['hand'].upper()} {r['object']} {r['method']:<8} sets {r['training_sets']:>2} "
               + " ".join(f"{k}={v}" for k, v in (r.get("condition") or {}).items())

@@ -3,7 +3,9 @@
 GR2 with the 20 mm cylinder. The object's placement along the axis from the palm is the twin's
 ``[object] placement_mm`` (negative: towards the palm); a twin config per placement is written
 to ``OUT/twin/``. Each test placement is Table III's plus the plan's ``online_placement_mm``
-(the offset of the papers' online runs from their training, docs/twin-calibration.md). Two training regimes, the same number of training sets each:
+(the offset of the papers' online runs from their training, docs/twin-calibration.md), from
+where the 0 mm training grasps sat on average, each test grasp within the plan's
+``online_placement_sigma_mm`` of it. Two training regimes, the same number of training sets each:
 
 - **placement 0** (the paper): every set collected at 0 mm;
 - **pooled** (what seed 001 Sec. V proposes): the sets spread over several placements
@@ -21,7 +23,13 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from hub.dataset import load_feature_sets
-from hub.experiment import GR2_ONLINE_PLACEMENT_MM, _start_class, filter_configs, models_for
+from hub.experiment import (
+    GR2_ONLINE_PLACEMENT_MM,
+    GR2_ONLINE_PLACEMENT_SIGMA_MM,
+    _start_class,
+    filter_configs,
+    models_for,
+)
 from hub.experiments.figures import plot_errors_by, plot_mean_trajectories
 from hub.experiments.paper_values import GR2_TABLE_III, TABLE_III_SOURCE, with_source
 from hub.experiments.rig import RIGS, hub_config
@@ -61,6 +69,8 @@ class Plan(PlanBase):
     # Table III's placements are the paper's, whose "0 mm" online runs erred like its other online
     # runs (5.7 deg): each test placement's twin session holds the object this much further on
     online_placement_mm: float = GR2_ONLINE_PLACEMENT_MM
+    # each test session's grasps within this rms of it (hub.experiment.GR2_ONLINE_PLACEMENT_SIGMA_MM)
+    online_placement_sigma_mm: float | None = GR2_ONLINE_PLACEMENT_SIGMA_MM
 
     def pooled_counts(self) -> dict[float, int]:
         """Sets per training placement of the pooled regime: ``training_sets`` split as evenly
@@ -80,9 +90,11 @@ def plan(quick: bool, runs: int | None) -> Plan:
     return Plan(runs=runs or DEFAULT_RUNS)
 
 
-def _twin(ex: Experiment, placement: float, seed: int, role: str) -> Path:
+def _twin(ex: Experiment, placement: float, seed: int, role: str, at_mm: float = 0.0,
+          sigma_mm: float | None = None) -> Path:
+    """Session twin config: the object ``placement`` mm from ``at_mm``, grasps within ``sigma_mm``."""
     return write_twin_config(RIGS / "gr2" / "twin.toml", ex.out / "twin" / f"twin-{role}{placement:+g}mm.toml",
-                             placement_mm=placement, seed=seed)
+                             placement_mm=at_mm + placement, seed=seed, placement_sigma_mm=sigma_mm)
 
 
 def run(ex: Experiment, p: Plan) -> None:
@@ -91,8 +103,11 @@ def run(ex: Experiment, p: Plan) -> None:
     ex.intro = (f"20 mm cylinder. *placement 0*: {p.training_sets} training sets at 0 mm (the paper); *pooled*: "
                 f"the same number spread over {', '.join(f'{k:+g} mm ({v})' for k, v in pooled.items())}. "
                 f"{p.runs} online run(s) per placement, regime and pipeline, {p.grasp_text('placement')}. Degrees. "
-                f"Each placement is Table III's; its twin session holds the object {p.online_placement_mm:+g} mm "
-                "further on (where the paper's online runs sat relative to its training, docs/twin-calibration.md).")
+                f"Each placement is Table III's, from where the 0 mm training grasps sat on average; its twin "
+                f"session holds the object {p.online_placement_mm:+g} mm further on (where the paper's online runs "
+                "sat relative to its training, docs/twin-calibration.md), each grasp within "
+                + ("the training grasps' scatter" if p.online_placement_sigma_mm is None
+                   else f"{p.online_placement_sigma_mm:g} mm rms") + " of it.")
     cfg = hub_config(RIGS / "gr2" / "hub.toml", frames=p.frames, moves=p.moves, direction=p.direction)
     need = {pl: max(pooled.get(pl, 0), p.training_sets if pl == 0.0 else 0) for pl in {0.0, *pooled}}
     files: dict[float, list] = {}
@@ -100,7 +115,9 @@ def run(ex: Experiment, p: Plan) -> None:
     seeds = iter(range(100, 1000))
     # every session's twin config written first: a placement the twin refuses fails at once
     train_twins = {pl: _twin(ex, pl, next(seeds), "train") for pl in sorted(need)}
-    test_twins = {pl: _twin(ex, pl + p.online_placement_mm, next(seeds), "test") for pl in p.placements}
+    test_seeds = {pl: next(seeds) for pl in p.placements}
+    for pl in p.placements:  # rewritten below, from where the training grasps sat
+        _twin(ex, pl + p.online_placement_mm, test_seeds[pl], "test", sigma_mm=p.online_placement_sigma_mm)
     for pl in sorted(need):
         ex.say(f"training at {pl:+g} mm: {need[pl]} set(s) over Zenoh")
         out = ex.out / f"train{pl:+g}mm"
@@ -114,6 +131,10 @@ def run(ex: Experiment, p: Plan) -> None:
         train, datasets = load_feature_sets(fl)
         fitted[reg] = (train, models_for(train), filter_configs(cfg, train))
         trained_at[reg] = training_placement_mm(datasets)
+    # Table III's placements are "relative to the training data": the 0 mm training grasps' mean
+    at = trained_at["placement 0"]
+    test_twins = {pl: _twin(ex, pl + p.online_placement_mm, test_seeds[pl], "test", at_mm=at or 0.0,
+                            sigma_mm=p.online_placement_sigma_mm) for pl in p.placements}
     targets = make_targets(cfg)[:p.run_moves]
     runs_by: dict[tuple[float, str, str], list[ManipulationRun]] = {}
     rows = []
@@ -147,6 +168,7 @@ def run(ex: Experiment, p: Plan) -> None:
                                     units="deg", passive=passive, online=runs_by.get((pl, reg, m), []),
                                     paper=paper, placement_mm=pl, training=reg,
                                     online_placement_mm=pl + p.online_placement_mm,
+                                    online_placement_sigma_mm=p.online_placement_sigma_mm,
                                     training_placements_mm=[0.0] if reg == "placement 0" else sorted(pooled),
                                     training_placement_mm=trained_at[reg],
                                     condition={"placement_mm": pl, "training": reg},

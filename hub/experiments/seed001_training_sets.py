@@ -3,7 +3,8 @@
 20 mm cylinder: one twin session collects the largest number of training sets once (10, a new
 grasp each) and the test sets; models trained on the first 1, 5 and 10 sets each follow seed
 001's sinusoid ``runs`` times (5 by default, as the paper) per pipeline (Fig. 9), in a second
-twin session with the object at the plan's ``online_placement_mm`` from the training placement;
+twin session with the object at the plan's ``online_placement_mm`` from where the training
+grasps sat, each online grasp within ``online_placement_sigma_mm`` of it (a jig);
 by default a condition's runs (both pipelines') start from one grasp, the paper's "five
 successive runs" (``online_grasp``). Then the 25, 30 and 35 mm cylinders
 (``deploy/rigs/gr2/hub-<d>mm.toml``: their Table I ranges; ``twin-<d>mm.toml``), 10 sets each,
@@ -21,6 +22,7 @@ from pathlib import Path
 from hub.dataset import load_feature_sets
 from hub.experiment import (
     GR2_ONLINE_PLACEMENT_MM,
+    GR2_ONLINE_PLACEMENT_SIGMA_MM,
     _start_class,
     filter_configs,
     gr2_online_placement_mm,
@@ -75,8 +77,10 @@ class Plan(PlanBase):
     run_moves: int | None = None
     runs: int = DEFAULT_RUNS
     iterations: int = 1000
-    # the online runs' twin session holds the object this far from the training placement
+    # the online runs' twin session holds the object this far from where the training grasps
+    # sat, each grasp within this rms (hub.experiment.GR2_ONLINE_PLACEMENT_SIGMA_MM)
     online_placement_mm: float = GR2_ONLINE_PLACEMENT_MM
+    online_placement_sigma_mm: float | None = GR2_ONLINE_PLACEMENT_SIGMA_MM
 
 
 def plan(quick: bool, runs: int | None) -> Plan:
@@ -105,6 +109,8 @@ def _paper(d: float, n_sets: int, top: int) -> dict:
 def run(ex: Experiment, p: Plan) -> None:
     ex.title = "seed 001, Figs. 9-10 and Table II: training sets and cylinders (GR2, two TacTips)"
     top = max(p.training_sets)
+    jig = ("the training grasps' scatter" if p.online_placement_sigma_mm is None
+           else f"{p.online_placement_sigma_mm:g} mm rms")
     ex.intro = (f"Training sets collected over Zenoh, a new grasp each; {p.runs} online run(s) per condition "
                 f"and pipeline, {p.grasp_text()}, along {f'the first {p.run_moves} moves of ' if p.run_moves else ''}"
                 f"the {p.moves or 200}-move sinusoid. Errors in degrees, "
@@ -113,8 +119,8 @@ def run(ex: Experiment, p: Plan) -> None:
                 + ", ".join(f"{d:g} mm: {gr2_online_placement_mm(d, p.online_placement_mm):+.2g}"
                             for d in p.cylinders if d != 20.0)
                 + ", the same fraction of the radius) along the palm axis from where the training "
-                "and test sets were collected (the twin's calibration to the paper's online conditions, "
-                "docs/twin-calibration.md).")
+                "grasps sat on average, each online grasp placed within "
+                f"{jig} of it (the twin's calibration to the paper's online conditions, docs/twin-calibration.md).")
     runs_by: dict[tuple[float, int, str], list[ManipulationRun]] = {}
     rows: list[dict] = []
     for d in p.cylinders:
@@ -128,7 +134,7 @@ def run(ex: Experiment, p: Plan) -> None:
         # written first: an online placement the twin refuses fails before anything is collected
         # the plan's offset is the 20 mm cylinder's; the others' scale with the radius
         offset = gr2_online_placement_mm(d, p.online_placement_mm)
-        online_toml = online_twin(twin_toml, out / "twin-online.toml", offset)
+        online_twin(twin_toml, out / "twin-online.toml", offset, placement_sigma_mm=p.online_placement_sigma_mm)
         with ex.session(cfg, twin_toml, out / "logs") as rs, ex.timed("collect_s"):
             train_files = rs.collect(out / "train", top, f"{name} train")
             test_files = rs.collect(out / "test", p.test_sets, f"{name} test")
@@ -139,6 +145,9 @@ def run(ex: Experiment, p: Plan) -> None:
             train, datasets = load_feature_sets(train_files[:n_sets])
             fitted[n_sets] = (train, models_for(train), filter_configs(cfg, train))
             trained_at[n_sets] = training_placement_mm(datasets)
+        # placed relative to all the training data (a condition's first n sets sit near it)
+        online_toml = online_twin(twin_toml, out / "twin-online.toml", offset, reference_mm=trained_at[top],
+                                  placement_sigma_mm=p.online_placement_sigma_mm)
         # the online runs are a second session on the hand, the object at the online placement
         with ex.session(cfg, online_toml, out / "logs" / "online") as rs, ex.timed("online_s"):
             for n_sets in conds:
@@ -164,6 +173,7 @@ def run(ex: Experiment, p: Plan) -> None:
                                     paper=_paper(d, n_sets, top) if m == "paper" else {}, diameter_mm=d,
                                     test_sets=p.test_sets, frames_per_class=cfg.collect.frames_per_class,
                                     online_placement_mm=gr2_online_placement_mm(d, p.online_placement_mm),
+                                    online_placement_sigma_mm=p.online_placement_sigma_mm,
                                     training_placement_mm=trained_at[n_sets],
                                     active_ideal_error=ideal_error(targets, test.class_values,
                                                                    _start_class(cfg, test.n_classes),

@@ -289,6 +289,9 @@ class _PlantBase(abc.ABC):
                  friction_travel: float, seed: int) -> None:
         self.diameter_mm = float(diameter_mm)
         self.placement_mm = float(placement_mm)
+        # per grasp, mm; public like placement_mm so that a session can place its grasps more
+        # tightly (an online session's jig) than its slip parameters' training grasps
+        self.placement_sigma_mm = float(slip.placement_sigma_mm)
         self._slip_params = slip
         self._friction_travel = friction_travel
         self._rng = np.random.default_rng(seed)
@@ -374,14 +377,15 @@ class _PlantBase(abc.ABC):
             s = self._slip_params
             if contact and not self._contact:
                 self._slip = float(self._rng.normal(0.0, s.regrasp_sigma)) if s.regrasp_sigma else 0.0
-                if s.placement_sigma_mm:
-                    self._placement_err = float(self._rng.normal(0.0, s.placement_sigma_mm))
+                if self.placement_sigma_mm:
+                    self._placement_err = float(self._rng.normal(0.0, self.placement_sigma_mm))
+                else:
+                    self._placement_err = 0.0
                 if s.force_rms:
                     self._force_dev = float(self._rng.normal(0.0, s.force_rms))
                 log.debug("%s: grasp, placement error %.3f %s, %.3f mm", self.hand, self._slip, self.units,
                           self._placement_err)
-                if s.placement_sigma_mm:
-                    force = self._force(pos, coord)  # the force depends on the new placement (GR2)
+                force = self._force(pos, coord)  # the force depends on the new placement (GR2)
             elif contact and travel:
                 steps = abs(travel) / self._step
                 self._slip *= (1.0 - s.recovery) ** steps
