@@ -14,6 +14,7 @@ left is the spread that slip and the sensors' noise make between runs of one pla
 
     .venv/bin/python bench/online_spread.py [--seed 0] [--sets 10] [--runs 12]
         [--online-placement=-1.2] [--grasp each|successive]
+        [--online-reference nominal|training] [--online-sigma MM]
 
 Prints each pipeline's runs sorted by the grasp's offset, their spread, the correlation of the
 error with the offset and its least-squares slope over the grasps below ``--slope-below`` mm;
@@ -57,6 +58,12 @@ def main() -> None:
                     help="each (default): every run from a new grasp; successive: all runs from one grasp")
     ap.add_argument("--online-placement", type=float, default=-1.2,
                     help="mm along the placement axis from the training placement (default -1.2)")
+    ap.add_argument("--online-reference", choices=("nominal", "training"), default="nominal",
+                    help="what --online-placement is measured from: the twin's configured placement "
+                         "(default) or the training grasps' mean placement (the experiments, since session 9)")
+    ap.add_argument("--online-sigma", type=float, default=None, metavar="MM",
+                    help="rms placement error of each online grasp (mm; default: the twin's own; the "
+                         "experiments' jig: 0.1)")
     ap.add_argument("--twin", default=str(REPO / "deploy/rigs/gr2/twin.toml"), help="twin TOML")
     ap.add_argument("--hub", default=str(REPO / "deploy/rigs/gr2/hub.toml"), help="hub TOML")
     ap.add_argument("--slope-below", type=float, default=-0.8,
@@ -64,6 +71,8 @@ def main() -> None:
     args = ap.parse_args()
     if args.sets < 1 or args.runs < 2 or args.frames < 1:
         ap.error("--sets and --frames must be >= 1 and --runs >= 2")
+    if args.online_sigma is not None and not 0 <= args.online_sigma <= 10:
+        ap.error(f"--online-sigma must be within 0..10 mm, got {args.online_sigma}")
     setup_logging("warning")
     t0 = time.perf_counter()
     twin = dataclasses.replace(load_twin_config(args.twin), seed=args.seed)
@@ -77,7 +86,10 @@ def main() -> None:
     targets = make_targets(hub)
     start = train.n_classes // 2
     rows: dict[str, list[tuple[float, float]]] = {n: [] for n in PIPELINES}
-    synth.plant.placement_mm = twin.object.placement_mm + args.online_placement
+    base = trained_at if args.online_reference == "training" else twin.object.placement_mm
+    synth.plant.placement_mm = base + args.online_placement
+    if args.online_sigma is not None:
+        synth.plant.placement_sigma_mm = args.online_sigma
     holding: int | None = None  # successive runs: where the previous run left the object
     for r in range(args.runs):
         for name in PIPELINES:
@@ -92,7 +104,8 @@ def main() -> None:
                   file=sys.stderr, flush=True)
     out: dict[str, object] = {"seed": args.seed, "sets": args.sets, "frames": args.frames, "runs": args.runs,
                               "grasp": args.grasp,
-                              "online_placement_mm": args.online_placement, "trained_at_mm": round(trained_at, 3)}
+                              "online_placement_mm": args.online_placement, "trained_at_mm": round(trained_at, 3),
+                              "online_reference": args.online_reference, "online_sigma_mm": args.online_sigma}
     for n in PIPELINES:
         pairs = sorted(rows[n]) if args.grasp == "each" else rows[n]  # successive: in run order
         off, e = np.array([p[0] for p in pairs]), np.array([p[1] for p in pairs])

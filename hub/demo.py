@@ -71,11 +71,13 @@ def report_markdown(runs: list[dict], timings: dict[str, dict], quick: bool) -> 
             f"| {_fmt(r['offline_mean_error'])} {u} | {_fmt(r['active_mean_error'])} {u} "
             f"| {_fmt(r['active_first30_error'])} | {_fmt(r['active_last30_error'])} | {ref if r['method'] == 'paper' else ''} |"
         )
-    for hand, offset in {r["hand"]: r.get("online_placement_mm") or 0.0 for r in runs}.items():
+    for hand, r in {r["hand"]: r for r in runs}.items():
+        offset, sigma = r.get("online_placement_mm") or 0.0, r.get("online_placement_sigma_mm")
         if offset:
+            jig = "" if sigma is None else f", the grasp placed within {sigma:g} mm rms of it"
             lines += ["", f"{hand.upper()}: the online runs were a second session on the twin with the object "
-                      f"{offset:+g} mm along the placement axis from where the training and test sets were "
-                      "collected: the twin's calibration to the papers' online conditions "
+                      f"{offset:+g} mm along the placement axis from where the training grasps sat{jig}: "
+                      "the twin's calibration to the papers' online conditions "
                       "(docs/twin-calibration.md, *Online*; `--online-placement 0` runs it where the training was)."]
     lines += ["", "Passive error by region (the papers' regions):", ""]
     for r in runs:

@@ -75,17 +75,18 @@ class HandPlan:
     online_placement_sigma_mm: float | None = None
 
 
-#: The GR2's online grasps sit this far (mm, + away from the palm) from where its training sets
-#: were collected. Seed 001's online errors (3.4-5.7 deg with 10 training sets, +-0.2 deg
+#: The GR2's online grasps sit this far (mm, + away from the palm) from where its training
+#: grasps sat on average. Seed 001's online errors (3.4-5.7 deg with 10 training sets, +-0.2 deg
 #: between five runs) are ten times its passive error (0.2 deg) on test sets collected like the
 #: training sets, so its online runs differed from its training in a way that persisted over
 #: the runs; its Table III shows that a placement offset along the palm axis gives exactly such
 #: steady errors. This value is the twin's calibration to seed 001's online figures with the
-#: papers' pipeline (docs/twin-calibration.md, *Online*; -1.2 with each move's log likelihood
-#: averaged, the papers' form, as since session 7; -1.1 was the fit with it summed), as the
+#: papers' pipeline (docs/twin-calibration.md, *Online*: -1.3 since session 9, the online
+#: grasps placed within GR2_ONLINE_PLACEMENT_SIGMA_MM of it; -1.2 in sessions 7-8, each online
+#: grasp scattered as the training grasps; -1.1 with each move's log likelihood summed), as the
 #: noise knobs are to its passive ones; 0 runs online where the training was. It is the 20 mm
 #: cylinder's (the demo's, seed 001 Fig. 9); :func:`gr2_online_placement_mm` scales it to others.
-GR2_ONLINE_PLACEMENT_MM = -1.2
+GR2_ONLINE_PLACEMENT_MM = -1.3
 
 #: How closely (rms, mm) the GR2's online grasps are placed at their offset from where the
 #: training grasps sat. Seed 001 placed its online object "relative to the training data"
@@ -104,8 +105,8 @@ GR2_ONLINE_REFERENCE_MM = 20.0
 
 def gr2_online_placement_mm(diameter_mm: float, at_reference_mm: float = GR2_ONLINE_PLACEMENT_MM) -> float:
     """The online offset (mm) for a ``diameter_mm`` cylinder: ``at_reference_mm`` (the 20 mm
-    cylinder's) scaled with the radius, the same fraction of it for every cylinder (-0.12 r at
-    -1.2 mm). Why the radius: in mm, the one offset fitted on the 20 mm cylinder leaves the 30
+    cylinder's) scaled with the radius, the same fraction of it for every cylinder (-0.13 r at
+    -1.3 mm). Why the radius: in mm, the one offset fitted on the 20 mm cylinder leaves the 30
     and 35 mm ones 55-63 % easier than Table II, where scaled it puts all four within ±50 %
     of its full-range row; a choice made after seeing that, not a derivation, and one rule
     rather than four knobs (docs/twin-calibration.md, *Online*)."""
