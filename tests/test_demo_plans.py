@@ -17,9 +17,9 @@ from hub.experiment import (
     plans,
     run_hand,
 )
-from hub.twinrig import TwinRigError
 from hub.manipulation.online import make_targets
 from hub.twin.config import load_twin_config
+from hub.twinrig import TwinRigError
 from tests.conftest import REPO
 
 
