@@ -120,8 +120,8 @@ def run_seed(hand: str, seed: int, direction: str, sets: list[int], frames: int,
             by = out.setdefault((n, offset), {})
             holding: int | None = None  # --grasp successive: the pipelines share one grasp
             for name in pipelines:
-                # the online grasps sit `offset` mm from the training placement (a new grasp
-                # draws its own error around it, as in training)
+                # the online grasps sit `offset` mm from `base`; a new grasp draws its own error
+                # around it (the training grasps' rms, or --online-sigma's)
                 synth.plant.placement_mm = base + offset
                 if online_sigma_mm is not None:
                     synth.plant.placement_sigma_mm = online_sigma_mm

@@ -93,10 +93,10 @@ GR2_ONLINE_PLACEMENT_MM = -1.3
 #: (Table III; its palm axis "easier to control experimentally") and measured the 20 mm
 #: cylinder with 10 sets three times: 3.4 (Fig. 9), 3.9 (Table II) and 5.7 deg (Table III, 0 mm),
 #: 1.2 deg rms between them. On the twin's error curve near the online offset (7-15 deg/mm,
-#: docs/twin-calibration.md) that allows ~0.1-0.17 mm rms between sessions, of which the mean
-#: of ten training grasps at 0.45 mm rms already gives 0.14: the online placement itself adds
-#: ~0.1 mm (a jig), not the 0.45 mm of the twin's training grasps. Derived from those three
-#: figures' spread, not fitted to their values.
+#: docs/twin-calibration.md) that allows 0.08-0.17 mm rms between sessions' offsets. Measured
+#: from the training grasps' mean (as :func:`online_twin` is given it), only the online
+#: placement moves that offset: ~0.1 mm (a jig), not the 0.45 mm of the twin's training grasps.
+#: Derived from those three figures' spread, not fitted to their values.
 GR2_ONLINE_PLACEMENT_SIGMA_MM = 0.1
 
 #: The cylinder :data:`GR2_ONLINE_PLACEMENT_MM` was fitted on (seed 001 Fig. 9: 20 mm).

@@ -94,11 +94,10 @@ def run_experiment(name: str, out: Path, *, quick: bool = False, runs: int | Non
                    online_sigma_mm: float | None = None) -> Experiment:
     """Run experiment ``name`` into ``out`` (with its ``plan(quick, runs)`` unless ``plan`` is
     given; ``online_placement_mm``, ``online_grasp`` and ``online_sigma_mm`` replace the plan's,
-    see :func:`plan_for`)
-    and write its results, partial ones too if interrupted or failed."""
+    see :func:`plan_for`) and write its results, partial ones too if interrupted or failed."""
     module = importlib.import_module(EXPERIMENTS[name][0])
     p = plan if plan is not None else plan_for(name, quick, runs, online_placement_mm, online_grasp,
-                                                          online_sigma_mm)
+                                               online_sigma_mm)
     _prepare_out(out)
     ex = Experiment(name, out, quick, stop, plan=p)
     try:

@@ -43,7 +43,8 @@ The model (numbers in the parameter classes, all from config):
   ``N(0, regrasp_sigma^2)``. Seeded.
 - Grasp and grip noise (off by default): each new grasp puts the object ``N(0,
   placement_sigma_mm^2)`` mm off its configured placement (M2: along the thumb; GR2: along the
-  palm axis, both contacts alike); the grip force carries a relative deviation, a stationary
+  palm axis, both contacts alike; the plant's ``placement_sigma_mm`` attribute, which a session
+  may change between grasps); the grip force carries a relative deviation, a stationary
   random process over travel with rms ``force_rms`` and correlation ``force_corr_steps`` paper
   steps (an exact Ornstein-Uhlenbeck step per update, so however finely a move is sliced its
   statistics are the same; redrawn at each grasp; it changes the contacts, not the servos'
