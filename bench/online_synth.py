@@ -29,10 +29,12 @@ The default takes about 3 minutes here. Prints a table (mean, first and last 30 
 moves whose estimate was more than half a class off; *turning* the share of those misreads
 made less than 2 classes of travel after the hand reversed), then one JSON object on the last
 line. ``--turn-classes 0`` scores the moves after a reversal by the new direction's look at once, as before
-the improved model knew the skin's turning state. ``--online-placement=-1.2`` runs online with the
-object that far (mm) along the placement axis from where the training sets were collected, as the
-demo and the seed001-* experiments do (docs/twin-calibration.md, *Online*); several offsets
-(``--online-placement=-1.5,-1.0``) run in turn on each session's training sets.
+the improved model knew the skin's turning state. ``--online-placement=-1.3`` runs online with the
+object that far (mm) along the placement axis from the twin's configured placement; with
+``--online-reference training --online-sigma 0.1`` from where the training grasps sat, each
+online grasp within 0.1 mm rms, as the demo and the seed001-* experiments do since session 9
+(docs/twin-calibration.md, *Online*); several offsets (``--online-placement=-1.5,-1.0``) run in
+turn on each session's training sets.
 """
 
 from __future__ import annotations
