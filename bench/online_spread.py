@@ -39,10 +39,11 @@ from common.logs import setup_logging  # noqa: E402
 from hub.config import load_hub_config  # noqa: E402
 from hub.dataset import join_feature_sets  # noqa: E402
 from hub.experiment import filter_configs, models_for  # noqa: E402
+from hub.experiments.runner import training_placement_mm  # noqa: E402
 from hub.manipulation.loop import manipulate  # noqa: E402
 from hub.manipulation.online import make_targets  # noqa: E402
 from hub.twin.config import load_twin_config  # noqa: E402
-from hub.twin.synth import POSE_FIELDS, SynthPlan, TwinSynth  # noqa: E402
+from hub.twin.synth import SynthPlan, TwinSynth  # noqa: E402
 from hub.twin.synth_env import SynthEnvironment  # noqa: E402
 
 PIPELINES = ("paper", "improved")
@@ -79,8 +80,7 @@ def main() -> None:
     hub = load_hub_config(args.hub)
     synth = TwinSynth(twin, SynthPlan(frames_per_class=args.frames, direction="alternate"))
     sets = [synth.collect_set(i) for i in range(args.sets)]
-    placement = POSE_FIELDS.index("placement_mm")
-    trained_at = float(np.mean([ds.true_pose[:, placement].mean() for ds in sets]))
+    trained_at = float(training_placement_mm(sets) or 0.0)  # the twin's truth: always there in process
     train = join_feature_sets(sets)
     models, filters = models_for(train), filter_configs(hub, train)
     targets = make_targets(hub)

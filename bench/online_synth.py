@@ -55,12 +55,13 @@ from common.logs import setup_logging  # noqa: E402
 from hub.config import load_hub_config  # noqa: E402
 from hub.dataset import join_feature_sets  # noqa: E402
 from hub.experiment import filter_configs, models_for  # noqa: E402
+from hub.experiments.runner import training_placement_mm  # noqa: E402
 from hub.manipulation.loop import manipulate  # noqa: E402
 from hub.manipulation.online import make_targets  # noqa: E402
 from hub.perception.features import FeatureSet  # noqa: E402
 from hub.perception.method import ScaledLikelihood  # noqa: E402
 from hub.twin.config import load_twin_config  # noqa: E402
-from hub.twin.synth import POSE_FIELDS, SynthPlan, TwinSynth  # noqa: E402
+from hub.twin.synth import SynthPlan, TwinSynth  # noqa: E402
 from hub.twin.synth_env import SynthEnvironment  # noqa: E402
 from hub.validate_cmd import measured_class_values  # noqa: E402
 
@@ -95,9 +96,8 @@ def run_seed(hand: str, seed: int, direction: str, sets: list[int], frames: int,
     synth = TwinSynth(dataclasses.replace(twin, seed=seed),
                       SynthPlan(frames_per_class=frames, direction=direction))
     collected = [synth.collect_set(i) for i in range(max(sets))]
-    placed = POSE_FIELDS.index("placement_mm")
-    base = (float(np.mean([ds.true_pose[:, placed].mean() for ds in collected])) if reference == "training"
-            else twin.object.placement_mm)
+    trained_at = training_placement_mm(collected)  # the twin's truth: always there in process
+    base = trained_at if reference == "training" and trained_at is not None else twin.object.placement_mm
     sigma0 = synth.plant.placement_sigma_mm  # the training grasps'
     out: dict[tuple[int, float], dict[str, dict[str, float]]] = {}
     for n in sets:
