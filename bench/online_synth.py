@@ -27,8 +27,9 @@ No Zenoh, processes or servo bus: the over-Zenoh figures come from ``inhand-hub 
 The default takes about 3 minutes here. Prints a table (mean, first and last 30 moves of
 |target - true|; *belief* the mean |estimate - true| before each move; *misread* the share of
 moves whose estimate was more than half a class off; *turning* the share of those misreads
-made less than 2 classes of travel after the hand reversed), then one JSON object on the last
-line. ``--turn-classes 0`` scores the moves after a reversal by the new direction's look at once, as before
+made less than 2 classes of travel after the hand reversed; *bias* the mean signed target - true,
+its first and last 30 moves' in the JSON, and *wobble* its standard deviation over the run), then
+one JSON object on the last line. ``--turn-classes 0`` scores the moves after a reversal by the new direction's look at once, as before
 the improved model knew the skin's turning state. ``--online-placement=-1.3`` runs online with the
 object that far (mm) along the placement axis from the twin's configured placement; with
 ``--online-reference training --online-sigma 0.1`` from where the training grasps sat, each
@@ -140,7 +141,12 @@ def run_seed(hand: str, seed: int, direction: str, sets: list[int], frames: int,
                 # moves whose estimate was more than half a class off the true pose: misreads
                 bad = np.abs(run.estimates - run.true_before) > 0.5 * abs(spacing)
                 turning = just_reversed(run.commands)
+                # signed target - true: a constant bias (an offset object read as some classes
+                # off) shows as |bias| ~ mean |error| and a small wobble, in every window alike
+                signed = run.targets - run.true
                 by[name] = {**run.summary(), "misread": float(bad.mean()),
+                            "bias": float(signed.mean()), "bias_first30": float(signed[:30].mean()),
+                            "bias_last30": float(signed[-30:].mean()), "wobble": float(signed.std()),
                             # misreads per run, and those made within 2 classes after a reversal
                             "misreads": float(bad.sum()), "misreads_turning": float((bad & turning).sum())}
     return out
@@ -230,7 +236,7 @@ def main() -> None:
     units = "deg" if a.hand == "gr2" else "mm"
     print(f"online error |target - true| ({units}), mean over {len(a.seeds)} seed(s); per seed in brackets")
     print(f"{'direction':10s} {'sets':>4s} {'offset':>6s} {'pipeline':9s} {'mean':>6s} {'first30':>8s} {'last30':>7s} {'belief':>7s} "
-          f"{'misread':>8s} {'turning':>8s}  per seed")
+          f"{'misread':>8s} {'turning':>8s} {'bias':>6s} {'wobble':>6s}  per seed")
     figures: dict[str, dict[str, dict[str, object]]] = {}
     for d, by_n in results.items():
         for (n, offset), by_name in by_n.items():
@@ -244,7 +250,7 @@ def main() -> None:
                 row[name] = {**{k: round(v, 4) for k, v in mean.items()}, "per_seed": per}
                 print(f"{d:10s} {n:4d} {offset:+6.2f} {name:9s} {mean['mean_error']:6.2f} {mean['first30_error']:8.2f} "
                       f"{mean['last30_error']:7.2f} {mean['estimate_error']:7.2f} {100 * mean['misread']:7.1f}% "
-                      f"{turning:>8s}  {per}")
+                      f"{turning:>8s} {mean['bias']:+6.2f} {mean['wobble']:6.2f}  {per}")
             if "paper" in row and "improved" in row:
                 paper = row["paper"]["mean_error"]  # type: ignore[index]
                 improved = row["improved"]["mean_error"]  # type: ignore[index]

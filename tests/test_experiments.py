@@ -310,3 +310,34 @@ def test_each_online_run_records_where_its_grasp_held_the_object() -> None:
     assert grasp_offset_mm({**row, "training_placement_mm": -0.1}) == pytest.approx(-1.2)
     assert grasp_offset_mm({**row, "training_placement_mm": None}) is None
     assert "placement_mm" not in online_summary([run(None)])["online_runs"][0]
+
+
+def test_the_placement_report_fits_where_each_curve_is_lowest(tmp_path: Path) -> None:
+    """seed001-placement's report: a V per curve (hub/experiments/placement_curve.py), the
+    paper's Table III among them, in report.md and results.json."""
+    from hub.experiments import seed001_placement as sp
+    from hub.experiments.placement_curve import fit_v
+    from hub.experiments.runner import Experiment
+
+    p = sp.plan(False, 1)
+    ex = Experiment(sp.NAME, tmp_path / "pl", quick=False, plan=p)
+    ex.out.mkdir()
+    rows = []
+    for pl in p.placements:
+        for reg in sp.REGIMES:
+            for m in p.methods:
+                e = 1.0 + 4.0 * abs(pl - 1.0) if (reg, m) == ("placement 0", "paper") else 0.5
+                rows.append({"placement_mm": pl, "training": reg, "method": m, "object": "cylinder-20mm",
+                             "active_mean_error": e, "active_mean_error_spread": 0.1, "n_runs": 1,
+                             "active_first30_error": e, "active_last30_error": e,
+                             "passive_mean_error": 0.2, "active_ideal_error": 0.44, "paper": None})
+    sp._report(ex, p, rows, {})
+    fits = ex.extra["placement_fit"]
+    assert fits["placement 0, paper"]["at_mm"] == pytest.approx(1.0, abs=0.01)
+    assert fits["placement 0, paper"]["floor"] == pytest.approx(1.0, abs=0.05)
+    table3 = [sp.GR2_TABLE_III[pl]["active_mean_error"] for pl in p.placements]
+    assert fits["paper (Table III)"] == fit_v(list(p.placements), table3).as_dict()
+    path, _ = ex.write()
+    assert "placement_fit" in json.loads(path.read_text())
+    report = (tmp_path / "pl" / "report.md").read_text()
+    assert "Where each curve is lowest" in report and "paper (Table III)" in report

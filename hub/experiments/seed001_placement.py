@@ -32,6 +32,7 @@ from hub.experiment import (
 )
 from hub.experiments.figures import plot_errors_by, plot_mean_trajectories
 from hub.experiments.paper_values import GR2_TABLE_III, TABLE_III_SOURCE, with_source
+from hub.experiments.placement_curve import fit_v
 from hub.experiments.rig import RIGS, hub_config
 from hub.experiments.runner import (
     Experiment,
@@ -204,6 +205,8 @@ def _report(ex: Experiment, p: Plan, rows: list[dict], runs_by: dict) -> None:
         ex.out / "fig11_placement.png", units="deg",
         title="GR2 20 mm at 0 and +3 mm placement, papers' pipeline (seed 001 Fig. 11)")
     f1, f2 = ex.figure("table3", fig), ex.figure("fig11", trajs)
+    fits = _v_fits(p.placements, series)
+    ex.extra["placement_fit"] = {name: f.as_dict() for name, f in fits.items()}
     ex.sections += [
         "## Table III: online error by placement", "",
         table(["placement", "training", "method", "online", "first 30", "last 30", "passive there", "paper"],
@@ -216,3 +219,22 @@ def _report(ex: Experiment, p: Plan, rows: list[dict], runs_by: dict) -> None:
         + ", ".join(sorted({f"{r['object']} {fmt(r['active_ideal_error'])}" for r in rows})) + ".",
         f"![Table III]({f1})", "", f"![Fig. 11]({f2})", "",
     ]
+    if fits:
+        ex.sections += [
+            "### Where each curve is lowest", "",
+            "A V fitted to each row of online errors, `e = floor + slope * |placement - at|` "
+            "(least squares, floor >= 0; `hub/experiments/placement_curve.py`): *at* is the "
+            "placement at which the online object sat closest to where it was trained, *floor* the "
+            "error left there, the part that does not come from the placement.", "",
+            table(["curve", "at", "floor", "slope", "rms residual"],
+                  [[name, f"{f.at_mm:+.2f} mm", fmt(f.floor), f"{fmt(f.slope)}/mm", fmt(f.rms_residual)]
+                   for name, f in fits.items()]),
+            "",
+        ]
+
+
+def _v_fits(placements: tuple[float, ...], series: dict) -> dict:
+    """``{curve name: VFit}`` for every curve measured at 3 or more placements."""
+    if len(set(placements)) < 3:
+        return {}
+    return {name: fit_v(list(placements), list(means)) for name, (means, _) in series.items()}
