@@ -337,7 +337,8 @@ def test_the_placement_report_fits_where_each_curve_is_lowest(tmp_path: Path) ->
     assert fits["placement 0, paper"]["floor"] == pytest.approx(1.0, abs=0.05)
     table3 = [sp.GR2_TABLE_III[pl]["active_mean_error"] for pl in p.placements]
     assert fits["paper (Table III)"] == fit_v(list(p.placements), table3).as_dict()
+    assert fits["pooled, paper"]["at_mm"] is None  # the same error everywhere: flat
     path, _ = ex.write()
     assert "placement_fit" in json.loads(path.read_text())
     report = (tmp_path / "pl" / "report.md").read_text()
-    assert "Where each curve is lowest" in report and "paper (Table III)" in report
+    assert "Where each curve is lowest" in report and "paper (Table III)" in report and "(flat)" in report

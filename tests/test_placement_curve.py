@@ -25,18 +25,19 @@ def test_recovers_a_noise_free_v() -> None:
 
 @pytest.mark.parametrize("seed", range(5))
 def test_no_worse_than_a_brute_force_search(seed: int) -> None:
-    """The naive reference: every (floor, apex, slope) on a grid; the fit must not lose to it."""
+    """The naive reference: every (floor >= 0, apex, slope >= 0) on a grid; the fit must not
+    lose to it."""
     rng = np.random.default_rng(seed)
     x = np.sort(rng.uniform(-3, 3, 7))
     y = rng.uniform(0, 4) + rng.uniform(1, 8) * np.abs(x - rng.uniform(-2, 2)) + rng.normal(0, 1, 7)
     y = np.abs(y)
     f = fit_v(x, y, step_mm=0.002)
     fl, at, k = np.meshgrid(np.linspace(0, 10, 51), np.linspace(x.min(), x.max(), 61),
-                            np.linspace(-2, 12, 57), indexing="ij")
-    model = fl[..., None] + k[..., None] * np.abs(x - at[..., None])  # (51, 61, 57, 7)
+                            np.linspace(0, 12, 49), indexing="ij")
+    model = fl[..., None] + k[..., None] * np.abs(x - at[..., None])  # (51, 61, 49, 7)
     best = float(((model - y) ** 2).sum(axis=-1).min())
     assert sse(x, y, f.floor, f.at_mm, f.slope) <= best + 1e-9
-    assert f.floor >= 0
+    assert f.floor >= 0 and f.slope >= 0
     assert f.rms_residual == pytest.approx(np.sqrt(sse(x, y, f.floor, f.at_mm, f.slope) / len(x)))
 
 
@@ -48,6 +49,15 @@ def test_floor_never_below_zero() -> None:
     f = fit_v(PLACEMENTS, y)
     assert f.floor == 0.0
     assert 1.0 < f.at_mm < 1.5
+
+
+def test_never_upside_down() -> None:
+    # highest in the middle: the best V is flat (slope 0) at the mean, and no placement is best
+    y = np.array([1.0, 3.0, 5.0, 3.0, 1.0])
+    f = fit_v(PLACEMENTS, y)
+    assert f.slope == 0.0 and f.at_mm is None
+    assert f.floor == pytest.approx(y.mean())
+    assert f.as_dict()["at_mm"] is None
 
 
 def test_the_papers_table_iii() -> None:
