@@ -83,7 +83,7 @@ def run_seed(hand: str, seed: int, direction: str, sets: list[int], frames: int,
              improved_kernel: str = "learnt", improved_ll_scale: float = 1.0,
              turn_classes: int | None = None, online_placements: tuple[float, ...] = (0.0,),
              hub_file: str | None = None, grasp: str = "each", reference: str = "nominal",
-             online_sigma_mm: float | None = None) -> dict:
+             online_sigma_mm: float | None = None, online_walk: tuple[float, float] = (0.0, 3.0)) -> dict:
     """One twin session: ``{(n_sets, online placement offset mm): {pipeline: figures}}``.
 
     The online grasps sit ``offset`` mm from the twin's configured placement (``reference``
@@ -128,6 +128,8 @@ def run_seed(hand: str, seed: int, direction: str, sets: list[int], frames: int,
                 synth.plant.placement_mm = base + offset
                 if online_sigma_mm is not None:
                     synth.plant.placement_sigma_mm = online_sigma_mm
+                # the probe: online only, the placement wandering while the object rolls
+                synth.plant.placement_walk_mm, synth.plant.placement_walk_steps = online_walk
                 try:
                     env = SynthEnvironment(synth, frames, start, holding=holding)
                     run = manipulate(env, models[name], targets, train.class_values, filters[name],
@@ -137,6 +139,7 @@ def run_seed(hand: str, seed: int, direction: str, sets: list[int], frames: int,
                 finally:
                     synth.plant.placement_mm = twin.object.placement_mm
                     synth.plant.placement_sigma_mm = sigma0
+                    synth.plant.placement_walk_mm = 0.0
                 spacing = float(np.mean(np.diff(train.class_values)))
                 # moves whose estimate was more than half a class off the true pose: misreads
                 bad = np.abs(run.estimates - run.true_before) > 0.5 * abs(spacing)
@@ -216,7 +219,18 @@ def main() -> None:
     ap.add_argument("--online-sigma", type=float, default=None, metavar="MM",
                     help="rms placement error of each online grasp (mm; default: the twin's own, as its "
                          "training grasps'; the experiments' jig: 0.1)")
+    ap.add_argument("--online-walk", default="0", metavar="MM[,STEPS]",
+                    help="a probe, online only: the placement wanders while the object rolls, rms MM "
+                         "with a correlation of STEPS steps of travel (default 3) about each grasp's "
+                         "placement (the plant's placement_walk_mm; docs/twin-calibration.md)")
     a = ap.parse_args()
+    try:
+        walk = floats(a.online_walk)
+        a.online_walk = (walk[0], walk[1] if len(walk) > 1 else 3.0)
+    except (ValueError, IndexError):
+        ap.error(f"--online-walk wants MM or MM,STEPS, got {a.online_walk!r}")
+    if len(walk) > 2 or not 0 <= a.online_walk[0] <= 5 or not a.online_walk[1] > 0:
+        ap.error(f"--online-walk: MM within 0..5 and STEPS > 0, got {walk}")
     if a.online_sigma is not None and not 0 <= a.online_sigma <= 10:
         ap.error(f"--online-sigma must be within 0..10 mm, got {a.online_sigma}")
     setup_logging("ERROR")
@@ -229,7 +243,7 @@ def main() -> None:
             for n, by in run_seed(a.hand, seed, d, a.sets, a.frames, a.moves, pipelines, a.twin,
                                   a.class_values, a.improved_estimator, a.improved_kernel,
                                   a.improved_ll_scale, a.turn_classes, tuple(a.online_placement), a.hub,
-                                  a.grasp, a.online_reference, a.online_sigma).items():
+                                  a.grasp, a.online_reference, a.online_sigma, a.online_walk).items():
                 for name, summary in by.items():
                     results.setdefault(d, {}).setdefault(n, {}).setdefault(name, []).append(summary)
             print(f"  {d} seed {seed} done ({time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)
@@ -265,6 +279,7 @@ def main() -> None:
                       "improved_kernel": a.improved_kernel, "improved_ll_scale": a.improved_ll_scale,
                       "online_placements_mm": a.online_placement, "grasp": a.grasp,
                       "online_reference": a.online_reference, "online_sigma_mm": a.online_sigma,
+                      "online_walk_mm_steps": list(a.online_walk),
                       "elapsed_s": round(time.perf_counter() - t0, 1), "results": figures}))
 
 

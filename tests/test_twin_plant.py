@@ -100,6 +100,27 @@ def test_regrasp_draws_a_new_placement_error() -> None:
     assert np.std(errors) == pytest.approx(0.2, rel=0.15)
 
 
+def test_placement_walk_is_off_by_default_and_wanders_as_set_when_on() -> None:
+    """The probe behind bench/online_synth.py --online-walk: an OU process about the grasp's
+    placement while the object rolls (rms, correlation in steps of travel), reset at a grasp."""
+    plant = _m2(backlash_steps=0.0)
+    plant.update(plant.grasp_positions())
+    rolled = [plant.update(plant.step_positions(k % 30)).placement_mm for k in range(60)]
+    assert set(rolled) == {0.0}  # off: the placement stays the grasp's
+    plant = M2Plant(M2Params(slip=NO_SLIP, backlash_steps=0.0), placement_mm=1.0, seed=4)
+    plant.placement_walk_mm, plant.placement_walk_steps = 0.3, 2.0
+    walk = []
+    for _ in range(40):  # grasps, each rolled 20 steps down and back
+        plant.update(plant.open_positions())
+        assert plant.update(plant.grasp_positions()).placement_mm == 1.0  # reset at each grasp
+        for k in list(range(1, 21)) + list(range(19, -1, -1)):
+            walk.append(plant.update(plant.step_positions(k)).placement_mm - 1.0)
+    w = np.array(walk)
+    assert np.std(w) == pytest.approx(0.3, rel=0.15)
+    lag1 = np.corrcoef(w[:-1], w[1:])[0, 1]  # one step of travel apart: exp(-1/2)
+    assert lag1 == pytest.approx(math.exp(-0.5), abs=0.1)
+
+
 def test_m2_load_hook_stops_a_torque_limited_agonist() -> None:
     plant = _m2()
     plant.on_tick(plant.grasp_positions())

@@ -293,6 +293,11 @@ class _PlantBase(abc.ABC):
         # per grasp, mm; public like placement_mm so that a session can place its grasps more
         # tightly (an online session's jig) than its slip parameters' training grasps
         self.placement_sigma_mm = float(slip.placement_sigma_mm)
+        # a probe, off unless a session sets it (bench/online_synth.py --online-walk): the
+        # object's placement wanders while it rolls, an Ornstein-Uhlenbeck process of this rms
+        # (mm) and correlation (steps of travel) about the grasp's placement, reset at each grasp
+        self.placement_walk_mm = 0.0
+        self.placement_walk_steps = 3.0
         self._slip_params = slip
         self._friction_travel = friction_travel
         self._rng = np.random.default_rng(seed)
@@ -301,6 +306,7 @@ class _PlantBase(abc.ABC):
         self._coord: float | None = None  # backlash-filtered motion coordinate, paper steps
         self._slip = 0.0
         self._placement_err = 0.0  # mm, drawn at each grasp
+        self._placement_walk = 0.0  # mm, see placement_walk_mm
         self._force_dev = 0.0  # relative, see SlipParams.force_rms
         self._friction = 0.0
         self._contact = False
@@ -311,7 +317,7 @@ class _PlantBase(abc.ABC):
     def placement_now(self) -> float:
         """Where the object sits now along the rolling / palm axis, mm: the configured
         placement plus this grasp's error."""
-        return self.placement_mm + self._placement_err
+        return self.placement_mm + self._placement_err + self._placement_walk
 
     # hooks for subclasses -------------------------------------------------------
     @abc.abstractmethod
@@ -382,6 +388,7 @@ class _PlantBase(abc.ABC):
                     self._placement_err = float(self._rng.normal(0.0, self.placement_sigma_mm))
                 else:
                     self._placement_err = 0.0
+                self._placement_walk = 0.0
                 if s.force_rms:
                     self._force_dev = float(self._rng.normal(0.0, s.force_rms))
                 log.debug("%s: grasp, placement error %.3f %s, %.3f mm", self.hand, self._slip, self.units,
@@ -392,6 +399,10 @@ class _PlantBase(abc.ABC):
                 self._slip *= (1.0 - s.recovery) ** steps
                 noise = self._rng.normal(0.0, s.sigma * math.sqrt(steps)) if s.sigma else 0.0
                 self._slip += s.bias * travel / self._step + noise
+                if self.placement_walk_mm:
+                    a = math.exp(-steps / self.placement_walk_steps)
+                    self._placement_walk = a * self._placement_walk + self.placement_walk_mm * math.sqrt(
+                        1.0 - a * a) * float(self._rng.standard_normal())
                 if s.force_rms:
                     a = math.exp(-steps / s.force_corr_steps)
                     self._force_dev = a * self._force_dev + s.force_rms * math.sqrt(1.0 - a * a) * float(
