@@ -119,6 +119,10 @@ def test_placement_walk_is_off_by_default_and_wanders_as_set_when_on() -> None:
     assert np.std(w) == pytest.approx(0.3, rel=0.15)
     lag1 = np.corrcoef(w[:-1], w[1:])[0, 1]  # one step of travel apart: exp(-1/2)
     assert lag1 == pytest.approx(math.exp(-0.5), abs=0.1)
+    plant.placement_walk_mm = 0.0  # turned off while holding: the wander dies out
+    for k in range(1, 21):
+        last = plant.update(plant.step_positions(k)).placement_mm
+    assert abs(last - 1.0) < 1e-3
 
 
 def test_m2_load_hook_stops_a_torque_limited_agonist() -> None:

@@ -223,10 +223,10 @@ def _report(ex: Experiment, p: Plan, rows: list[dict], runs_by: dict) -> None:
         ex.sections += [
             "### Where each curve is lowest", "",
             "A V fitted to each row of online errors, `e = floor + slope * |placement - at|` "
-            "(least squares, floor >= 0; `hub/experiments/placement_curve.py`): *at* is the "
+            "(least squares, floor and slope >= 0; `hub/experiments/placement_curve.py`): *at* is the "
             "placement at which the online object sat closest to where it was trained, *floor* the "
             "error left there, the part that does not come from the placement; a large rms residual "
-            "says the curve is no V.", "",
+            "says the curve is no V, *flat* that no placement is best.", "",
             table(["curve", "at", "floor", "slope", "rms residual"],
                   [[name, "- (flat)" if f.at_mm is None else f"{f.at_mm:+.2f} mm", fmt(f.floor),
                     f"{fmt(f.slope)}/mm", fmt(f.rms_residual)]

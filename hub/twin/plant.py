@@ -316,7 +316,7 @@ class _PlantBase(abc.ABC):
     @property
     def placement_now(self) -> float:
         """Where the object sits now along the rolling / palm axis, mm: the configured
-        placement plus this grasp's error."""
+        placement plus this grasp's error (plus the wander, when a session turns it on)."""
         return self.placement_mm + self._placement_err + self._placement_walk
 
     # hooks for subclasses -------------------------------------------------------
@@ -399,7 +399,7 @@ class _PlantBase(abc.ABC):
                 self._slip *= (1.0 - s.recovery) ** steps
                 noise = self._rng.normal(0.0, s.sigma * math.sqrt(steps)) if s.sigma else 0.0
                 self._slip += s.bias * travel / self._step + noise
-                if self.placement_walk_mm:
+                if self.placement_walk_mm or self._placement_walk:  # turned off, it dies out
                     a = math.exp(-steps / self.placement_walk_steps)
                     self._placement_walk = a * self._placement_walk + self.placement_walk_mm * math.sqrt(
                         1.0 - a * a) * float(self._rng.standard_normal())
