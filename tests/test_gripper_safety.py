@@ -217,6 +217,21 @@ def test_a_hardware_error_while_idle_is_found_by_the_monitor(protocol):
         assert any(re.search(r"monitor: servo 2 \(agonist\) hardware error: overheating", e) for e in state.errors)
 
 
+def test_connect_waits_for_a_servo_that_answers_late_and_names_one_that_never_does():
+    # a servo still booting, or the twin's emulator thread not yet scheduled: silent at first
+    with twin_rig("m2", 2, bus={"timeout_ms": 100.0, "connect_wait_s": 2.0}) as rig:
+        rig.emu.set_silent(2)
+        threading.Timer(0.4, rig.emu.set_silent, args=(2, False)).start()
+        with M2Gripper(rig.config) as g:
+            assert g.is_connected and not g.state().faulted
+    with twin_rig("m2", 2, bus={"timeout_ms": 100.0, "connect_wait_s": 0.5}) as rig:
+        rig.emu.set_silent(2)
+        t = time.monotonic()
+        with pytest.raises(GripperCommError, match=r"servo 2 \(agonist\).*exists at 1000000 bps"):
+            M2Gripper(rig.config).connect()
+        assert time.monotonic() - t >= 0.5
+
+
 def test_a_servo_faulted_before_connect_is_reported():
     with twin_rig("m2", 2) as rig:
         rig.emu.inject_hardware_error(1, HW_INPUT_VOLTAGE)

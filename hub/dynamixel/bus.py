@@ -108,7 +108,9 @@ class BusConfig:
     SDK's own value is 34 (2 x its 16 ms latency timer + 2). ``retries``: extra attempts after
     a communication failure. ``call_timeout_s``: how long a caller waits for the port's owner
     thread. ``raise_on_alert``: raise ``ServoHardwareError`` whenever a servo reports a
-    hardware condition.
+    hardware condition. ``connect_wait_s``: how long a gripper's connect keeps pinging a servo
+    that does not answer before calling it missing (a servo still booting after power-on, an
+    emulator whose thread is starved on a loaded machine).
     """
 
     port: str
@@ -118,6 +120,7 @@ class BusConfig:
     timeout_ms: float = setting(34.0, lo=1.0, hi=1000.0)
     call_timeout_s: float = setting(2.0, lo=0.05, hi=60.0)
     raise_on_alert: bool = True
+    connect_wait_s: float = setting(1.0, lo=0.0, hi=30.0)
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):

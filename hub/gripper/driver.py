@@ -42,7 +42,7 @@ from typing import Literal, Protocol
 
 from common.logs import OncePerKind
 from hub.dynamixel.bus import ServoBus
-from hub.dynamixel.errors import ServoError, ServoHardwareError
+from hub.dynamixel.errors import ServoError, ServoHardwareError, ServoTimeoutError
 from hub.gripper.base import (
     Gripper,
     GripperConfig,
@@ -262,7 +262,7 @@ class ServoGripper(Gripper):
         want = MX28_MODEL[self._protocol]
         for role, sid in self._ids.items():
             try:
-                model = self._bus.ping(sid)
+                model = self._first_ping(sid)
             except ServoHardwareError as exc:  # present but faulted: connect, report, refuse to move
                 err = translate(exc, self._roles_by_id)
                 if isinstance(err, GripperFault):
@@ -285,6 +285,21 @@ class ServoGripper(Gripper):
                 raise GripperStateError(
                     f"servo {sid} ({role}) is in wheel mode (CW = CCW Angle Limit = 0); set the angle "
                     "limits for joint mode (docs/hardware.md)", servo_id=sid, role=role)
+
+    def _first_ping(self, sid: int) -> int:
+        """The servo's model number, pinging again while it stays silent for up to the bus's
+        ``connect_wait_s``: a servo just powered on, or an emulator not yet scheduled, answers
+        late once; a servo still silent after that is missing (the timeout is raised)."""
+        assert self._bus is not None
+        deadline = time.monotonic() + self.config.bus.connect_wait_s
+        while True:
+            try:
+                return self._bus.ping(sid)
+            except ServoTimeoutError:
+                if time.monotonic() >= deadline:
+                    raise
+                log.debug("servo %d silent at connect; pinging again", sid)
+                time.sleep(0.05)
 
     def _resume(self) -> None:
         """A hand found with torque on and a saved grasp pose is taken as holding the object."""
