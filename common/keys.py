@@ -77,6 +77,16 @@ def all_sensor_tokens(rig: str) -> str:
     return f"{ROOT}/{check_name(rig, 'rig')}/sensor/*"
 
 
+def every_rig_pins() -> str:
+    """Wildcard over every sensor's pin stream of every rig (what a whole-network monitor hears)."""
+    return f"{ROOT}/*/sensor/*/pins"
+
+
+def every_rig_sensor_tokens() -> str:
+    """Wildcard over every sensor's liveliness token of every rig."""
+    return f"{ROOT}/*/sensor/*"
+
+
 def hub_epoch(rig: str) -> str:
     return f"{ROOT}/{check_name(rig, 'rig')}/hub/epoch"
 
@@ -115,3 +125,18 @@ def sensor_of(key: str) -> str | None:
     if i + 1 >= len(parts) or parts[0] != ROOT:
         return None
     return parts[i + 1]
+
+
+def is_name(name: str) -> bool:
+    """Whether ``name`` passes :func:`check_name` (for names read off the network)."""
+    return isinstance(name, str) and _NAME_RE.fullmatch(name) is not None
+
+
+def rig_sensor_of(key: str) -> tuple[str, str] | None:
+    """``(rig, sensor)`` of an ``inhand/<rig>/sensor/<sensor>[/...]`` key, read by position (a
+    rig may be named ``sensor``), or None if it is not one. The chunks are returned as they
+    are: check them with :func:`is_name` before trusting them."""
+    parts = str(key).split("/")
+    if len(parts) < 4 or parts[0] != ROOT or parts[2] != "sensor" or not parts[1] or not parts[3]:
+        return None
+    return parts[1], parts[3]
