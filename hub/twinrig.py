@@ -90,16 +90,12 @@ class TwinRig:
         return f"tcp/127.0.0.1:{self.zport}"
 
     def gripper_config(self, cfg: GripperConfig) -> GripperConfig:
-        """``cfg`` on this rig's emulated bus.
-
-        The emulated bus is a process on a shared machine, not a servo with its own MCU: under
-        load its replies can be later than the SDK's 34 ms, so wait longer for them (a setting
-        of the twin's wire, never of the shipped configs or the driver's logic).
-        """
+        """``cfg`` on this rig's emulated bus, with the reply timeout, retries and call timeout
+        that the twin's config says a driver on it must allow (its ``[host]`` section)."""
+        host = load_twin_config(self.twin_config).host
         cfg = cfg.with_overrides(port=self.port)
-        bus = dataclasses.replace(cfg.bus, timeout_ms=max(cfg.bus.timeout_ms, 150.0),
-                                  retries=max(cfg.bus.retries, 3),
-                                  call_timeout_s=max(cfg.bus.call_timeout_s, 5.0))
+        bus = dataclasses.replace(cfg.bus, timeout_ms=host.timeout_ms, retries=host.retries,
+                                  call_timeout_s=host.call_timeout_s)
         return dataclasses.replace(cfg, bus=bus)
 
     def zenoh_config(self) -> zenoh.Config:

@@ -383,25 +383,56 @@ def test_error_bytes_decode_into_causes():
     assert hardware_bits_from_p1(0x25) == 0x25 and p1_bits_from_hardware(0x18) == 0
 
 
-def test_a_stale_short_reply_is_retried_not_taken_for_the_answer():
+def _stale_in_front(port, stale: bytes) -> None:
+    """The test plays a late servo on the wire: ``stale`` arrives before the real reply."""
+    real_read = port.readPort
+    pending = bytearray(stale)
+
+    def stale_first(length: int) -> bytes:
+        if pending:  # at most ``length`` bytes, as a serial port's read gives
+            out = bytes(pending[:length])
+            del pending[:length]
+            return out
+        return real_read(length)
+
+    port.readPort = stale_first
+
+
+def test_a_stale_short_reply_is_skipped_not_taken_for_the_answer():
     """dynamixel-sdk's 2.0 ping reads the model number at fixed offsets of whatever status
     comes back: a stale empty status of the same ID (a late answer to an earlier write) would
-    give its CRC as the model. The bus checks the length and tries again."""
+    give its CRC as the model. The bus skips it and waits for the real reply."""
     from hub.twin import dxl_packets as pk
 
     with bus_on_emulator(2, retries=1) as (_, bus):
-        port = bus._port  # the test plays a late servo on the wire, in front of the real reply
-        assert port is not None
-        stale = pk.encode_status(2, 1, 0)
-        real_read = port.readPort
-        served: list[bool] = []
-
-        def stale_first(length: int) -> bytes:
-            if not served:
-                served.append(True)
-                return stale[:length]
-            return real_read(length)
-
-        port.readPort = stale_first  # type: ignore[method-assign]
+        assert bus._port is not None
+        _stale_in_front(bus._port, pk.encode_status(2, 1, 0))
         assert bus.ping(1) == 30
-        assert bus.stats["retries"] == 1
+        assert bus.stats["stale"] == 1 and bus.stats["retries"] == 0
+
+
+@pytest.mark.parametrize("protocol", [1, 2])
+def test_a_late_longer_reply_is_not_read_as_another_registers_value(protocol):
+    """A reply that came after its instruction timed out (here: a 14-byte block, as the
+    driver's status read asks for) must not be read as the answer to a 4-byte Goal Position
+    read: the SDK's readRx would return its first four bytes."""
+    from hub.twin import dxl_packets as pk
+
+    with bus_on_emulator(protocol) as (emu, bus):
+        assert bus._port is not None
+        goal = emu.read_register(1, "Goal Position")
+        _stale_in_front(bus._port, pk.encode_status(protocol, 1, 0, bytes([1, 3, 0x15, 0] + [0] * 10)))
+        assert bus.read(1, "Goal Position") == goal
+        assert bus.stats["stale"] == 1 and bus.stats["failures"] == 0
+
+
+def test_a_late_reply_in_front_of_a_sync_read_is_skipped():
+    from hub.twin import dxl_packets as pk
+
+    with bus_on_emulator(2) as (emu, bus):
+        assert bus._port is not None
+        want = {i: emu.read_register(i, "Present Position") for i in (1, 2)}
+        _stale_in_front(bus._port, pk.encode_status(2, 2, 0, bytes(4)) + pk.encode_status(2, 1, 0))
+        got = bus.sync_read([1, 2], "Present Position", "Moving")
+        assert {i: got[i]["Present Position"] for i in (1, 2)} == want
+        assert bus.stats["stale"] == 2 and bus.stats["retries"] == 0

@@ -19,9 +19,9 @@ The interface a gripper driver builds on (all methods are thread-safe):
 - ``sync_read(ids, *names) -> {id: {name: value}}``: one instruction for all servos and all
   named registers (read as one contiguous block): SYNC_READ on 2.0; on 1.0, where
   dynamixel-sdk 4.1.0 has no sync read and ``GroupBulkRead.txRxPacket`` raises TypeError,
-  the documented work-around: ``GroupBulkRead.makeParam`` + ``bulkReadTx`` + ``readRx`` per
-  servo (``readRx`` rather than ``GroupBulkRead.rxPacket`` so that each servo's error byte is
-  kept).
+  the documented work-around: ``GroupBulkRead.makeParam`` + ``bulkReadTx``, then each
+  servo's status packet in turn (rather than ``GroupBulkRead.rxPacket``, so that each servo's
+  error byte is kept).
 - ``sync_write(name, {id: value})``: SYNC_WRITE (both protocols); no status packets, so a
   refused value goes unnoticed: read back what matters.
 - Protocol 2.0 writes whose bytes hold ``FF FF FD FD`` raise ``ValueError``: dynamixel-sdk
@@ -45,10 +45,10 @@ hardware condition raises ``ServoHardwareError`` even though the instruction was
 
 One thread owns the port (the SDK is not thread-safe: ``PortHandler.is_using``); calls from
 other threads are queued to it and wait at most ``call_timeout_s``. The port handler waits in
-``select`` instead of the SDK's busy poll. Replies shorter than asked (a stale answer to an
-earlier instruction, which the SDK would take for this one) count as corrupt and are retried;
-the 2.0 ping is sent through ``txRxPacket`` for that reason (the SDK's ``ping`` would return a
-stale packet's CRC as the model number).
+``select`` instead of the SDK's busy poll. Every reply is matched to its instruction by
+servo ID and data length: a status packet that came after its instruction had timed out (the
+SDK would take it for the next one's, and a read would return another register's bytes) is
+skipped and counted (``stats["stale"]``), and the wait for the right one goes on.
 """
 
 from __future__ import annotations
@@ -92,6 +92,11 @@ log = logging.getLogger(__name__)
 __all__ = ["BusConfig", "HardwareStatus", "ServoBus", "SDK_BAUD_RATES"]
 
 T = TypeVar("T")
+
+#: Bytes of a status packet without data, by protocol (the SDK's packet timeout counts them).
+_STATUS_BYTES = {1: 6, 2: 11}
+#: Stale status packets skipped while waiting for one reply before giving up on it.
+_MAX_STALE = 16
 
 #: Baud rates dynamixel-sdk 4.1.0's PortHandler accepts (others make setBaudRate fail).
 SDK_BAUD_RATES = (
@@ -255,7 +260,7 @@ class ServoBus:
         self._closed = False
         self._port: _TimedPortHandler | None = None
         self._ph: Any = None
-        self._stats = {"transactions": 0, "retries": 0, "failures": 0}
+        self._stats = {"transactions": 0, "retries": 0, "failures": 0, "stale": 0}
         self._owner = _Owner(f"servo-bus {config.port}")
         try:
             self._call(self._open, what="open")
@@ -288,7 +293,7 @@ class ServoBus:
 
     @property
     def stats(self) -> dict[str, int]:
-        """Counters: transactions, retries, failures."""
+        """Counters: transactions, retries, failures, stale (late replies skipped)."""
         return dict(self._stats)
 
     # ------------------------------------------------------------------ the interface
@@ -529,6 +534,34 @@ class ServoBus:
             return bool(err & ~P1_HARDWARE_BITS & ~P1_CHECKSUM)
         return bool(err & 0x7F) and err & 0x7F != P2_CRC
 
+    def _status_of(self, servo_id: int, length: int) -> tuple[bytes, int, int]:
+        """The status packet of ``servo_id`` answering the instruction just sent, which carries
+        ``length`` bytes of data: ``(data, comm, error)``.
+
+        A status packet names its servo but not the instruction it answers, so a reply that
+        came after its instruction had timed out (a busy host, a slow adapter) would be taken
+        for the next instruction's: a read would then return another register's bytes (the
+        SDK's ``readRx`` keeps the first ``length`` bytes of whatever packet came). Packets of
+        another servo, or with another data length than asked (except a refusal, which carries
+        none), are skipped as stale, counted, and the wait goes on until the packet timeout.
+        """
+        ph, port = self._ph, self._port
+        p2 = self.protocol == 2
+        id_at, len_at, err_at, data_at = (4, 5, 8, 9) if p2 else (2, 3, 4, 5)
+        overhead = 4 if p2 else 2  # LENGTH counts instruction/error and checksum besides the data
+        for _ in range(_MAX_STALE):
+            rx, comm = ph.rxPacket(port, False) if p2 else ph.rxPacket(port)
+            if comm != dxl.COMM_SUCCESS:
+                return b"", comm, 0
+            n = (rx[len_at] | rx[len_at + 1] << 8) if p2 else rx[len_at]
+            err = rx[err_at]
+            if rx[id_at] == servo_id and (n - overhead == length or (self._refused(err) and n == overhead)):
+                return bytes(rx[data_at:data_at + n - overhead]), comm, err
+            self._stats["stale"] += 1
+            log.debug("servo %d: skipped a stale status packet (ID %d, %d data bytes, %d expected)",
+                      servo_id, rx[id_at], n - overhead, length)
+        return b"", dxl.COMM_RX_CORRUPT, 0
+
     def _ping(self, servo_id: int, retries: int) -> int:
         def once() -> tuple[int, int, int]:
             if self.protocol == 1:  # the SDK's 1.0 ping: PING, then READ of the model number
@@ -537,12 +570,15 @@ class ServoBus:
             # The SDK's 2.0 ping takes the model number from fixed offsets of whatever status
             # came back; a stale empty status would give its CRC as the model. Check the length.
             packet = [0xFF, 0xFF, 0xFD, 0x00, servo_id, 3, 0, dxl.INST_PING, 0, 0]
-            rx, comm, err = self._ph.txRxPacket(self._port, packet)
+            comm = self._ph.txPacket(self._port, packet)
             if comm != dxl.COMM_SUCCESS:
+                return 0, comm, 0
+            assert self._port is not None
+            self._port.setPacketTimeout(_STATUS_BYTES[2] + 3)
+            data, comm, err = self._status_of(servo_id, 3)
+            if comm != dxl.COMM_SUCCESS or self._refused(err):
                 return 0, comm, err
-            if len(rx) < 14 or self._refused(err):
-                return 0, (dxl.COMM_SUCCESS if self._refused(err) else dxl.COMM_RX_CORRUPT), err
-            return rx[9] | rx[10] << 8, comm, err
+            return data[0] | data[1] << 8, comm, err
 
         model, err, attempts = self._retry(once, servo_id, "ping", retries)
         self._check_status(servo_id, "ping", err, attempts, applied=False)
@@ -550,10 +586,10 @@ class ServoBus:
 
     def _read_block(self, servo_id: int, address: int, length: int, what: str) -> bytes:
         def once() -> tuple[bytes, int, int]:
-            data, comm, err = self._ph.readTxRx(self._port, servo_id, address, length)
-            if comm == dxl.COMM_SUCCESS and len(data) != length and not self._refused(err):
-                comm = dxl.COMM_RX_CORRUPT  # a short reply: stale (another instruction's) or damaged
-            return bytes(data), comm, err
+            comm = self._ph.readTx(self._port, servo_id, address, length)
+            if comm != dxl.COMM_SUCCESS:
+                return b"", comm, 0
+            return self._status_of(servo_id, length)
 
         data, err, attempts = self._retry(once, servo_id, f"read {what}")
         self._check_status(servo_id, f"read {what}", err, attempts, applied=False)
@@ -566,7 +602,12 @@ class ServoBus:
 
     def _write_block(self, servo_id: int, reg: Register, data: bytes) -> None:
         def once() -> tuple[None, int, int]:
-            comm, err = self._ph.writeTxRx(self._port, servo_id, reg.address, len(data), list(data))
+            comm = self._ph.writeTxOnly(self._port, servo_id, reg.address, len(data), list(data))
+            if comm != dxl.COMM_SUCCESS:
+                return None, comm, 0
+            assert self._port is not None
+            self._port.setPacketTimeout(_STATUS_BYTES[self.protocol])
+            _, comm, err = self._status_of(servo_id, 0)
             return None, comm, err
 
         _, err, attempts = self._retry(once, servo_id, f"write {reg.name}")
@@ -599,9 +640,7 @@ class ServoBus:
                 return {}, comm, 0
             out = {}
             for sid in ids:
-                data, comm, err = self._ph.readRx(self._port, sid, length)
-                if comm == dxl.COMM_SUCCESS and len(data) != length and not self._refused(err):
-                    comm = dxl.COMM_RX_CORRUPT
+                data, comm, err = self._status_of(sid, length)
                 if comm != dxl.COMM_SUCCESS:
                     failed.append(sid)
                     return {}, comm, 0
@@ -652,17 +691,20 @@ class ServoBus:
             reg = self.table["Hardware Error Status"]
 
             def once() -> tuple[bytes, int, int]:
-                data, comm, err = self._ph.readTxRx(self._port, servo_id, reg.address, 1)
-                if comm == dxl.COMM_SUCCESS and len(data) != 1:
-                    comm = dxl.COMM_RX_CORRUPT
-                return bytes(data), comm, err
+                comm = self._ph.readTx(self._port, servo_id, reg.address, 1)
+                if comm != dxl.COMM_SUCCESS:
+                    return b"", comm, 0
+                return self._status_of(servo_id, 1)
 
             data, _, _ = self._retry(once, servo_id, "read Hardware Error Status")
             bits = data[0] if data else 0
         else:
 
             def once_p1() -> tuple[None, int, int]:
-                _, comm, err = self._ph.readTxRx(self._port, servo_id, self.table["ID"].address, 1)
+                comm = self._ph.readTx(self._port, servo_id, self.table["ID"].address, 1)
+                if comm != dxl.COMM_SUCCESS:
+                    return None, comm, 0
+                _, comm, err = self._status_of(servo_id, 1)
                 return None, comm, err
 
             _, err, _ = self._retry(once_p1, servo_id, "hardware error status")

@@ -15,6 +15,8 @@ Sections (every key optional unless marked; ranges checked at load, errors name 
     [zenoh]      common.config.ZenohSection
     [bus]        hub.twin.servo_emulator.EmulatorConfig (protocol, baudrate, timing, faults);
                  ids and power-on positions are taken from the plant
+    [host]       timeout_ms, retries, call_timeout_s: what a driver on this emulated bus must
+                 allow (:class:`HostSection`)
 
 Without a ``[sensors]`` table a hand gets its paper's sensors: the M2 one TacThumb "thumb",
 the GR2 two 127-pin TacTips "left" and "right". Noise knobs for calibrating the twin against
@@ -126,6 +128,23 @@ class WorldSection:
 
 
 @dataclass(frozen=True)
+class HostSection:
+    """What a gripper driver on this emulated bus must allow (``[host]``).
+
+    The emulated bus is a process on a shared machine, not servos with their own
+    microcontrollers: on a busy machine its replies can come later than the SDK's 34 ms, so a
+    driver talking to it waits ``timeout_ms`` per attempt, ``retries`` extra attempts, and
+    ``call_timeout_s`` for its port's owner thread. :meth:`hub.twinrig.TwinRig.gripper_config`
+    applies these to the hub's gripper config; the shipped gripper configs keep the values real
+    hardware needs.
+    """
+
+    timeout_ms: float = setting(150.0, lo=1.0, hi=1000.0)
+    retries: int = setting(3, lo=0, hi=10)
+    call_timeout_s: float = setting(5.0, lo=0.05, hi=60.0)
+
+
+@dataclass(frozen=True)
 class TwinConfig:
     rig: RigSection
     object: ObjectSection = field(default_factory=ObjectSection)
@@ -135,6 +154,7 @@ class TwinConfig:
     zenoh: ZenohSection = field(default_factory=ZenohSection)
     # The emulated servo bus; its IDs and power-on positions come from the plant's servo map.
     bus: EmulatorConfig = field(default_factory=EmulatorConfig)
+    host: HostSection = field(default_factory=HostSection)
     seed: int = setting(0, lo=0, hi=2**63 - 1)
 
     def __post_init__(self) -> None:

@@ -312,6 +312,7 @@ class _PlantBase(abc.ABC):
         self._contact = False
         self._pose: float | None = None
         self._state: PlantState | None = None
+        self._force_now = 0.0  # N, the last update's grip force (with its deviation)
 
     @property
     def placement_now(self) -> float:
@@ -374,6 +375,15 @@ class _PlantBase(abc.ABC):
     def update(self, positions: Mapping[int, int]) -> PlantState:
         """Advance the plant to the servos' new positions and return its state."""
         with self._lock:
+            self._advance(positions)
+            return self.state()
+
+    def _advance(self, positions: Mapping[int, int]) -> None:
+        """The physics of :meth:`update`; the state (with its contacts, the costly part) is
+        built when :meth:`state` is next asked for. The emulator moves the plant at every
+        1 ms motion tick, the world reads it at its poll rate (200 Hz): building the contacts
+        at every tick would cost the bus time it needs for its replies."""
+        with self._lock:
             pos = self._check(positions)
             raw = self._coordinate(pos)
             prev = raw if self._coord is None else self._coord
@@ -422,6 +432,18 @@ class _PlantBase(abc.ABC):
             self._positions = pos
             if contact and self._force_dev:
                 force = force * max(0.0, 1.0 + self._force_dev)
+            self._force_now = force
+            self._state = None
+
+    def state(self) -> PlantState:
+        """The plant's state after the last update (the central grasp before any)."""
+        with self._lock:
+            if self._state is not None:
+                return self._state
+            if self._pose is None:
+                self._advance(self.grasp_positions())
+            pose, force, contact, pos = self._pose, self._force_now, self._contact, self._positions
+            assert pose is not None
             state = PlantState(
                 hand=self.hand, pose=pose, units=self.units, grip_force_n=max(force, 0.0),
                 in_contact=contact, friction=self._friction, slip=self._slip,
@@ -433,18 +455,12 @@ class _PlantBase(abc.ABC):
             self._state = state
             return state
 
-    def state(self) -> PlantState:
-        with self._lock:
-            if self._state is None:
-                return self.update(self.grasp_positions())
-            return self._state
-
     def on_tick(self, positions: Mapping[int, int]) -> None:
         """Emulator callback: the servos' present positions after a motion tick."""
         with self._lock:
             merged = dict(self._positions or self.grasp_positions())
             merged.update({int(k): int(v) for k, v in positions.items() if k in self.servo_ids})
-            self.update(merged)
+            self._advance(merged)
 
     def external_load(self, servo_id: int, position_ticks: float) -> float:
         """The object's load on ``servo_id`` at ``position_ticks`` (others as last reported),

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import sys
 from dataclasses import replace
 from pathlib import Path
 
@@ -28,6 +29,8 @@ from hub.twin.servo_emulator import ServoEmulator
 from hub.twin.world import World, WorldPublisher
 
 log = logging.getLogger(__name__)
+
+_SWITCH_INTERVAL_S = 0.0005
 
 
 class Twin:
@@ -85,6 +88,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     cfg = load_twin_config(args.config)
+    # The bus's reader and writer threads wait for the GIL while the motion ticker and the world
+    # publisher compute; at the default 5 ms interval a reply could queue behind several such
+    # turns. A shorter interval costs a little throughput and keeps the replies prompt.
+    sys.setswitchinterval(_SWITCH_INTERVAL_S)
     conf = make_config(cfg.zenoh, ZenohOptions.from_args(args))
     with StopFlag() as stop, open_session(conf) as session, Twin(cfg) as twin:
         twin.start(session)

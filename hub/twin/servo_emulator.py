@@ -108,6 +108,9 @@ TickFn = Callable[[dict[int, int]], None]
 
 # Silence after which a partial packet is given up (a servo's packet receive timeout).
 _STALE_PARTIAL_S = 0.01
+# Motion ticks run per hold of the lock by the ticker, and before answering an instruction.
+_CHUNK_TICKS = 5
+_REPLY_TICKS = 5
 _CLEAR_MULTI_TURN = bytes([0x01, 0x44, 0x58, 0x4C, 0x22])
 # Broadcast instructions that list their servos; the others address every servo.
 _GROUP_INSTRUCTIONS = frozenset({
@@ -139,6 +142,8 @@ class EmulatorConfig:
     tick_s: float = setting(0.001, lo=0.0001, hi=0.1)  # simulated seconds per motion step
     clock: Literal["realtime", "manual"] = "realtime"
     speed: float = setting(1.0, lo=0.01, hi=1000.0)  # simulated seconds per wall second
+    # simulated time the motion may owe the wall clock before the excess is dropped (slower servos)
+    max_lag_s: float = setting(0.1, lo=0.005, hi=5.0)
     wire_timing: bool = True  # delay replies by the bytes' time on the wire + return delay
     check_baud: bool = True  # a servo hears the host only at its own baud rate
     reboot_s: float = setting(0.1, lo=0.0, hi=5.0)  # silence after REBOOT
@@ -221,6 +226,7 @@ class ServoEmulator:
         self._threads: list[threading.Thread] = []
         self._outbox: list[tuple[float, int, bytes]] = []
         self._outbox_cv = threading.Condition()
+        self._reply_waiting = threading.Event()  # the reader wants the lock: motion waits
         self._seq = 0
         self._master = self._slave = -1
         self._path: str | None = None
@@ -428,7 +434,9 @@ class ServoEmulator:
                     return
                 time.sleep(0.01)
                 continue
+            self._reply_waiting.set()  # the ticker stands aside until this thread has the lock
             with self._lock:
+                self._reply_waiting.clear()
                 if self._parser.pending and now - last_rx > _STALE_PARTIAL_S:
                     # bytes after a silence start a new packet: drop the stalled partial first
                     self._dispatch(self._parser.expire(), now)
@@ -440,7 +448,9 @@ class ServoEmulator:
             return
         host_baud = self._host_baud() if self.config.check_baud else None
         for packet in packets:
-            self._catch_up()
+            # a few ticks so that a read sees the motion up to now on an idle machine; the rest
+            # is the ticker's, which must not hold up the reply
+            self._catch_up(_REPLY_TICKS)
             self._schedule(packet, self._answer(packet, host_baud, now), now)
 
     def _answer(self, packet: pk.Packet, host_baud: int | None, now: float) -> list[tuple[EmulatedServo, bytes]]:
@@ -496,38 +506,59 @@ class ServoEmulator:
             try:
                 os.write(self._master, raw)
             except BlockingIOError:
-                with self._lock:
+                with self._outbox_cv:  # not the main lock: the next reply must not wait for motion
                     self._stats["dropped_tx"] += 1
                 self._complain("tx-full", "emulator: pty output full (is the host reading?), reply dropped")
             except OSError:
                 if self._stop.is_set():
                     return
             else:
-                with self._lock:
+                with self._outbox_cv:
                     self._stats["replies"] += 1
 
     # ------------------------------------------------------------------ motion
     def _tick_loop(self) -> None:
+        # The motion is this thread's work; it runs the ticks owed in chunks and lets go of the
+        # lock between them, so that a reply never waits for more than one chunk of motion.
+        # Releasing the lock alone is not enough: this thread still holds the GIL and would
+        # take the lock straight back (a lock convoy that, on a loaded machine, kept replies
+        # waiting for a second), so it sleeps while the reader asks for the lock.
         period = 0.005
         while not self._stop.wait(period):
-            with self._lock:
-                self._catch_up()
+            while not self._stop.is_set():
+                for _ in range(20):  # bounded: a stuck flag costs at most 10 ms of motion
+                    if not self._reply_waiting.is_set():
+                        break
+                    time.sleep(0.0005)
+                with self._lock:
+                    ran = self._catch_up(_CHUNK_TICKS)
+                if ran < _CHUNK_TICKS:
+                    break
 
-    def _catch_up(self) -> None:
+    def _catch_up(self, at_most: int) -> int:
+        """Run up to ``at_most`` of the motion ticks owed to real time; returns how many ran.
+
+        Owed more than ``max_lag_s`` (a machine too busy to keep the motion in real time),
+        the emulator drops the excess: its simulated clock falls behind the wall clock and its
+        servos move that much slower, rather than the backlog growing without end.
+        """
         cfg = self.config
         if cfg.clock != "realtime":
-            return
+            return 0
         owed = int((time.monotonic() - self._clock0) * cfg.speed / cfg.tick_s) - self._ticks
-        max_owed = max(1, int(0.5 / cfg.tick_s))
+        max_owed = max(1, int(cfg.max_lag_s * cfg.speed / cfg.tick_s))
         if owed > max_owed:
             self._stats["lag_skips"] += 1
-            self._complain("lag", "emulator fell %d ticks behind real time; skipping ahead", owed)
+            self._complain("lag", "emulator fell %d ticks behind real time; dropping all but %d (the "
+                           "machine is too busy to run the servos' motion in real time)", owed, max_owed)
             self._clock0 += (owed - max_owed) * cfg.tick_s / cfg.speed
             owed = max_owed
-        for _ in range(owed):
+        n = max(0, min(owed, at_most))
+        for _ in range(n):
             self._tick()
-        if owed > 0:
+        if n > 0:
             self._publish()
+        return n
 
     def _publish(self) -> None:
         """The Present registers from the mechanical state, once per batch of ticks."""
@@ -548,11 +579,11 @@ class ServoEmulator:
                 self._stats["callback_errors"] += 1
                 self._complain("on_tick", "emulator: on_tick callback raised %r", exc)
 
-    def _world_load(self, s: EmulatedServo, pos: float) -> float:
+    def _world_load(self, sid: int, offset: int, pos: float) -> float:
         if self.external_load is None:
             return 0.0
         try:
-            value = float(self.external_load(s.id, pos + s.offset()))
+            value = float(self.external_load(sid, pos + offset))
         except Exception as exc:
             self._stats["callback_errors"] += 1
             self._complain("external_load", "emulator: external_load callback raised %r", exc)
@@ -560,7 +591,8 @@ class ServoEmulator:
         return value if math.isfinite(value) else 0.0
 
     def _move(self, s: EmulatedServo, dt: float) -> None:
-        load = None if self.external_load is None else (lambda pos: self._world_load(s, pos))
+        sid, offset = s.id, s.offset()  # fixed within a tick; read once, not per evaluation
+        load = None if self.external_load is None else (lambda pos: self._world_load(sid, offset, pos))
         move(s, dt, load)
         after = self.config.overload_after_s
         if after > 0 and s.pinned_s >= after and not s.condition & HW_OVERLOAD:

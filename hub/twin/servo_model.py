@@ -237,24 +237,53 @@ def constrained(s: EmulatedServo, step: float, limit: float, backdrive: float,
     here = load(p) if step else at_target
     if abs(here) <= limit:
         # stop where the load reaches the limit, pushing at the limit
-        f = _crossing(lambda x: abs(load(p + x * step)) <= limit, holds_below=True)
+        f = _crossing(lambda x: abs(load(p + x * step)) - limit, abs(here) - limit, abs(at_target) - limit)
         return p + f * step, math.copysign(limit, at_target)
     # beyond the limit already: the world back-drives the servo toward where it can hold
     back = -math.copysign(backdrive, here)
-    if abs(load(p + back)) > limit:
+    beyond = abs(load(p + back)) - limit
+    if beyond > 0:
         return p + back, math.copysign(limit, here)
-    f = _crossing(lambda x: abs(load(p + x * back)) <= limit, holds_below=False)
+    f = _crossing(lambda x: abs(load(p + x * back)) - limit, abs(here) - limit, beyond)
     return p + f * back, math.copysign(limit, here)
 
 
-def _crossing(holds: Callable[[float], bool], *, holds_below: bool) -> float:
-    """Where ``holds(x)`` changes over x in [0, 1], by 12 bisections: the largest x that holds
-    when it holds below the crossing, else the smallest."""
-    lo, hi = 0.0, 1.0
-    for _ in range(12):
-        mid = 0.5 * (lo + hi)
-        if holds(mid) == holds_below:
-            lo = mid
+#: How closely (fraction of the tick's step) :func:`_crossing` finds where the load meets the
+#: limit: 2^-12 of a step of at most ~4 ticks, far below the 1-tick resolution of a position.
+_CROSSING_TOL = 2.0 ** -12
+
+
+def _crossing(excess: Callable[[float], float], at0: float, at1: float) -> float:
+    """Where ``excess(x)`` (load beyond the limit; <= 0 holds) crosses 0 over x in [0, 1],
+    given its values ``at0`` and ``at1`` at the ends, which have opposite signs.
+
+    Regula falsi with the Illinois modification: a pinned servo calls this every tick, and the
+    worlds' loads are linear or smooth in position, so it lands on the crossing in one or two
+    evaluations where bisection needs twelve (which, at 1 kHz, starved the bus's replies on a
+    loaded machine). It falls back to bisection steps when the interpolation stalls, so a
+    kinked load still converges within the tolerance. Returns the end of the final bracket on
+    the holding side: the largest x that holds when it holds at 0, else the smallest.
+    """
+    lo, hi, f_lo, f_hi = 0.0, 1.0, at0, at1
+    holds_below = at0 <= 0.0
+    side = 0
+    for _ in range(40):
+        if hi - lo <= _CROSSING_TOL:
+            break
+        x = (lo * f_hi - hi * f_lo) / (f_hi - f_lo) if f_hi != f_lo else 0.5 * (lo + hi)
+        if not lo < x < hi:
+            x = 0.5 * (lo + hi)
+        fx = excess(x)
+        if fx == 0.0 or abs(fx) <= 1e-12:
+            return x
+        if (fx <= 0.0) == holds_below:  # x is on the same side as 0
+            lo, f_lo = x, fx
+            if side == -1:
+                f_hi *= 0.5  # Illinois: the other end has stayed twice; pull it in
+            side = -1
         else:
-            hi = mid
+            hi, f_hi = x, fx
+            if side == 1:
+                f_lo *= 0.5
+            side = 1
     return lo if holds_below else hi
