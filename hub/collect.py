@@ -18,7 +18,7 @@ import argparse
 import logging
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
 
@@ -39,6 +39,7 @@ from hub.dataset import (
 )
 from hub.fusion import SensorFusion
 from hub.gripper.base import Gripper
+from hub.transient import Retries, redo
 from hub.truth import WorldTruth
 
 log = logging.getLogger(__name__)
@@ -57,6 +58,7 @@ class RigContext:
     fusion: SensorFusion
     truth: WorldTruth | None
     references: dict[str, np.ndarray]  # sensor -> (N, 2) px rest pins
+    retries: Retries = field(default_factory=Retries)  # steps redone after transient faults
 
     @property
     def reference(self) -> np.ndarray:
@@ -123,12 +125,25 @@ def collect_set(ctx: RigContext, *, progress: Progress | None = None,
     k = cfg.collect.frames_per_class
     rows: dict[str, list[np.ndarray]] = {"pins": [], "seen": [], "cap": [], "epoch": [], "cls": [], "true": []}
     order = range(n - 1, -1, -1) if descending else range(n)
-    g.move_to_class(order[0])
+    before = ctx.retries.count
+    should_stop = stop.is_set if stop is not None else None
+
+    def step(c: int, move: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+        # a redo after a transient fault goes on toward the same class, in the set's direction
+        # (the hand was held on its way there): the pass through the classes stays monotonic
+        g.move_to_class(c)
+        return observe(ctx, k, move=move)
+
+    redo(f"move to class {order[0]}", lambda: g.move_to_class(order[0]), gripper=g,
+         retries=ctx.retries, fusion=ctx.fusion, alive_timeout_s=cfg.collect.online_timeout_s,
+         should_stop=should_stop)
     for c in order:
         if stop is not None and stop.is_set():
             raise CollectError("collection interrupted; rerun with --resume to continue")
-        g.move_to_class(c)
-        pins, seen, cap, epoch = observe(ctx, k, move=0.0 if c == order[0] else (-1.0 if descending else 1.0))
+        move = 0.0 if c == order[0] else (-1.0 if descending else 1.0)
+        pins, seen, cap, epoch = redo(f"class {c}", lambda c=c, move=move: step(c, move),  # type: ignore[misc]
+                                      gripper=g, retries=ctx.retries, fusion=ctx.fusion,
+                                      alive_timeout_s=cfg.collect.online_timeout_s, should_stop=should_stop)
         truth = ctx.truth.row() if ctx.truth is not None else None
         rows["pins"].append(pins)
         rows["seen"].append(seen)
@@ -154,7 +169,7 @@ def collect_set(ctx: RigContext, *, progress: Progress | None = None,
         true_pose=true if has_truth else None,
         true_pose_fields=WorldTruth.FIELDS if has_truth else (),
         label_field="pose" if has_truth else None,
-        extra={"direction": "down" if descending else "up"},
+        extra={"direction": "down" if descending else "up", "retries": ctx.retries.count - before},
     )
 
 
@@ -244,5 +259,6 @@ def main(args: argparse.Namespace) -> int:
             ctx.fusion.close()
             if ctx.truth is not None:
                 ctx.truth.close()
-    print(f"collected {len(files)} set(s) in {args.out}")
+    redone = f" ({ctx.retries.count} step(s) redone after transient faults, see the log)" if ctx.retries.count else ""
+    print(f"collected {len(files)} set(s) in {args.out}{redone}")
     return 0

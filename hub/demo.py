@@ -131,6 +131,11 @@ def _run_serial(args: argparse.Namespace, out: Path, stop: StopFlag) -> tuple[li
             print(f"demo: {r['hand'].upper()} {r['method']:<8} passive {_fmt(r['passive_mean_error'])} "
                   f"offline {_fmt(r['offline_mean_error'])} online {_fmt(r['active_mean_error'])} "
                   f"{r['units']}", flush=True)
+        redone = sum(res["runs"][0]["retries"].values()) if res["runs"] else 0  # type: ignore[index]
+        if redone:
+            print(f"demo: {plan.hand.upper()}: {redone} step(s) redone after transient faults (the hand "
+                  f"held, the servos re-read; see {out / plan.hand / 'logs'} and results.json 'retries')",
+                  flush=True)
         if args.part:
             write_text_atomic(out / plan.hand / PART_FILE,
                               json.dumps({"runs": res["runs"], "timings_s": res["timings_s"]}))

@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import Literal
 
 from common.session import StopFlag
-from hub.collect import run_collect
+from hub.collect import RigContext, run_collect
 from hub.config import HubConfig, load_hub_config
 from hub.dataset import load_feature_sets
 from hub.experiments.rig import attach_hub
@@ -38,6 +38,7 @@ from hub.manipulation.plots import plot_class_errors, plot_trajectories
 from hub.perception.features import FeatureSet
 from hub.perception.improved import LocationMethod, make_method
 from hub.perception.validate import PAPER_REGIONS, monte_carlo
+from hub.transient import redo
 from hub.twin.config import load_twin_config
 from hub.twinrig import TwinRig, write_twin_config
 
@@ -199,6 +200,22 @@ def online_twin(twin: str | Path, out: Path, online_placement_mm: float, *, refe
                              placement_sigma_mm=placement_sigma_mm)
 
 
+def _redo_grasp(ctx: RigContext, what: str, stop: StopFlag | None, *, release: bool) -> None:
+    """Grasp (after releasing, with ``release``), redone from a release after a transient fault."""
+    g = ctx.gripper
+    tries = 0
+
+    def grasp() -> None:
+        nonlocal tries
+        tries += 1
+        if release or tries > 1:
+            g.release()
+        g.grasp()
+
+    redo(what, grasp, gripper=g, retries=ctx.retries, fusion=ctx.fusion,
+         alive_timeout_s=ctx.cfg.collect.online_timeout_s, should_stop=stop.is_set if stop else None)
+
+
 def run_hand(plan: HandPlan, out: Path, stop: StopFlag | None = None) -> dict[str, object]:
     """Run one hand's experiment; writes datasets, figures and returns its results.
 
@@ -219,11 +236,12 @@ def run_hand(plan: HandPlan, out: Path, stop: StopFlag | None = None) -> dict[st
         with contextlib.ExitStack() as stack:
             ctx = attach_hub(rig, cfg, stack)
             timings["bring_up_s"] = time.monotonic() - t0
-            ctx.gripper.grasp()
+            _redo_grasp(ctx, "grasp", stop, release=False)
             t = time.monotonic()
             train_files = run_collect(ctx, hand_out / "train", plan.train_sets, stop=stop)
             test_files = run_collect(ctx, hand_out / "test", plan.test_sets, stop=stop)
             timings["collect_s"] = time.monotonic() - t
+            retries = {"collect": ctx.retries.count}
         rig.check()
     train, trained = load_feature_sets(train_files)
     trained_at = training_placement_mm(trained)
@@ -239,14 +257,17 @@ def run_hand(plan: HandPlan, out: Path, stop: StopFlag | None = None) -> dict[st
             ctx = attach_hub(rig, cfg, stack)
             # both pipelines' runs from one grasp, one after the other (seed 001's successive
             # runs; the experiments' default): the same placement, so the two compare paired
-            ctx.gripper.release()
-            ctx.gripper.grasp()
+            _redo_grasp(ctx, "online grasp", stop, release=True)
             for name in ("paper", "improved"):
-                ctx.gripper.move_to_class(_start_class(cfg, n))
+                start = _start_class(cfg, n)
+                redo(f"{name}: to the start class {start}", lambda start=start: ctx.gripper.move_to_class(start),  # type: ignore[misc]
+                     gripper=ctx.gripper, retries=ctx.retries, fusion=ctx.fusion,
+                     alive_timeout_s=cfg.collect.online_timeout_s, should_stop=stop.is_set if stop else None)
                 env = RigEnvironment(ctx, cfg.manipulate.frames or cfg.collect.frames_per_class)
                 online[name] = manipulate(env, models[name], targets, train.class_values,
                                           filters[name], units=cfg.object.units,
                                           should_stop=stop.is_set if stop else None)
+            retries["online"] = ctx.retries.count
         rig.check()
     timings["online_s"] = time.monotonic() - t
     test, _ = load_feature_sets(test_files)
@@ -290,6 +311,9 @@ def run_hand(plan: HandPlan, out: Path, stop: StopFlag | None = None) -> dict[st
             "active_mean_error": on["mean_error"], "active_first30_error": on["first30_error"],
             "active_last30_error": on["last30_error"], "active_estimate_error": on["estimate_error"],
             "moves": int(online[name].targets.size),
+            # steps of this hand's run redone after transient faults (the same for both
+            # pipelines: they share the sessions), by session
+            "retries": retries,
             "paper": plan.paper,
         })
     return {"runs": runs, "timings_s": timings, "figures": {k: str(v) for k, v in figs.items()},

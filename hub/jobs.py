@@ -463,6 +463,8 @@ def _run_collect(job: Job, spec: CollectSpec, rig: Rig, notify: Callable[[Job], 
     rig.gripper.home()
     job.files = tuple(rig.root.relative(set_path(spec.out, i)) for i in range(spec.sets))
     job.message = f"collected {spec.sets} set(s) in {spec.out.name}"
+    if ctx.retries.count:
+        job.message += f" ({ctx.retries.count} step(s) redone after transient faults)"
 
 
 def _check_rig(cfg: HubConfig, datasets: Sequence[Dataset], paths: Sequence[Path]) -> None:
@@ -532,7 +534,8 @@ def _run_manipulate(job: Job, spec: ManipulateSpec, rig: Rig, notify: Callable[[
     spec.out.mkdir(exist_ok=True)
     result = {"hand": cfg.rig.hand, "object": cfg.object.name, "method": spec.method,
               "training_sets": len(spec.train), "train": [rig.root.relative(p) for p in spec.train],
-              "job": job.id, **run_summary(run)}
+              "job": job.id, **run_summary(run),
+              "sensor_outages": [o.as_dict() for o in env.outages], **ctx.retries.as_dict()}
     _write_json(spec.out / RESULTS_FILE, result)
     job.files = (rig.root.relative(spec.out / RESULTS_FILE),)
     err = result.get("mean_error")

@@ -15,6 +15,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TypeVar
 
 import numpy as np
 
@@ -28,8 +29,11 @@ from hub.manipulation.loop import FilterConfig, ManipulationRun, manipulate
 from hub.manipulation.trajectories import from_csv, sinusoid, stepped
 from hub.perception.features import FeatureSet
 from hub.perception.improved import LocationMethod, make_method
+from hub.transient import redo
 
 log = logging.getLogger(__name__)
+
+T = TypeVar("T")
 
 
 @dataclass
@@ -70,10 +74,16 @@ class RigEnvironment:
         self.moves = 0
         self.outages: list[SensorOutage] = []
 
+    def _redo(self, what: str, step: Callable[[], T]) -> T:
+        ctx = self.ctx
+        return redo(what, step, gripper=ctx.gripper, retries=ctx.retries, fusion=ctx.fusion,
+                    alive_timeout_s=ctx.cfg.collect.online_timeout_s, should_stop=self.should_stop)
+
     def observe(self) -> np.ndarray:
         while True:
             try:
-                pins, _seen, _cap, _epoch = observe(self.ctx, self.frames)
+                pins, _seen, _cap, _epoch = self._redo(f"move {self.moves + 1}: gather",
+                                                       lambda: observe(self.ctx, self.frames))
             except SensorLostError as exc:
                 self._sensor_lost(exc)
                 continue  # the sensors are back: gather this move's frames again
@@ -122,8 +132,10 @@ class RigEnvironment:
         if steps:
             # move_to_class splits a move longer than the gripper's per-move bound into
             # settled segments (seed 000 moves a 5 mm step of the M2, 10 classes, at once).
-            self.ctx.gripper.move_to_class(self._pos + steps)
-            self._pos += steps
+            # A redo after a transient fault goes on to the same class from where it was held.
+            goal = self._pos + steps
+            self._redo(f"move {self.moves + 1}: to class {goal}", lambda: self.ctx.gripper.move_to_class(goal))
+            self._pos = goal
         self.moves += 1
         self.ctx.gripper.feed()
 
@@ -252,9 +264,11 @@ def main(args: argparse.Namespace) -> int:
                 ctx.truth.close()
     result = {"hand": cfg.rig.hand, "object": cfg.object.name, "method": method_name,
               "training_sets": len(args.train), **run_summary(run),
-              "sensor_outages": [o.as_dict() for o in env.outages]}
+              "sensor_outages": [o.as_dict() for o in env.outages], **ctx.retries.as_dict()}
     (out / "results.json").write_text(json.dumps(result, indent=2))
     msg = f"{run.targets.size} moves"
+    if ctx.retries.count:
+        msg += f" ({ctx.retries.count} redone after transient faults, see the log)"
     if "mean_error" in result:
         msg += f", mean error {result['mean_error']:.2f} {train.units}"
     print(f"manipulate: {msg}; wrote {out / 'results.json'}")
