@@ -17,7 +17,7 @@ import pytest
 from hub.collect import RigContext, run_collect
 from hub.config import load_hub_config
 from hub.dataset import PARTIAL_SUFFIX, load_dataset
-from hub.fusion import GatherError, Gathered
+from hub.fusion import Gathered, GatherError
 from hub.gripper import make_gripper
 from hub.gripper.base import GripperCommError
 from hub.manipulation.online import RigEnvironment
