@@ -169,14 +169,18 @@ def test_overload_during_a_move_stops_it_and_names_the_servo(protocol):
         errors: list[BaseException] = []
         mover = threading.Thread(target=lambda: _catch(errors, g.step, 5))
         mover.start()
-        assert wait_for(lambda: emu.read_register(2, "Present Position") > emu.read_register(2, "Goal Position") - 40)
+        # under way: the step's goal has arrived and the servo is on its way to it
+        assert wait_for(lambda: emu.read_register(2, "Goal Position") == target)
+        assert wait_for(lambda: emu.read_register(2, "Present Position") > target - 40)
         emu.inject_hardware_error(1, HW_OVERLOAD)
         mover.join(10.0)
         assert len(errors) == 1 and isinstance(errors[0], GripperFault), errors
         fault = errors[0]
         assert fault.servo_id == 1 and fault.role == "antagonist" and "overload" in fault.causes
         assert re.search(r"servo 1 \(antagonist\) hardware error: overload", str(fault))
-        # the healthy servo was stopped short of its goal, where it was
+        # the healthy servo was stopped short of its goal, where it was (the hold's SYNC_WRITE
+        # has no status packet: give the bus a moment to carry it)
+        assert wait_for(lambda: emu.read_register(2, "Goal Position") < target - 3, 1.0)
         goal = emu.read_register(2, "Goal Position")
         assert goal < target - 3 and abs(emu.read_register(2, "Present Position") - goal) <= 3
         # the overloaded one was shut down by its firmware (2.0: torque off; 1.0: Torque Limit 0)

@@ -43,8 +43,8 @@ reply, the servo saw a bad checksum/CRC) are retried ``retries`` times; refusals
 (they would only repeat). With ``raise_on_alert`` (default) any status packet that reports a
 hardware condition raises ``ServoHardwareError`` even though the instruction was carried out.
 
-One thread owns the port (the SDK is not thread-safe: ``PortHandler.is_using``); calls from
-other threads are queued to it and wait at most ``call_timeout_s``. The port handler waits in
+One caller at a time uses the port (the SDK is not thread-safe: ``PortHandler.is_using``);
+callers from other threads wait at most ``call_timeout_s`` for their turn. The port handler waits in
 ``select`` instead of the SDK's busy poll. Every reply is matched to its instruction by
 servo ID and data length: a status packet that came after its instruction had timed out (the
 SDK would take it for the next one's, and a read would return another register's bytes) is
@@ -53,10 +53,8 @@ skipped and counted (``stats["stale"]``), and the wait for the right one goes on
 
 from __future__ import annotations
 
-import concurrent.futures
 import dataclasses
 import logging
-import queue
 import select
 import threading
 import time
@@ -97,6 +95,8 @@ T = TypeVar("T")
 _STATUS_BYTES = {1: 6, 2: 11}
 #: Stale status packets skipped while waiting for one reply before giving up on it.
 _MAX_STALE = 16
+#: Sync-read groups kept for reuse (a driver reads a handful of register blocks).
+_MAX_GROUPS = 16
 
 #: Baud rates dynamixel-sdk 4.1.0's PortHandler accepts (others make setBaudRate fail).
 SDK_BAUD_RATES = (
@@ -111,8 +111,8 @@ class BusConfig:
 
     ``timeout_ms``: how long to wait for a status packet beyond its bytes' wire time; the
     SDK's own value is 34 (2 x its 16 ms latency timer + 2). ``retries``: extra attempts after
-    a communication failure. ``call_timeout_s``: how long a caller waits for the port's owner
-    thread. ``raise_on_alert``: raise ``ServoHardwareError`` whenever a servo reports a
+    a communication failure. ``call_timeout_s``: how long a caller waits for its turn on the
+    port. ``raise_on_alert``: raise ``ServoHardwareError`` whenever a servo reports a
     hardware condition. ``connect_wait_s``: how long a gripper's connect keeps pinging a servo
     that does not answer before calling it missing (a servo still booting after power-on, an
     emulator whose thread is starved on a loaded machine).
@@ -195,51 +195,33 @@ class _TimedPortHandler(dxl.PortHandler):
 
 
 class _Owner:
-    """The one thread that touches the port; other threads hand it calls and wait."""
+    """The port's single user at a time: a caller runs its SDK calls holding this lock.
+
+    The SDK is not thread-safe (``PortHandler.is_using``), so one caller at a time; running
+    the call in the caller's own thread, rather than handing it to a port thread and waiting,
+    saves two thread switches per transaction, a third of a sync cycle's host time. A call
+    waits at most ``timeout`` to start; a call in progress is bounded by its packet timeouts.
+    """
 
     def __init__(self, name: str) -> None:
-        self._queue: queue.Queue[tuple[Callable[..., Any], tuple[Any, ...], concurrent.futures.Future[Any]] | None]
-        self._queue = queue.Queue(maxsize=64)
-        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
-        self._thread.start()
+        self.name = name
+        self._lock = threading.RLock()  # re-entrant: a call may make nested calls
 
     def call(self, fn: Callable[..., T], args: tuple[Any, ...], timeout: float, what: str) -> T:
-        if threading.current_thread() is self._thread:
+        if not self._lock.acquire(timeout=timeout):
+            raise ServoPortError(f"servo bus busy: {what} could not start within {timeout} s "
+                                 "(another caller holds the port)", register=what)
+        try:
             return fn(*args)
-        fut: concurrent.futures.Future[T] = concurrent.futures.Future()
-        try:
-            self._queue.put((fn, args, fut), timeout=timeout)
-        except queue.Full:
-            raise ServoPortError(f"servo bus busy: {what} could not be queued within {timeout} s") from None
-        try:
-            return fut.result(timeout=timeout)
-        except concurrent.futures.TimeoutError:
-            fut.cancel()
-            raise ServoPortError(
-                f"servo bus did not complete {what} within {timeout} s (owner thread stuck?)",
-                register=what,
-            ) from None
-
-    def _run(self) -> None:
-        while True:
-            item = self._queue.get()
-            if item is None:
-                return
-            fn, args, fut = item
-            if not fut.set_running_or_notify_cancel():
-                continue
-            try:
-                fut.set_result(fn(*args))
-            except BaseException as exc:  # handed to the caller's thread
-                fut.set_exception(exc)
+        finally:
+            self._lock.release()
 
     def stop(self, timeout: float) -> None:
-        try:
-            self._queue.put(None, timeout=timeout)
-        except queue.Full:
-            log.warning("servo bus owner queue full at close; abandoning the thread")
-            return
-        self._thread.join(timeout=timeout)
+        """Wait up to ``timeout`` for a call in progress to end."""
+        if self._lock.acquire(timeout=timeout):
+            self._lock.release()
+        else:
+            log.warning("%s: a call was still in progress at close", self.name)
 
 
 _COMM_ERRORS: dict[int, type[ServoError]] = {
@@ -261,6 +243,7 @@ class ServoBus:
         self._port: _TimedPortHandler | None = None
         self._ph: Any = None
         self._stats = {"transactions": 0, "retries": 0, "failures": 0, "stale": 0}
+        self._groups: dict[tuple[tuple[int, ...], int, int], Any] = {}
         self._owner = _Owner(f"servo-bus {config.port}")
         try:
             self._call(self._open, what="open")
@@ -615,19 +598,26 @@ class ServoBus:
 
     def _group_read(self, ids: list[int], start: int, length: int) -> dict[int, bytes]:
         what = f"sync read at {start}+{length}"
-        if self.protocol == 2:
-            group = dxl.GroupSyncRead(self._port, self._ph, start, length)
-            for sid in ids:
-                group.addParam(sid)
+        key = (tuple(ids), start, length)
+        group = self._groups.get(key)
+        if group is None:  # built once per set of servos and registers: the loop reads the same ones
+            if self.protocol == 2:
+                group = dxl.GroupSyncRead(self._port, self._ph, start, length)
+                for sid in ids:
+                    group.addParam(sid)
+            else:
+                group = dxl.GroupBulkRead(self._port, self._ph)
+                for sid in ids:
+                    group.addParam(sid, start, length)
+                group.makeParam()
+            if len(self._groups) >= _MAX_GROUPS:
+                self._groups.clear()
+            self._groups[key] = group
 
+        if self.protocol == 2:
             def send() -> int:
                 return int(group.txPacket())
         else:
-            group = dxl.GroupBulkRead(self._port, self._ph)
-            for sid in ids:
-                group.addParam(sid, start, length)
-            group.makeParam()
-
             def send() -> int:
                 return int(self._ph.bulkReadTx(self._port, group.param, len(ids) * 3))
 

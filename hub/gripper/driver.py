@@ -65,6 +65,8 @@ __all__ = ["Drive", "Plan", "Reading", "ServoGripper", "StopSignal"]
 
 #: Torque register and its full-scale value per protocol (the MX-28 has no current mode).
 TORQUE_REGISTER = {1: ("Torque Limit", 1023), 2: ("Goal PWM", 885)}
+# How old (s) the last poll of the positions may be to serve as a move's jump-guard reference.
+_REFERENCE_AGE_S = 0.25
 #: Speed register and its unit (rpm) per protocol.
 SPEED_REGISTER = {1: ("Moving Speed", 0.114), 2: ("Profile Velocity", 0.229)}
 #: The servo's own position limit registers per protocol (low, high).
@@ -129,6 +131,10 @@ class ServoGripper(Gripper):
         self._grasp: dict[str, float] | None = None
         self._nominal: dict[str, float] | None = None
         self._present: dict[str, int] = {}
+        self._polled_at = -math.inf  # monotonic s of the last sync read of every servo's position
+        # the torque register as this driver last wrote or read it (raw), by role; forgotten
+        # whenever it may have changed behind the driver's back (connect, a reboot, a bus error)
+        self._torque_set: dict[str, int] = {}
         self._events: collections.deque[str] = collections.deque(maxlen=20)
         self._complain = OncePerKind(log)
 
@@ -235,6 +241,7 @@ class ServoGripper(Gripper):
                 return
             bus = self._bus_factory(dataclasses.replace(self.config.bus, raise_on_alert=True))
             self._bus = bus
+            self._forget_bus_state()
             try:
                 self._guard = GoalGuard(bus, self._cal.servos)
                 self._check_servos()
@@ -370,6 +377,7 @@ class ServoGripper(Gripper):
 
     def _bus_failed(self, exc: ServoError, what: str) -> GripperError:
         """Stop the hand after a bus error and return the gripper error to raise."""
+        self._forget_bus_state()
         err = translate(exc, self._roles_by_id)
         err.args = (f"{what}: {err}",)
         self._event(str(err))
@@ -451,6 +459,7 @@ class ServoGripper(Gripper):
     def clear_fault(self) -> GripperState:
         with self._command("clear fault", moves=False):
             assert self._bus is not None
+            self._forget_bus_state()  # a reboot puts RAM back to its defaults
             full = TORQUE_REGISTER[self._protocol]
             for sid in self._ids.values():
                 if self._bus.hardware_error(sid).ok:
@@ -597,21 +606,41 @@ class ServoGripper(Gripper):
     def _execute(self, plan: Plan, *, bounded: bool, timeout: float,
                  until: Literal["settled", "contact"] = "settled") -> dict[str, Reading]:
         assert self._bus is not None and self._guard is not None
-        reference = {role: r.position for role, r in self._poll().items()}
+        # The jump guard's reference: the positions the last move's settling read, when that
+        # was a moment ago (the loop's next move follows its sensing at once); a fresh read
+        # otherwise. Every bus transaction here lies between the decision and the goal.
+        if time.monotonic() - self._polled_at <= _REFERENCE_AGE_S and set(self._present) == set(self._ids):
+            reference = dict(self._present)
+        else:
+            reference = {role: r.position for role, r in self._poll().items()}
         goals = self._goal_ticks(plan)
         position = {d.role for d in plan.drives if d.mode == "position"}
         jump = {r: b for r, b in self._jump_bounds().items() if r in position} if bounded else None
         self._guard.check(goals, reference=reference, max_jump=jump)
         name, full = TORQUE_REGISTER[self._protocol]
-        current = {role: self._bus.read(self._ids[role], name) / full for role in goals}
+        for role in goals:
+            if role not in self._torque_set:
+                self._torque_set[role] = self._bus.read(self._ids[role], name)
+        current = {role: self._torque_set[role] / full for role in goals}
         down = [d for d in plan.drives if d.torque < current[d.role] - 1e-9]
         up = [d for d in plan.drives if d.torque > current[d.role] + 1e-9]
         for d in down:
-            self._bus.write(self._ids[d.role], name, round(d.torque * full))
+            self._write_torque(d.role, round(d.torque * full))
         self._guard.write(goals, reference=reference, max_jump=jump)
         for d in up:
-            self._bus.write(self._ids[d.role], name, round(d.torque * full))
+            self._write_torque(d.role, round(d.torque * full))
         return self._wait(plan, goals, timeout, until)
+
+    def _write_torque(self, role: str, raw: int) -> None:
+        assert self._bus is not None
+        self._torque_set.pop(role, None)  # unknown until the servo acknowledged it
+        self._bus.write(self._ids[role], TORQUE_REGISTER[self._protocol][0], raw)
+        self._torque_set[role] = raw
+
+    def _forget_bus_state(self) -> None:
+        """What the driver remembers of the servos' registers no longer holds: read it again."""
+        self._torque_set.clear()
+        self._polled_at = -math.inf
 
     def _wait(self, plan: Plan, goals: Mapping[str, int], timeout: float,
               until: Literal["settled", "contact"]) -> dict[str, Reading]:
@@ -659,6 +688,7 @@ class ServoGripper(Gripper):
             r = regs[sid]
             out[role] = Reading(r["Present Position"], r["Present Load"] / 1000.0, bool(r["Moving"]))
             self._present[role] = r["Present Position"]
+        self._polled_at = time.monotonic()
         return out
 
     def _check_contact(self, plan: Plan, readings: Mapping[str, Reading]) -> None:
