@@ -50,6 +50,7 @@ from hub.manipulation.loop import manipulate
 from hub.manipulation.online import RigEnvironment, filter_config, make_targets, run_summary
 from hub.perception.improved import METHODS, make_method
 from hub.perception.validate import DEFAULT_ITERATIONS, PAPER_REGIONS, monte_carlo
+from hub.transient import redo
 from hub.truth import WorldTruth
 
 log = logging.getLogger(__name__)
@@ -429,9 +430,31 @@ def _context(rig: Rig, cfg: HubConfig) -> RigContext:
                       {s: r.pins.astype(np.float64) for s, r in refs.items()})
 
 
-def _ensure_grasped(gripper: Gripper) -> None:
-    if not gripper.state().grasped:
-        gripper.grasp()
+def _ensure_grasped(ctx: RigContext, stop: Callable[[], bool]) -> None:
+    """Grasp unless the hand holds the object; a grasp cut short by a transient fault is redone
+    from a release (:func:`hub.transient.redo`)."""
+    g = ctx.gripper
+    if g.state().grasped:
+        return
+    tries = 0
+
+    def grasp() -> None:
+        nonlocal tries
+        tries += 1
+        if tries > 1:
+            g.release()
+        g.grasp()
+
+    _redo(ctx, "grasp", grasp, stop)
+
+
+def _home(ctx: RigContext, stop: Callable[[], bool]) -> None:
+    _redo(ctx, "home", ctx.gripper.home, stop)
+
+
+def _redo(ctx: RigContext, what: str, step: Callable[[], object], stop: Callable[[], bool]) -> None:
+    redo(what, step, gripper=ctx.gripper, retries=ctx.retries, fusion=ctx.fusion,
+         alive_timeout_s=ctx.cfg.collect.online_timeout_s, should_stop=stop)
 
 
 def _write_json(path: Path, data: object) -> None:
@@ -450,7 +473,7 @@ def _run_collect(job: Job, spec: CollectSpec, rig: Rig, notify: Callable[[Job], 
     job.files = tuple(rig.root.relative(set_path(spec.out, i)) for i in done)
     job.message = f"{len(todo)} set(s) of {n} classes x {cfg.collect.frames_per_class} frames"
     notify(job)
-    _ensure_grasped(rig.gripper)
+    _ensure_grasped(ctx, job.stop.is_set)
 
     def written(path: Path) -> None:
         job.files += (rig.root.relative(path),)
@@ -460,7 +483,7 @@ def _run_collect(job: Job, spec: CollectSpec, rig: Rig, notify: Callable[[Job], 
                     progress=_JobProgress(job, notify), on_written=written)
     except CollectError as exc:
         raise JobFailed(str(exc)) from None
-    rig.gripper.home()
+    _home(ctx, job.stop.is_set)
     job.files = tuple(rig.root.relative(set_path(spec.out, i)) for i in range(spec.sets))
     job.message = f"collected {spec.sets} set(s) in {spec.out.name}"
     if ctx.retries.count:
@@ -519,8 +542,8 @@ def _run_manipulate(job: Job, spec: ManipulateSpec, rig: Rig, notify: Callable[[
     if spec.moves is not None:
         targets = targets[:spec.moves]
     job.total = int(targets.size)
-    _ensure_grasped(rig.gripper)
-    rig.gripper.home()
+    _ensure_grasped(ctx, job.stop.is_set)
+    _home(ctx, job.stop.is_set)
     env = RigEnvironment(ctx, cfg.manipulate.frames or cfg.collect.frames_per_class,
                          should_stop=job.stop.is_set)
 
