@@ -2,10 +2,13 @@
 
 Figures (wall clock, ``time.perf_counter``, this machine, other work may share the cores):
 model build time; the time of one decision (K = 10 frames, all 1,324 features, 40 classes)
-with the vectorised histogram model and, in the same run, with a straightforward loop over
-classes (the baseline), and with the improved method; Monte Carlo throughput (decisions per
-second, 1,000 per class). Synthetic deflections stand in for twin data: the timing does not
-depend on what the pins say. The last line printed is one JSON object with every figure.
+with the histogram model (counts gathered, logs of products: hub/perception/histogram.py)
+and, in the same run on the same frames, with the previous implementation (a gather from the
+float64 log table and a sum) and with a straightforward loop over classes (the baselines;
+timed in alternating blocks so that a change of load hits all three alike), and with the
+improved method; Monte Carlo throughput (decisions per second, 1,000 per class). Synthetic
+deflections stand in for twin data: the timing does not depend on what the pins say. The last
+line printed is one JSON object with every figure.
 
 ``--accuracy`` adds the side-by-side errors of every registered method on the 1,000 real
 TacTip frames (``--real``, seeded random 800 / 200 split; pose_6 in degrees and pose_2 in mm,
@@ -20,6 +23,7 @@ import argparse
 import json
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -50,6 +54,13 @@ def synthetic(n_sets: int, seed: int) -> FeatureSet:
     return FeatureSet(X, y, cv[y], moves, moves // CLASSES, cv, "deg")
 
 
+def previous_vectorised(model: HistogramModel, X: np.ndarray) -> np.ndarray:
+    """The previous implementation: one gather of K*F rows of C values from the float64 log
+    table (F * bins, C) and a sum over them."""
+    rows = np.arange(model.n_features) * model.bins + bin_index(X, model.lo, model.hi, model.bins)
+    return np.take(model.log_table.reshape(-1, model.n_classes), rows.ravel(), axis=0).sum(axis=0)
+
+
 def per_class_loop(model: HistogramModel, X: np.ndarray) -> np.ndarray:
     """The straightforward implementation: one class at a time over its (F, bins) log table."""
     idx = bin_index(X, model.lo, model.hi, model.bins)
@@ -69,6 +80,20 @@ def timed(fn, repeats: int) -> float:
         fn()
         times.append(time.perf_counter() - t0)
     return float(np.median(times))
+
+
+def timed_alternating(fns: list[Callable[[], object]], repeats: list[int], blocks: int = 10) -> list[float]:
+    """Median wall time in seconds of each of ``fns`` called ``repeats`` times, in ``blocks``
+    rounds that time each function in turn (a few calls in a row, so its own data is as warm in
+    the caches as when it runs alone)."""
+    times: list[list[float]] = [[] for _ in fns]
+    for _ in range(blocks):
+        for fn, n, out in zip(fns, repeats, times, strict=True):
+            for _ in range(max(n // blocks, 1)):
+                t0 = time.perf_counter()
+                fn()
+                out.append(time.perf_counter() - t0)
+    return [float(np.median(t)) for t in times]
 
 
 def real_data_accuracy(folder: Path, iterations: int) -> dict[str, dict[str, float]]:
@@ -111,12 +136,15 @@ def main() -> int:
 
     frames = test.X[test.classes == 17][:K]
     fast = model.log_likelihood(frames)
-    slow = per_class_loop(model, frames)
-    if not np.allclose(fast, slow):
-        raise SystemExit("vectorised and per-class log likelihoods differ")
-    vec_s = timed(lambda: model.decide(frames), args.repeats)
-    loop_s = timed(lambda: int(np.argmax(per_class_loop(model, frames))), max(args.repeats // 4, 5))
-    print(f"one decision, K={K}: vectorised {vec_s * 1e3:.3f} ms, per-class loop {loop_s * 1e3:.3f} ms "
+    for name, other in (("previous", previous_vectorised(model, frames)), ("per-class", per_class_loop(model, frames))):
+        if not (np.allclose(fast, other, rtol=1e-12, atol=0.0) and np.argmax(fast) == np.argmax(other)):
+            raise SystemExit(f"vectorised and {name} log likelihoods differ")
+    vec_s, prev_s, loop_s = timed_alternating(
+        [lambda: model.decide(frames), lambda: int(np.argmax(previous_vectorised(model, frames))),
+         lambda: int(np.argmax(per_class_loop(model, frames)))],
+        [args.repeats, args.repeats, max(args.repeats // 4, 10)])
+    print(f"one decision, K={K}: vectorised {vec_s * 1e3:.3f} ms; previous (log-table gather) "
+          f"{prev_s * 1e3:.3f} ms ({prev_s / vec_s:.1f}x); per-class loop {loop_s * 1e3:.3f} ms "
           f"({loop_s / vec_s:.1f}x)")
 
     t0 = time.perf_counter()
@@ -127,6 +155,8 @@ def main() -> int:
     print(f"improved method build {improved_build_s:.2f} s, one decision {imp_s * 1e3:.3f} ms")
 
     paper = make_method("paper").fit(train.X, train.classes, CLASSES, class_values=train.class_values)
+    paper_s = timed(lambda: paper.decide(frames), args.repeats)
+    print(f"paper method (frame by frame, as the manipulation loop calls it), one decision {paper_s * 1e3:.3f} ms")
     t0 = time.perf_counter()
     res = monte_carlo(paper, test, iterations=args.iterations, frames=K)
     mc_s = time.perf_counter() - t0
@@ -146,9 +176,12 @@ def main() -> int:
         "train_frames": int(train.X.shape[0]),
         "histogram_build_ms": round(build_s * 1e3, 2),
         "decision_vectorised_ms": round(vec_s * 1e3, 4),
+        "decision_previous_ms": round(prev_s * 1e3, 4),
+        "speedup_vs_previous": round(prev_s / vec_s, 2),
         "decision_per_class_loop_ms": round(loop_s * 1e3, 4),
         "speedup_vs_loop": round(loop_s / vec_s, 2),
-        "decision_goal_ms": 2.0,
+        "decision_goal_ms": 0.5,
+        "decision_paper_method_ms": round(paper_s * 1e3, 4),
         "improved_build_s": round(improved_build_s, 3),
         "decision_improved_ms": round(imp_s * 1e3, 4),
         "monte_carlo_decisions_per_s_paper": round(n_dec / mc_s),

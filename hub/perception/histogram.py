@@ -11,15 +11,34 @@ likelihood of K test frames under class c is the sum over frames and features of
 probability; the decision is the most likely class. (Some re-implementations average instead
 of summing; the argmax is the same, the posterior is not. :mod:`.improved` calibrates that.)
 
-Shapes: training features ``X`` (S, F) px, classes ``y`` (S,) in 0..C-1; the precomputed log
-table is ``(F, bins, C)`` so one decision is a single gather and a sum, with no Python loop
-over classes or features.
+Shapes: training features ``X`` (S, F) px, classes ``y`` (S,) in 0..C-1; the log table
+:attr:`HistogramModel.log_table` is ``(F, bins, C)``.
+
+How a decision is computed (the figures are the GR2's: K = 10 frames, F = 1,324 features,
+C = 40 classes, 100 bins). The sum over K*F values of C log probabilities touches 530,000
+table entries; gathered from the float64 log table (42 MB, far beyond the caches) that is
+4.2 MB of scattered reads per decision, and that traffic, not arithmetic, was its cost. A log
+probability is a function of the bin's training count and of its (class, feature) alone:
+``log p = log(count / n_c) - log s_cf`` for a non-empty bin, ``log(floor) - log s_cf`` for an
+empty one, with ``n_c`` the class's training frames and ``s_cf`` the renormaliser of the
+(class, feature) histogram. Summed over K frames, every feature is met K times, so
+
+    ll_c = sum over non-empty entries of log(count) - nonempty_c * log(n_c)
+           + (K*F - nonempty_c) * log(floor) - K * sum_f log(s_cf),
+
+and only the counts need gathering: one byte per class while they are below 256 (a 5.3 MB
+table, :func:`count_table`), 8 times less traffic. The sum of logs over the entries is the log
+of their product, taken over blocks of rows small enough that float64 cannot overflow
+(:func:`sum_log_counts`), so a decision costs 2,500 logs, not 530,000. The result is the
+same sum to about 1e-14 relative (tests/test_histogram.py checks it against the loops of the
+papers' description and against the log-table gather).
 """
 
 from __future__ import annotations
 
 import json
 import logging
+import math
 from pathlib import Path
 from typing import Any
 
@@ -35,6 +54,8 @@ FORMAT = "inhand-histogram-model"
 FORMAT_VERSION = 1
 # Frames per block when computing per-frame likelihoods, bounding the (block, F, C) temporary.
 _BLOCK = 64
+# Products of counts are kept below this, well inside float64's range (1.8e308).
+_PRODUCT_LIMIT = 1e300
 
 
 class ModelFileError(InhandError, ValueError):
@@ -70,8 +91,12 @@ def bin_index(X: np.ndarray, lo: np.ndarray, hi: np.ndarray, bins: int) -> np.nd
     """
     width = (hi - lo) / bins
     width = np.where(width > 0, width, 1.0)
-    idx = np.floor((np.asarray(X, dtype=np.float64) - lo) / width)
-    return np.clip(idx, 0, bins - 1).astype(np.int64)
+    # In place: at decision time this runs on K*F values and each temporary costs as much as
+    # the arithmetic. Clipping before truncating gives floor's bins: what is left is >= 0.
+    idx = np.subtract(X, lo, dtype=np.float64)
+    idx /= width
+    np.clip(idx, 0, bins - 1, out=idx)
+    return idx.astype(np.int64)
 
 
 def histogram_counts(idx: np.ndarray, y: np.ndarray, n_classes: int, bins: int) -> np.ndarray:
@@ -81,13 +106,78 @@ def histogram_counts(idx: np.ndarray, y: np.ndarray, n_classes: int, bins: int) 
     return np.bincount(flat.ravel(), minlength=n_classes * f * bins).reshape(n_classes, f, bins)
 
 
+def unnormalised_probabilities(counts: np.ndarray, floor: float) -> tuple[np.ndarray, np.ndarray]:
+    """Bin probabilities before renormalising, ``(C, F, bins)``: the share of the (class,
+    feature) histogram's frames, ``floor`` in empty bins; and their sums ``(C, F)``, the
+    renormaliser ``s_cf`` (1 + floor * empty bins)."""
+    n = counts.sum(axis=2, keepdims=True).astype(np.float64)
+    p = np.where(counts > 0, counts / np.maximum(n, 1.0), floor)
+    return p, p.sum(axis=2)
+
+
 def log_probabilities(counts: np.ndarray, floor: float) -> np.ndarray:
     """Log bin probabilities ``(C, F, bins)`` from counts: share of the class's frames, floor in
     empty bins, renormalised per (class, feature)."""
-    n = counts.sum(axis=2, keepdims=True).astype(np.float64)
-    p = np.where(counts > 0, counts / np.maximum(n, 1.0), floor)
-    p /= p.sum(axis=2, keepdims=True)
-    return np.log(p)
+    p, s = unnormalised_probabilities(counts, floor)
+    return np.log(p / s[:, :, None])
+
+
+def count_table(counts: np.ndarray) -> np.ndarray:
+    """Training counts ``(C, F, bins)`` as a table ``(F * bins + 1, C)`` of the smallest unsigned
+    integer type that holds them.
+
+    Row ``f * bins + b`` holds bin b of feature f for every class, so the bins of K frames
+    gather K * F short contiguous rows. The last row is all zeros (an empty bin of every class):
+    :func:`sum_log_counts` pads groups of rows with it.
+    """
+    c, f, b = counts.shape
+    table = np.zeros((f * b + 1, c), np.min_scalar_type(max(int(counts.max(initial=0)), 1)))
+    table[:-1] = counts.transpose(1, 2, 0).reshape(f * b, c)
+    return table
+
+
+def product_blocks(max_value: int, rows: int) -> tuple[int, int]:
+    """How to split ``rows`` values up to ``max_value`` into blocks whose products stay below
+    1e300: ``(n_blocks, block)`` with ``n_blocks * block >= rows``, blocks as even as possible
+    (so padding adds fewer rows than there are blocks) and at most 255 rows (so that
+    :func:`sum_log_counts` can count a block's empty entries in a uint8)."""
+    most = max(1, min(255, int(math.log(_PRODUCT_LIMIT) / math.log(max(max_value, 2)))))
+    n_blocks = -(-max(rows, 1) // most)
+    return n_blocks, -(-max(rows, 1) // n_blocks)
+
+
+def sum_log_counts(table: np.ndarray, rows: np.ndarray, max_count: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per group of table rows: the sum of log(count) over non-empty entries, and their number.
+
+    ``table`` (T, C) non-negative integer counts up to ``max_count`` whose last row is all
+    zeros (:func:`count_table`); ``rows`` (G, R) indices into it. Returns ``log_sum`` (G, C)
+    float64, for each group and class the sum over its R rows of log(count) where count > 0,
+    and ``nonempty`` (G, C) int64, how many of the R rows had count > 0.
+
+    The sum of logs is taken as the log of products, because a log costs far more than a
+    multiply: first pairs of rows are multiplied in the next wider integer type (exact), then
+    blocks of pairs in float64 (:func:`product_blocks`: no overflow). Integer products are exact
+    in float64 up to 2**53 and every multiply beyond rounds by at most 1.1e-16 relative, so this
+    equals the sum of the logs to about 1e-14 relative. The rows are padded with the zero row;
+    each step works on long contiguous slices (``reshape`` puts rows ``j, j + n, j + 2n, ...``
+    in one product), which is what makes numpy fast here.
+    """
+    g, r = rows.shape
+    c = table.shape[1]
+    n_blocks, block = product_blocks(max_count ** 2, -(-r // 2))
+    half = n_blocks * block
+    padded = np.full((g, 2 * half), table.shape[0] - 1, np.intp)
+    padded[:, :r] = rows
+    counts = np.take(table, padded, axis=0)  # (G, 2 * half, C)
+    empty = counts == 0
+    counts += empty.view(np.uint8)  # an empty entry multiplies by 1 (log 1 = 0)
+    wide = {1: np.uint16, 2: np.uint32}.get(counts.itemsize, np.uint64)
+    pairs = counts[:, :half].astype(wide)
+    pairs *= counts[:, half:]
+    products = np.multiply.reduce(pairs.reshape(g, block, n_blocks, c), axis=1, dtype=np.float64)
+    log_sum = np.log(products).sum(axis=1)
+    n_empty = np.add.reduce(empty.reshape(g, block, 2 * n_blocks, c), axis=1, dtype=np.uint8)
+    return log_sum, 2 * half - n_empty.sum(axis=1, dtype=np.int64)
 
 
 class HistogramModel:
@@ -129,10 +219,23 @@ class HistogramModel:
         if self.class_values.shape != (c,):
             raise ValueError(f"class_values must have shape ({c},), got {self.class_values.shape}")
         self.metadata = dict(metadata or {})
-        # (F, bins, C) so a decision gathers contiguous rows of C values.
-        self.log_table = np.ascontiguousarray(log_probabilities(counts, self.floor).transpose(1, 2, 0))
+        # (F, bins, C): bin b of feature f for every class in one contiguous row.
+        shares, norm = unnormalised_probabilities(counts, self.floor)
+        self.log_table = np.ascontiguousarray(np.log(shares / norm[:, :, None]).transpose(1, 2, 0))
         self._flat = self.log_table.reshape(f * b, c)
         self._row0 = np.arange(f, dtype=np.int64) * b
+        # What a decision gathers instead of log_table (see the module docstring): the counts,
+        # and per class log(n_c) and sum_f log(s_cf). That needs the same n_c for every feature
+        # of a class, as fit() gives (each frame falls in one bin per feature), and counts in
+        # 0..2**32-1 (pairs of them multiply exactly in uint64); other counts (only ever
+        # passed in by hand) are scored by gathering the log table.
+        n = counts.sum(axis=2)
+        self._count_table: np.ndarray | None = None
+        if (n == n[:, :1]).all() and counts.min(initial=0) >= 0 and counts.max(initial=0) < 2**32:
+            self._count_table = count_table(counts)
+            self._max_count = int(counts.max(initial=0))
+            self._log_n = np.log(np.maximum(n[:, 0], 1).astype(np.float64))
+            self._log_norm = np.log(norm).sum(axis=1)
 
     @classmethod
     def fit(
@@ -184,14 +287,27 @@ class HistogramModel:
         out = np.empty((X.shape[0], self.n_classes))
         for start in range(0, X.shape[0], _BLOCK):
             rows = self._row0 + bin_index(X[start:start + _BLOCK], self.lo, self.hi, self.bins)
-            out[start:start + _BLOCK] = self._flat[rows].sum(axis=1)
+            out[start:start + _BLOCK] = self._group_log_likelihood(rows, 1)
         return out
 
     def log_likelihood(self, X: np.ndarray) -> np.ndarray:
         """Log likelihood ``(C,)`` of K frames ``X`` (K, F): summed over frames and features."""
         X = self._frames(X)
         rows = self._row0 + bin_index(X, self.lo, self.hi, self.bins)
-        return np.take(self._flat, rows.ravel(), axis=0).sum(axis=0)
+        ll: np.ndarray = self._group_log_likelihood(rows.reshape(1, -1), X.shape[0])[0]
+        return ll
+
+    def _group_log_likelihood(self, rows: np.ndarray, frames: int) -> np.ndarray:
+        """Log likelihood ``(G, C)`` of G groups of ``frames`` frames each, from their rows
+        ``(G, frames * F)`` into the (F * bins, C) tables (``f * bins + bin``)."""
+        if self._count_table is None:
+            dense: np.ndarray = self._flat[rows].sum(axis=1)
+            return dense
+        log_sum, nonempty = sum_log_counts(self._count_table, rows, self._max_count)
+        empty = rows.shape[1] - nonempty
+        ll: np.ndarray = (log_sum - nonempty * self._log_n + empty * math.log(self.floor)
+                          - frames * self._log_norm)
+        return ll
 
     def decide(self, X: np.ndarray) -> int:
         """The most likely class of K frames ``X`` (K, F)."""
