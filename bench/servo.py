@@ -4,7 +4,8 @@ A cycle reads Present Position and Present Load of two servos and writes both Go
 Positions. "sync": one SYNC_READ (Protocol 1.0: the bulk-read work-around) plus one
 SYNC_WRITE through ServoBus. "single": one READ per register per servo and one acknowledged
 WRITE per servo through ServoBus (the baseline, same run). "sdk": the sync cycle on raw
-dynamixel-sdk without ServoBus, to show what the owner thread costs. Both protocols.
+dynamixel-sdk without ServoBus (its stock port handler), to show what the driver costs. The
+three run in interleaved blocks, each block its own opening of the port. Both protocols.
 
 The emulator runs in its own process (as in the twin), with Return Delay Time 0 as the
 bring-up guide sets it; it delays every reply by its bytes' time on the wire. Clock: wall
@@ -94,35 +95,42 @@ def summary(ms: list[float]) -> dict[str, float]:
 
 def run_protocol(protocol: int, cycles: int) -> dict[str, object]:
     proc, path = start_emulator(protocol)
+    goals = [(2048 + 20 * (i % 10), 2048 - 20 * (i % 10)) for i in range(10)]
+    sync_ms: list[float] = []
+    single_ms: list[float] = []
+    sdk_ms: list[float] = []
+    retries = 0
+    block = max(1, cycles // 6)
     try:
-        goals = [(2048 + 20 * (i % 10), 2048 - 20 * (i % 10)) for i in range(10)]
-        with ServoBus(BusConfig(port=path, protocol=protocol, baudrate=BAUD)) as bus:  # type: ignore[arg-type]
-            bus.torque(IDS, True)
+        # interleaved blocks, each its own opening of the port: drift and other work on the
+        # machine hit the three alike
+        first = True
+        while len(sync_ms) < cycles:
+            with ServoBus(BusConfig(port=path, protocol=protocol, baudrate=BAUD)) as bus:  # type: ignore[arg-type]
+                bus.torque(IDS, True)
 
-            def sync_cycle(i: int) -> None:
-                state = bus.sync_read(IDS, "Present Position", "Present Load")
-                assert len(state) == len(IDS)
-                g = goals[i % len(goals)]
-                bus.sync_write("Goal Position", {IDS[0]: g[0], IDS[1]: g[1]})
+                def sync_cycle(i: int) -> None:
+                    state = bus.sync_read(IDS, "Present Position", "Present Load")
+                    assert len(state) == len(IDS)
+                    g = goals[i % len(goals)]
+                    bus.sync_write("Goal Position", {IDS[0]: g[0], IDS[1]: g[1]})
 
-            def single_cycle(i: int) -> None:
-                for sid in IDS:
-                    bus.read(sid, "Present Position")
-                    bus.read(sid, "Present Load")
-                g = goals[i % len(goals)]
-                for sid, value in zip(IDS, g, strict=True):
-                    bus.write(sid, "Goal Position", value)
+                def single_cycle(i: int) -> None:
+                    for sid in IDS:
+                        bus.read(sid, "Present Position")
+                        bus.read(sid, "Present Load")
+                    g = goals[i % len(goals)]
+                    for sid, value in zip(IDS, g, strict=True):
+                        bus.write(sid, "Goal Position", value)
 
-            measure(sync_cycle, 20)  # warm-up
-            measure(single_cycle, 20)
-            sync_ms: list[float] = []
-            single_ms: list[float] = []
-            block = max(1, cycles // 6)
-            while len(sync_ms) < cycles:  # interleaved blocks: drift hits both alike
+                if first:  # warm-up
+                    measure(sync_cycle, 20)
+                    measure(single_cycle, 20)
                 sync_ms += measure(sync_cycle, block)
                 single_ms += measure(single_cycle, block)
-            stats = bus.stats
-        sdk_ms = _raw_sdk_cycles(path, protocol, cycles, goals)
+                retries += bus.stats["retries"]
+            sdk_ms += _raw_sdk_cycles(path, protocol, block, goals, warm_up=20 if first else 0)
+            first = False
     finally:
         proc.terminate()
         proc.wait(timeout=5)
@@ -132,13 +140,15 @@ def run_protocol(protocol: int, cycles: int) -> dict[str, object]:
         "single": summary(single_ms),
         "sdk_sync": summary(sdk_ms),
         "speedup_median": round(statistics.median(single_ms) / statistics.median(sync_ms), 2),
+        "sync_over_sdk_median": round(statistics.median(sync_ms) / statistics.median(sdk_ms), 3),
         "wire_ms": {"sync": wire["sync"] * 10 / BAUD * 1e3, "single": wire["single"] * 10 / BAUD * 1e3},
-        "bus_retries": stats["retries"],
+        "bus_retries": retries,
     }
     return result
 
 
-def _raw_sdk_cycles(path: str, protocol: int, cycles: int, goals: list[tuple[int, int]]) -> list[float]:
+def _raw_sdk_cycles(path: str, protocol: int, cycles: int, goals: list[tuple[int, int]],
+                    warm_up: int = 20) -> list[float]:
     """The sync cycle on bare dynamixel-sdk in this thread (no ServoBus, no checks)."""
     t = mx28(protocol)
     start, length = t.span(["Present Position", "Present Load"])
@@ -169,7 +179,8 @@ def _raw_sdk_cycles(path: str, protocol: int, cycles: int, goals: list[tuple[int
                 writer.addParam(sid, list(goal.to_bytes(value)))
             assert writer.txPacket() == dxl.COMM_SUCCESS
 
-        measure(cycle, 20)
+        if warm_up:
+            measure(cycle, warm_up)
         return measure(cycle, cycles)
     finally:
         port.closePort()
@@ -194,7 +205,8 @@ def main() -> int:
         wire = r["wire_ms"]
         assert isinstance(wire, dict)
         print(f"  wire time per cycle: sync {wire['sync']:.3f} ms, single {wire['single']:.3f} ms")
-        print(f"  single/sync (median): {r['speedup_median']}x")
+        print(f"  single/sync (median): {r['speedup_median']}x; ServoBus sync / bare SDK sync (median): "
+              f"{r['sync_over_sdk_median']}")
     print(json.dumps(figures))
     return 0
 

@@ -55,6 +55,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import os
 import select
 import threading
 import time
@@ -95,6 +96,8 @@ T = TypeVar("T")
 _STATUS_BYTES = {1: 6, 2: 11}
 #: Stale status packets skipped while waiting for one reply before giving up on it.
 _MAX_STALE = 16
+#: How long (s) readPort looks for bytes again before it waits in select.
+_SPIN_S = 0.0002
 #: Sync-read groups kept for reuse (a driver reads a handful of register blocks).
 _MAX_GROUPS = 16
 
@@ -174,7 +177,7 @@ class _TimedPortHandler(dxl.PortHandler):
 
     The SDK's receive loop polls ``readPort`` with a zero timeout, spinning a core (and, with
     an emulator in the same process, the GIL) until the reply arrives; waiting up to 1 ms in
-    ``select`` for the first byte wakes as soon as it comes and spins no more.
+    ``select`` for the next bytes wakes as soon as they come and spins no more.
     """
 
     def __init__(self, port_name: str, timeout_ms: float) -> None:
@@ -186,12 +189,29 @@ class _TimedPortHandler(dxl.PortHandler):
         self.packet_timeout = self.tx_time_per_byte * packet_length + self._timeout_ms
 
     def readPort(self, length: int) -> bytes:  # noqa: N802
+        # Straight from the descriptor (pyserial opens it non-blocking): pyserial's own read
+        # adds a select and an ioctl per call, and the SDK calls this in its receive loop.
+        fd = getattr(self.ser, "fd", None)  # pyserial's POSIX descriptor; None when closed
+        if fd is None:  # not POSIX, or closed: read as the SDK does
+            return bytes(self.ser.read(length))
+        # A reply is due within a fraction of a millisecond of the last bytes: look again for a
+        # moment (waking from select costs about as long), then wait in select.
+        spin_until = time.perf_counter() + _SPIN_S
+        while True:
+            try:
+                return os.read(fd, length)
+            except BlockingIOError:
+                if time.perf_counter() > spin_until:
+                    break
+            except OSError as exc:
+                raise serial.SerialException(f"reading {self.port_name}: {exc}") from None
         try:
-            if self.ser.in_waiting == 0:
-                select.select([self.ser.fileno()], [], [], 0.001)
-        except (OSError, ValueError, AttributeError):  # no fileno (not POSIX): poll as the SDK does
-            pass
-        return bytes(self.ser.read(length))
+            select.select([fd], [], [], 0.001)
+            return os.read(fd, length)
+        except BlockingIOError:
+            return b""
+        except OSError as exc:
+            raise serial.SerialException(f"reading {self.port_name}: {exc}") from None
 
 
 class _Owner:
@@ -244,6 +264,7 @@ class ServoBus:
         self._ph: Any = None
         self._stats = {"transactions": 0, "retries": 0, "failures": 0, "stale": 0}
         self._groups: dict[tuple[tuple[int, ...], int, int], Any] = {}
+        self._blocks: dict[tuple[str, ...], tuple[tuple[Register, ...], int, int, str]] = {}
         self._owner = _Owner(f"servo-bus {config.port}")
         try:
             self._call(self._open, what="open")
@@ -320,9 +341,15 @@ class ServoBus:
         ids = list(ids)
         if not ids or len(set(ids)) != len(ids):
             raise ValueError(f"sync_read needs distinct servo IDs, got {ids}")
-        regs = [self.table[n] for n in names]
-        start, length = self.table.span(names)
-        blocks = self._call(self._group_read, ids, start, length, what=f"sync read {', '.join(r.name for r in regs)}")
+        block = self._blocks.get(names)
+        if block is None:  # the loop reads the same few blocks: look their registers up once
+            regs = tuple(self.table[n] for n in names)
+            block = (regs, *self.table.span(names), f"sync read {', '.join(r.name for r in regs)}")
+            if len(self._blocks) >= _MAX_GROUPS:
+                self._blocks.clear()
+            self._blocks[names] = block
+        regs, start, length, what = block
+        blocks = self._call(self._group_read, ids, start, length, what=what)
         return {
             sid: {r.name: r.from_bytes(block[r.address - start:r.end - start]) for r in regs}
             for sid, block in blocks.items()
@@ -598,26 +625,23 @@ class ServoBus:
 
     def _group_read(self, ids: list[int], start: int, length: int) -> dict[int, bytes]:
         what = f"sync read at {start}+{length}"
-        key = (tuple(ids), start, length)
-        group = self._groups.get(key)
-        if group is None:  # built once per set of servos and registers: the loop reads the same ones
-            if self.protocol == 2:
-                group = dxl.GroupSyncRead(self._port, self._ph, start, length)
-                for sid in ids:
-                    group.addParam(sid)
-            else:
+        if self.protocol == 2:
+            # the SDK's own SYNC_READ, without a GroupSyncRead around it (which rebuilds its
+            # parameters and dictionaries at every call)
+            def send() -> int:
+                return int(self._ph.syncReadTx(self._port, start, length, ids, len(ids), False))
+        else:
+            key = (tuple(ids), start, length)
+            group = self._groups.get(key)
+            if group is None:  # built once per set of servos and registers
                 group = dxl.GroupBulkRead(self._port, self._ph)
                 for sid in ids:
                     group.addParam(sid, start, length)
                 group.makeParam()
-            if len(self._groups) >= _MAX_GROUPS:
-                self._groups.clear()
-            self._groups[key] = group
+                if len(self._groups) >= _MAX_GROUPS:
+                    self._groups.clear()
+                self._groups[key] = group
 
-        if self.protocol == 2:
-            def send() -> int:
-                return int(group.txPacket())
-        else:
             def send() -> int:
                 return int(self._ph.bulkReadTx(self._port, group.param, len(ids) * 3))
 
@@ -655,13 +679,14 @@ class ServoBus:
         return blocks
 
     def _sync_write(self, reg: Register, params: dict[int, bytes]) -> None:
-        group = dxl.GroupSyncWrite(self._port, self._ph, reg.address, reg.size)
+        # the SDK's own SYNC_WRITE, without a GroupSyncWrite to build and fill at every call
+        flat: list[int] = []
         for sid, data in params.items():
-            if not group.addParam(sid, list(data)):
-                raise ValueError(f"sync write {reg.name}: servo ID {sid} given twice")
+            flat.append(sid)
+            flat.extend(data)
 
         def once() -> tuple[None, int, int]:
-            return None, int(group.txPacket()), 0
+            return None, int(self._ph.syncWriteTxOnly(self._port, reg.address, reg.size, flat, len(flat))), 0
 
         self._retry(once, None, f"sync write {reg.name}")
 
