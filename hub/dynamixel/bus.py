@@ -264,7 +264,8 @@ class ServoBus:
         self._ph: Any = None
         self._stats = {"transactions": 0, "retries": 0, "failures": 0, "stale": 0}
         self._groups: dict[tuple[tuple[int, ...], int, int], Any] = {}
-        self._blocks: dict[tuple[str, ...], tuple[tuple[Register, ...], int, int, str]] = {}
+        self._blocks: dict[tuple[str, ...], tuple[int, int, tuple[tuple[str, int, int, Callable[[int], int]], ...], str]] = {}
+        self._writes: dict[str, tuple[Register, bytes, str]] = {}
         self._owner = _Owner(f"servo-bus {config.port}")
         try:
             self._call(self._open, what="open")
@@ -344,26 +345,37 @@ class ServoBus:
         block = self._blocks.get(names)
         if block is None:  # the loop reads the same few blocks: look their registers up once
             regs = tuple(self.table[n] for n in names)
-            block = (regs, *self.table.span(names), f"sync read {', '.join(r.name for r in regs)}")
+            start, length = self.table.span(names)
+            fields: tuple[tuple[str, int, int, Callable[[int], int]], ...] = tuple(
+                (r.name, r.address - start, r.end - start, r.decode) for r in regs)
+            block = (start, length, fields, f"sync read {', '.join(r.name for r in regs)}")
             if len(self._blocks) >= _MAX_GROUPS:
                 self._blocks.clear()
             self._blocks[names] = block
-        regs, start, length, what = block
+        start, length, fields, what = block
         blocks = self._call(self._group_read, ids, start, length, what=what)
         return {
-            sid: {r.name: r.from_bytes(block[r.address - start:r.end - start]) for r in regs}
-            for sid, block in blocks.items()
+            sid: {name: decode(int.from_bytes(data[lo:hi], "little")) for name, lo, hi, decode in fields}
+            for sid, data in blocks.items()
         }
 
     def sync_write(self, name: str, values: Mapping[int, int]) -> None:
         """Write ``name`` on every servo of ``values`` in one SYNC_WRITE (no status packets)."""
-        reg = self._writable(name)
+        w = self._writes.get(name)
+        if w is None:
+            reg = self._writable(name)
+            w = self._writes[name] = (reg, reg.address.to_bytes(2, "little") + reg.size.to_bytes(2, "little"),
+                                      f"sync write {reg.name}")
+        reg, head, what = w
         if not values:
             return
-        params = {sid: reg.to_bytes(v) for sid, v in values.items()}
-        head = reg.address.to_bytes(2, "little") + reg.size.to_bytes(2, "little")
-        self._refuse_unstuffed(head + b"".join(bytes([sid]) + d for sid, d in params.items()), f"sync write {reg.name}")
-        self._call(self._sync_write, reg, params, what=f"sync write {reg.name}")
+        flat: list[int] = []
+        for sid, v in values.items():
+            flat.append(sid)
+            flat += reg.to_bytes(v)
+        if self.protocol == 2:
+            self._refuse_unstuffed(head + bytes(flat), what)
+        self._call(self._sync_write, reg, flat, what=what)
 
     def torque(self, ids: Iterable[int], on: bool) -> None:
         """Torque Enable on every servo of ``ids``; all are tried, the first error is raised."""
@@ -658,7 +670,7 @@ class ServoBus:
                 if comm != dxl.COMM_SUCCESS:
                     failed.append(sid)
                     return {}, comm, 0
-                out[sid] = (bytes(data), err)
+                out[sid] = (data, err)
             return out, comm, 0
 
         try:
@@ -678,13 +690,9 @@ class ServoBus:
             blocks[sid] = data
         return blocks
 
-    def _sync_write(self, reg: Register, params: dict[int, bytes]) -> None:
+    def _sync_write(self, reg: Register, flat: list[int]) -> None:
+        """``flat``: [id, data bytes..., id, data bytes...] as SYNC_WRITE carries it."""
         # the SDK's own SYNC_WRITE, without a GroupSyncWrite to build and fill at every call
-        flat: list[int] = []
-        for sid, data in params.items():
-            flat.append(sid)
-            flat.extend(data)
-
         def once() -> tuple[None, int, int]:
             return None, int(self._ph.syncWriteTxOnly(self._port, reg.address, reg.size, flat, len(flat))), 0
 
