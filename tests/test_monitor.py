@@ -16,7 +16,6 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -27,18 +26,10 @@ from common.session import loopback_config, open_session
 from edge.fake import run_fake
 from hub import monitor
 from hub.monitor import Monitor
+from tests.gripper_rig import wait_for
 
 REPO = Path(__file__).resolve().parents[1]
 ENV = {"PATH": "/usr/bin:/bin", "ZENOH_CONFIG": "", "INHAND_LOG": "INFO"}
-
-
-def _wait(pred: Callable[[], bool], timeout: float) -> bool:
-    t_end = time.monotonic() + timeout
-    while time.monotonic() < t_end:
-        if pred():
-            return True
-        time.sleep(0.05)
-    return pred()
 
 
 def _rows(mon: Monitor) -> dict[tuple[str, str], dict[str, object]]:
@@ -167,14 +158,14 @@ def test_monitor_of_every_rig_finds_rigs_as_they_appear_and_counts_bad_messages_
         try:
             assert every.snapshot() == [] and every.rigs == []
             fake(edge, "a", "left")
-            assert _wait(lambda: int(_rows(every).get(("a", "left"), {}).get("received", 0)) >= 20, 20)
+            assert wait_for(lambda: int(_rows(every).get(("a", "left"), {}).get("received", 0)) >= 20, 20)
             assert ("b", "right") not in _rows(every)
             fake(edge, "b", "right")  # a rig that appears later
-            assert _wait(lambda: int(_rows(every).get(("b", "right"), {}).get("received", 0)) >= 20, 20)
+            assert wait_for(lambda: int(_rows(every).get(("b", "right"), {}).get("received", 0)) >= 20, 20)
             # a monitor started after both are up lists them from the liveliness history
             late = Monitor(hub)
             mons.append(late)
-            assert _wait(lambda: {k: r["alive"] for k, r in _rows(late).items()}
+            assert wait_for(lambda: {k: r["alive"] for k, r in _rows(late).items()}
                          == {("a", "left"): True, ("b", "right"): True}, 10)
             # bad input on rig b's key, and on a key whose rig is not a valid name
             pub = edge.declare_publisher(keys.pins("b", "right"))
@@ -183,7 +174,7 @@ def test_monitor_of_every_rig_finds_rigs_as_they_appear_and_counts_bad_messages_
                                               width=10, height=10, pins=np.zeros((1, 2)),
                                               seen=np.ones(1, bool))))  # claims rig a on b's key
             edge.put(f"inhand/{'r' * 80}/sensor/x/pins", b"junk")
-            assert _wait(lambda: _rows(every).get(("b", "right"), {}).get("bad") == 2
+            assert wait_for(lambda: _rows(every).get(("b", "right"), {}).get("bad") == 2
                          and _rows(every).get((Monitor.OTHER, Monitor.OTHER), {}).get("bad") == 1, 10)
             rows = _rows(every)  # while both fakes still publish: rates are current
             a_rows = _rows(only_a)

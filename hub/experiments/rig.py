@@ -27,10 +27,10 @@ import numpy as np
 from common.errors import InhandError
 from common.progress import Progress
 from common.session import StopFlag, open_session
+from hub import transient
 from hub.collect import RigContext, attach_sensors, run_collect
 from hub.config import HubConfig, load_hub_config, load_rig_gripper
-from hub.fusion import GatherError, SensorLostError
-from hub.gripper.base import GripperCommError, GripperMotionError
+from hub.fusion import SensorLostError
 from hub.manipulation.loop import FilterConfig, ManipulationRun, manipulate
 from hub.manipulation.online import RigEnvironment
 from hub.perception.improved import LocationMethod
@@ -49,8 +49,8 @@ OnlineGrasp = Literal["successive", "each"]
 #: What a loaded shared machine does to a twin session now and then (a process starved for a
 #: second: a missed status packet, a sensor's liveliness lapsing). A set or run that hits one is
 #: redone from a new grasp, at most this many times; anything else is raised at once.
-TRANSIENT = (GripperCommError, GripperMotionError, GatherError, SensorLostError)
-ATTEMPTS = 3
+TRANSIENT: tuple[type[Exception], ...] = (*transient.TRANSIENT, SensorLostError)
+ATTEMPTS = transient.ATTEMPTS
 
 RIGS = REPO / "deploy" / "rigs"
 EDGES: dict[str, tuple[Path, ...]] = {
