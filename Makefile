@@ -16,11 +16,19 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/inhand-hub demo $(DEMO_ARGS)
 
+SOURCES := inhand common edge hub twin experiments
+# mypy finds modules by folder, so it reads the inhand package through a tree of links that
+# mirrors pyproject.toml's package-dir mapping (the installed package needs none).
+TYPECHECK := $(VENV)/typecheck
+
 lint: $(STAMP)
-	$(BIN)/ruff check common edge hub tests bench
+	$(BIN)/ruff check $(SOURCES) tests bench
 
 types: $(STAMP)
-	$(BIN)/mypy
+	rm -rf $(TYPECHECK) && mkdir -p $(TYPECHECK)/inhand
+	ln -s $(CURDIR)/inhand/__init__.py $(TYPECHECK)/inhand/__init__.py
+	for d in common edge hub twin experiments; do ln -s $(CURDIR)/$$d $(TYPECHECK)/inhand/$$d; done
+	MYPYPATH=$(TYPECHECK) $(BIN)/mypy
 
 pytest: $(STAMP)
 	$(BIN)/python -m pytest $(PYTEST_ARGS)
@@ -28,7 +36,8 @@ pytest: $(STAMP)
 test: lint types pytest
 
 bench: $(STAMP)
-	for b in bench/*.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done
+	for b in bench/[a-z]*.py; do n=$$(basename $$b .py); echo "== bench.$$n"; \
+	  $(BIN)/python -m bench.$$n || exit 1; done
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .mypy_cache .ruff_cache

@@ -16,7 +16,7 @@ Three runs, one after the other, each a separate agent process publishing over t
 For every received frame: capture -> publish (``publish_ns - capture_ns``, edge side),
 capture -> receive (here), and detect + track (``proc_us``). Clocks: ``time.time_ns()``.
 
-    .venv/bin/python bench/agent.py [--seconds 6] [--fps 50] [--pins 127]
+    .venv/bin/python -m bench.agent [--seconds 6] [--fps 50] [--pins 127]
 
 The last line is one JSON object with the figures.
 """
@@ -37,14 +37,13 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
+from inhand.common import keys, wire
+from inhand.common.session import loopback_config, open_session
+from inhand.edge.fake import hex_layout
+from inhand.twin.render import TACTIP331_640, TACTIP_640, FrameRenderer
+from tests.conftest import free_loopback_port
 
-from common import keys, wire  # noqa: E402
-from common.session import loopback_config, open_session  # noqa: E402
-from edge.fake import hex_layout  # noqa: E402
-from edge.render import TACTIP331_640, TACTIP_640, FrameRenderer  # noqa: E402
-from tests.conftest import free_loopback_port  # noqa: E402
+REPO = Path(__file__).resolve().parents[1]
 
 RIG = "bench"
 WARMUP_S = 1.5
@@ -88,7 +87,7 @@ class Recorder:
 def spawn(args: list[str], log: Path) -> subprocess.Popen[bytes]:
     env = {**os.environ, "INHAND_LOG": "WARNING"}
     with log.open("wb") as out:
-        return subprocess.Popen([sys.executable, "-m", "edge.cli", *args], cwd=REPO, env=env,
+        return subprocess.Popen([sys.executable, "-m", "inhand.edge.cli", *args], cwd=REPO, env=env,
                                 stdout=out, stderr=subprocess.STDOUT)
 
 

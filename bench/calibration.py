@@ -1,8 +1,8 @@
 """The twin's calibration against the seed papers: the papers' method (and the improved one) on
 twin data collected as the papers collected theirs, side by side with the published figures.
 
-Protocols (sets from :mod:`hub.twin.synth`: the real renderer, detector and tracker on every
-frame; Monte Carlo of :mod:`hub.perception.validate`, 1,000 decisions per class, each from all
+Protocols (sets from :mod:`inhand.twin.synth`: the real renderer, detector and tracker on every
+frame; Monte Carlo of :mod:`inhand.hub.perception.validate`, 1,000 decisions per class, each from all
 frames of one random test move):
 
 - M2 / TacThumb, 25 mm cylinder (seed 000 Sec. IV-B, Fig. 8): 1 training set and 10 test sets
@@ -19,7 +19,7 @@ Errors in mm / deg: "e" is the papers' decision error |class value - decided cla
 "est" the continuous estimate against the twin's true pose. Timings: wall clock
 (``time.perf_counter``) on this machine, the twin camera's clock is simulated (20 fps).
 
-    .venv/bin/python bench/calibration.py [--seeds N] [--iterations N] [--only m2,gr2-20,...]
+    .venv/bin/python -m bench.calibration [--seeds N] [--iterations N] [--only m2,gr2-20,...]
 
 The last line printed is one JSON object with every figure (the papers' method is the
 baseline, measured in the same run).
@@ -30,7 +30,6 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import sys
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -38,13 +37,11 @@ from typing import Any
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from hub.perception.features import FeatureSet  # noqa: E402
-from hub.perception.validate import PAPER_REGIONS  # noqa: E402
-from hub.twin.config import load_twin_config  # noqa: E402
-from hub.twin.synth import synth_sets  # noqa: E402
-from hub.validate_cmd import CompareRow, compare_training_sets  # noqa: E402
+from inhand.hub.perception.features import FeatureSet
+from inhand.hub.perception.validate import PAPER_REGIONS
+from inhand.hub.validate_cmd import CompareRow, compare_training_sets
+from inhand.twin.config import load_twin_config
+from inhand.twin.synth import synth_sets
 
 RIGS = Path(__file__).resolve().parents[1] / "deploy" / "rigs"
 
@@ -166,7 +163,7 @@ def main() -> int:
     ap.add_argument("--json-out", default="", help="also write the JSON figures to this file")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
-    logging.getLogger("hub.perception.improved").setLevel(logging.ERROR)
+    logging.getLogger("inhand.hub.perception.improved").setLevel(logging.ERROR)
     t0 = time.perf_counter()
     results = {}
     for name in [n.strip() for n in args.only.split(",") if n.strip()]:

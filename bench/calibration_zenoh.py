@@ -2,12 +2,12 @@
 
 ``bench/calibration.py`` calibrates with the in-process fast path (``inhand-hub synth``).
 This script checks the result as the issue asks: the twin and its edge agents as separate
-processes (:class:`hub.twinrig.TwinRig`), a new grasp per set through the real gripper driver
-on the emulated bus, K frames per class gathered over real Zenoh (``hub.collect``), then
+processes (:class:`inhand.twin.rig.TwinRig`), a new grasp per set through the real gripper driver
+on the emulated bus, K frames per class gathered over real Zenoh (``inhand.hub.collect``), then
 ``inhand-hub validate --compare`` on the files, beside the papers' figures.
 
-    .venv/bin/python bench/calibration_zenoh.py --hand gr2 --train 10 --test 5 --out out/zc-gr2
-    .venv/bin/python bench/calibration_zenoh.py --hand m2 --train 2 --test 5 --out out/zc-m2
+    .venv/bin/python -m bench.calibration_zenoh --hand gr2 --train 10 --test 5 --out out/zc-gr2
+    .venv/bin/python -m bench.calibration_zenoh --hand m2 --train 2 --test 5 --out out/zc-m2
 
 One session only: figures vary between sessions (docs/twin-calibration.md gives the spread).
 The last line is one JSON object.
@@ -22,15 +22,14 @@ import sys
 import time
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
+from inhand.common.logs import setup_logging
+from inhand.common.session import open_session
+from inhand.hub.collect import attach_sensors, run_collect
+from inhand.hub.config import load_hub_config, load_rig_gripper
+from inhand.hub.gripper import make_gripper
+from inhand.twin.rig import TwinRig
 
-from common.logs import setup_logging  # noqa: E402
-from common.session import open_session  # noqa: E402
-from hub.collect import attach_sensors, run_collect  # noqa: E402
-from hub.config import load_hub_config, load_rig_gripper  # noqa: E402
-from hub.gripper import make_gripper  # noqa: E402
-from hub.twinrig import TwinRig  # noqa: E402
+REPO = Path(__file__).resolve().parents[1]
 
 RIGS = {
     "m2": ("deploy/rigs/m2/hub.toml", "deploy/rigs/m2/twin.toml", ["deploy/rigs/m2/edge-thumb.toml"]),
@@ -75,7 +74,7 @@ def main() -> None:
     out = Path(a.out) / a.hand
     collect_s = collect(a.hand, out, a.train, a.test)
     sets = ",".join(str(n) for n in (1, 5, 10) if n <= a.train) or "1"
-    cmd = [sys.executable, "-m", "hub.cli", "--log-level", "WARNING", "validate",
+    cmd = [sys.executable, "-m", "inhand.hub.cli", "--log-level", "WARNING", "validate",
            "--train", *sorted(str(p) for p in (out / "train").glob("set_*.npz")),
            "--test", *sorted(str(p) for p in (out / "test").glob("set_*.npz")),
            "--method", "paper", "improved", "--iterations", str(a.iterations),

@@ -2,7 +2,7 @@
 
 Rolling friction shears the skin along the last motion, so a class reached from below looks
 unlike the same class reached from above. For each hand and seed, one in-process twin session
-(``hub.twin.synth.TwinSynth``: physics, renderer, the real detector and tracker) collects
+(``inhand.twin.synth.TwinSynth``: physics, renderer, the real detector and tracker) collects
 training sets stepped up and down in turn and one more set as the test; three models are
 validated on the same data:
 
@@ -10,14 +10,14 @@ validated on the same data:
 - blind: the improved model told nothing of the directions (one mean per class: between the
   two looks);
 - improved: the improved model with each set's direction (one mean per class and direction,
-  equal-mixture likelihood; ``hub.perception.improved``).
+  equal-mixture likelihood; ``inhand.hub.perception.improved``).
 
 Errors: e(y), the papers' metric (decided vs nominal class), and against the twin's true pose
 (the continuous estimate). 300 Monte Carlo decisions per class, whole test moves. Also the mean
 of (true pose - nominal class value) over the training frames: what an estimate trained on
 nominal labels cannot see.
 
-    .venv/bin/python bench/directions.py [--hand m2,gr2] [--seeds 1,2,3] [--frames 15]
+    .venv/bin/python -m bench.directions [--hand m2,gr2] [--seeds 1,2,3] [--frames 15]
 
 M2: 2 training sets, 15 frames per class (the full demo); GR2: 5 sets, 10 frames. About 2
 minutes here with the defaults. Prints a table, then one JSON object on the last line.
@@ -29,20 +29,18 @@ import argparse
 import dataclasses
 import json
 import logging
-import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
+from inhand.hub.dataset import join_feature_sets
+from inhand.hub.perception.improved import make_method
+from inhand.hub.perception.validate import validate
+from inhand.twin.config import load_twin_config
+from inhand.twin.synth import SynthPlan, TwinSynth, config_with
+
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
-
-import numpy as np  # noqa: E402
-
-from hub.dataset import join_feature_sets  # noqa: E402
-from hub.perception.improved import make_method  # noqa: E402
-from hub.perception.validate import validate  # noqa: E402
-from hub.twin.config import load_twin_config  # noqa: E402
-from hub.twin.synth import SynthPlan, TwinSynth, config_with  # noqa: E402
 
 TRAIN_SETS = {"m2": 2, "gr2": 5}
 FRAMES = {"m2": 15, "gr2": 10}

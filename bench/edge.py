@@ -1,7 +1,7 @@
 """Pin detection + tracking time per frame and accuracy, beside the papers' pipeline.
 
-Frames: the twin's TacTip (fisheye dome, ``hub.twin.optics``) rendered by
-``edge.render.FrameRenderer`` through a training-run-like sequence (rest, a press ramped in,
+Frames: the twin's TacTip (fisheye dome, ``inhand.twin.optics``) rendered by
+``inhand.twin.render.FrameRenderer`` through a training-run-like sequence (rest, a press ramped in,
 then the contact rolled across 40 locations, 3 frames each), at 640x480 with 127 and with
 331 pins and at 320x240 with 127 pins, bright surround and LED glints on. Rendering is not
 timed. Each pipeline runs on the same frames, one thread (``cv2.setNumThreads(1)``), its
@@ -10,9 +10,9 @@ best of the repeats of the mean per-frame time (clock: ``time.perf_counter``, th
 What a camera needs once (our window search, masks, the tracker's smoothing matrix) is
 built before the timed frames and reported apart as ``ours_setup_ms``.
 
-- ours: ``edge.detect.PinDetector`` (defaults) + ``edge.track.PinTracker`` against the
+- ours: ``inhand.edge.detect.PinDetector`` (defaults) + ``inhand.edge.track.PinTracker`` against the
   reference taken by ``reference_from_frames`` on 5 rest frames;
-- baseline: ``edge.baseline`` (Gaussian blur, one global threshold, contours, moment
+- baseline: ``inhand.edge.baseline`` (Gaussian blur, one global threshold, contours, moment
   centres, nearest-neighbour matching to the previous frame within 20 px, not one-to-one);
   its threshold is the best on the first rest frame, chosen against the ground truth (as
   generous to it as can be), and its reference is its own detection of that frame. Timed
@@ -24,10 +24,7 @@ Accuracy, against the renderer's ground truth: detection recall, precision and c
 pin-frames reported at their true pin (within 0.5 px: "right"), at another pin's or a
 wrong blob ("wrong": identity lost), or not seen.
 
-    .venv/bin/python bench/edge.py [--repeats 5]
-
-(Python runs a script with its folder first on ``sys.path``, where this file would shadow the
-``edge`` package; every script in bench/ puts the repository first.)
+    .venv/bin/python -m bench.edge [--repeats 5]
 
 Prints a table, then one JSON object on the last line.
 """
@@ -36,7 +33,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -46,16 +42,15 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 from scipy.spatial import cKDTree
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
+from inhand.edge.baseline import BaselineDetector, BaselineParams, BaselineTracker
+from inhand.edge.detect import PinDetector
+from inhand.edge.track import PinTracker, reference_from_frames
+from inhand.twin.contact import ContactState
+from inhand.twin.layouts import tactip_layout
+from inhand.twin.optics import tactip_model
+from inhand.twin.render import TACTIP331_640, TACTIP_640, FrameRenderer, RenderParams
 
-from edge.baseline import BaselineDetector, BaselineParams, BaselineTracker  # noqa: E402
-from edge.detect import PinDetector  # noqa: E402
-from edge.render import TACTIP331_640, TACTIP_640, FrameRenderer, RenderParams  # noqa: E402
-from edge.track import PinTracker, reference_from_frames  # noqa: E402
-from hub.twin.contact import ContactState  # noqa: E402
-from hub.twin.layouts import tactip_layout  # noqa: E402
-from hub.twin.optics import tactip_model  # noqa: E402
+REPO = Path(__file__).resolve().parents[1]
 
 SCENES = {
     "640x480, 127 pins": (127, 640, 480, TACTIP_640),

@@ -1,9 +1,9 @@
 """Bad-input flood: every key the hub and the agents subscribe to, flooded with bad messages.
 
 The subscribers are the real ones on real Zenoh sessions on 127.0.0.1: the hub's
-:class:`hub.fusion.SensorFusion` (pins of each sensor, liveliness), :class:`hub.monitor.Monitor`
-(all pins, liveliness), :class:`hub.truth.WorldTruth` (the twin's world) and an
-:class:`edge.agent.EdgeAgent` with its :class:`edge.sources.synthetic.SyntheticCamera`
+:class:`inhand.hub.fusion.SensorFusion` (pins of each sensor, liveliness), :class:`inhand.hub.monitor.Monitor`
+(all pins, liveliness), :class:`inhand.hub.truth.WorldTruth` (the twin's world) and an
+:class:`inhand.edge.agent.EdgeAgent` with its :class:`inhand.twin.camera.SyntheticCamera`
 (the hub's epoch, the twin's contact). Each key receives, per kind of bad input, ``per_kind``
 messages (:data:`KINDS`: random bytes, truncated and mutated valid messages, wrong shapes and
 types, messages of another kind, NaN and inf, future versions, oversized payloads, messages
@@ -16,7 +16,7 @@ cannot tell; integrity on the wire is TLS's job, see docs/security.md).
 What is expected of each subscriber is computed independently by :func:`oracle`, the
 strict decoder plus the name checks, per message.
 
-    .venv/bin/python bench/flood.py [--per-kind 2000] [--seed 1]
+    .venv/bin/python -m bench.flood [--per-kind 2000] [--seed 1]
 
 Prints the figures per key and ends with ONE JSON line. The baseline, measured in the same
 run: the decode time of valid messages, beside the time to refuse each kind of bad one.
@@ -25,6 +25,7 @@ run: the decode time of valid messages, beside the time to refuse each kind of b
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import functools
 import json
 import logging
@@ -42,26 +43,23 @@ import msgpack
 import numpy as np
 import zenoh
 
-REPO = Path(__file__).resolve().parents[1]
-if str(REPO) not in sys.path:
-    sys.path.insert(0, str(REPO))
-
-from common import keys, wire  # noqa: E402
-from common.errors import WireError  # noqa: E402
-from common.session import free_loopback_port, loopback_config, open_session  # noqa: E402
-from edge.agent import EdgeAgent  # noqa: E402
-from edge.config import (  # noqa: E402
+from inhand.common import keys, wire
+from inhand.common.errors import WireError
+from inhand.common.session import free_loopback_port, loopback_config, open_session
+from inhand.edge.agent import EdgeAgent
+from inhand.edge.config import (
     CalibrateSection,
     EdgeConfig,
     PublishSection,
     SourceSection,
-    SyntheticSection,
 )
-from edge.render import RenderParams  # noqa: E402
-from edge.sources.synthetic import SyntheticCamera  # noqa: E402
-from hub.fusion import GatherError, SensorFusion  # noqa: E402
-from hub.monitor import Monitor  # noqa: E402
-from hub.truth import WorldTruth  # noqa: E402
+from inhand.hub.fusion import GatherError, SensorFusion
+from inhand.hub.monitor import Monitor
+from inhand.hub.truth import WorldTruth
+from inhand.twin.camera import SyntheticCamera
+from inhand.twin.render import RenderParams
+
+REPO = Path(__file__).resolve().parents[1]
 
 log = logging.getLogger("bench.flood")
 M = TypeVar("M", bound=wire.Message)
@@ -79,7 +77,7 @@ EDGE_RIG = "floodedge"    # the agent under test (its own rig, so its frames do 
 CAM = "cam"
 RENDER = RenderParams(width=320, height=240, pin_radius=3.0, surround=False, glints=0)
 #: The modules whose log records the flood must not multiply.
-SUBSCRIBER_LOGGERS = ("hub.fusion", "hub.monitor", "hub.truth", "edge.agent", "edge.sources.synthetic")
+SUBSCRIBER_LOGGERS = ("inhand.hub.fusion", "inhand.hub.monitor", "inhand.hub.truth", "inhand.edge.agent", "inhand.twin.camera")
 
 
 def grid_pins(n_side: int = 6, pitch: float = 36.0) -> np.ndarray:
@@ -100,7 +98,7 @@ def _pack(obj: Any) -> bytes:
 
 
 def random_name(rng: np.random.Generator, lo: int = 1, hi: int = 12) -> str:
-    """A name valid in a key expression (common.keys.check_name), ``lo``..``hi`` characters."""
+    """A name valid in a key expression (inhand.common.keys.check_name), ``lo``..``hi`` characters."""
     first, rest = "abcdefghijklmnopqrstuvwxyz0123456789", "abcdefghijklmnopqrstuvwxyz0123456789_-"
     n = int(rng.integers(lo, hi + 1))
     return first[int(rng.integers(0, len(first)))] + "".join(
@@ -477,7 +475,7 @@ class System:
         stack.callback(sub.undeclare)
         cfg = EdgeConfig(
             rig=EDGE_RIG, sensor=CAM, health_period_s=0.0, frame_timeout_s=1.0, max_frame_age_s=0.5,
-            source=SourceSection(kind="synthetic", synthetic=SyntheticSection(fps=50.0, seed=3, render=RENDER)),
+            source=SourceSection(kind="synthetic", synthetic=dict(fps=50.0, seed=3, render=dataclasses.asdict(RENDER))),
             calibrate=CalibrateSection(frames=3), publish=PublishSection(preview_hz=0.0),
         )
         self.camera = SyntheticCamera(cfg.source.synthetic, self.edge, EDGE_RIG, CAM)

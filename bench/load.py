@@ -3,7 +3,7 @@
 Four ``inhand-edge fake`` processes (the real fake edge: liveliness token, epoch subscriber,
 the real publisher and QoS) publish PinFrames for ``--seconds`` into one hub process, a fresh
 interpreter running :func:`hub_main`: a Zenoh **router** (the hub's role in ``deploy/``) with
-one subscriber on ``keys.all_pins`` that decodes every frame with :func:`common.wire.decode`.
+one subscriber on ``keys.all_pins`` that decodes every frame with :func:`inhand.common.wire.decode`.
 It measures, per sensor, the delivered rate and the loss; over all frames the one-way latency
 (the edge's ``capture_ns`` to the hub's receipt: same machine, same wall clock), the decode
 time and the hub process's CPU time per message (``time.process_time_ns``: every thread of
@@ -23,7 +23,7 @@ Run twice in the same process tree, same machine, same load:
 Everything is on 127.0.0.1; every session is closed (the hub's when told to stop, the edges'
 at the end of their ``--duration``) and every process reaped.
 
-    .venv/bin/python bench/load.py [--seconds 8] [--rate 120] [--pins 331] [--sensors 4]
+    .venv/bin/python -m bench.load [--seconds 8] [--rate 120] [--pins 331] [--sensors 4]
 
 Prints a table and the ratio TLS / plain of each figure; the last line is one JSON object.
 """
@@ -48,12 +48,10 @@ from typing import Any
 
 import numpy as np
 
-REPO = Path(__file__).resolve().parents[1]
-if str(REPO) not in sys.path:
-    sys.path.insert(0, str(REPO))
+from inhand.common import keys, wire
+from inhand.common.session import close_bounded, free_loopback_port
 
-from common import keys, wire  # noqa: E402
-from common.session import close_bounded, free_loopback_port  # noqa: E402
+REPO = Path(__file__).resolve().parents[1]
 
 RIG = "gr2"  # the shipped ACL's rig with two sensors; more are added like a lab would add them
 SENSORS = ("left", "right", "third", "fourth")
@@ -284,7 +282,7 @@ def run_mode(mode: str, seconds: float, rate: float, pins: int, sensors: Sequenc
                      else PLAIN / "edge-client.json5")
             with (logs / f"edge-{name}.log").open("w") as err:
                 edges.append(subprocess.Popen(
-                    [sys.executable, "-m", "edge.cli", "fake", "--rig", RIG, "--sensor", name,
+                    [sys.executable, "-m", "inhand.edge.cli", "fake", "--rig", RIG, "--sensor", name,
                      "--pins", str(pins), "--rate", str(rate), "--duration", str(seconds), "--seed", str(i),
                      "--mode", "client", "--zenoh-config", str(zconf),
                      "--connect", f"{scheme}/127.0.0.1:{port}"],

@@ -1,10 +1,10 @@
 """The active loop's latency and rate on the twin: last frame in -> servo command out.
 
-One M2 (or GR2) rig on the digital twin (:class:`hub.twinrig.TwinRig`: the twin and the edge
+One M2 (or GR2) rig on the digital twin (:class:`inhand.twin.rig.TwinRig`: the twin and the edge
 agents as separate processes, real Zenoh on 127.0.0.1, the real gripper driver on
 dynamixel-sdk over the emulated bus). This process is the hub: it collects one training set
 of K frames per class, trains the papers' method, then runs the real loop
-(:func:`hub.manipulation.loop.manipulate` on :class:`hub.manipulation.online.RigEnvironment`)
+(:func:`inhand.hub.manipulation.loop.manipulate` on :class:`inhand.hub.manipulation.online.RigEnvironment`)
 along a zig-zag that commands a move at every decision. Instrumented:
 
 - *frame in*: when the last frame a decision uses (the K-th of its epoch, of the last sensor)
@@ -19,7 +19,7 @@ move settled can reach). Clock: this machine's monotonic clock; the twin's camer
 time at its configured fps. The moves include the servo's travel and settle on the emulated
 bus. Ends with one JSON line.
 
-    .venv/bin/python bench/loop.py [--hand m2] [--frames 5] [--moves 40]
+    .venv/bin/python -m bench.loop [--hand m2] [--frames 5] [--moves 40]
 """
 
 from __future__ import annotations
@@ -28,7 +28,6 @@ import argparse
 import dataclasses
 import json
 import statistics
-import sys
 import tempfile
 import threading
 import time
@@ -38,24 +37,22 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+import zenoh
+
+from inhand.common import keys, wire
+from inhand.common.session import open_session
+from inhand.hub.collect import RigContext, attach_sensors, collect_set, observe
+from inhand.hub.config import HubConfig, load_hub_config, load_rig_gripper
+from inhand.hub.dynamixel.bus import ServoBus
+from inhand.hub.gripper.gr2 import Gr2Gripper
+from inhand.hub.gripper.m2 import M2Gripper
+from inhand.hub.manipulation.loop import FilterConfig, manipulate
+from inhand.hub.manipulation.online import RigEnvironment
+from inhand.hub.perception.improved import make_method
+from inhand.twin.rig import TwinRig
+
 ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
-
-import numpy as np  # noqa: E402
-import zenoh  # noqa: E402
-
-from common import keys, wire  # noqa: E402
-from common.session import open_session  # noqa: E402
-from hub.collect import RigContext, attach_sensors, collect_set, observe  # noqa: E402
-from hub.config import HubConfig, load_hub_config, load_rig_gripper  # noqa: E402
-from hub.dynamixel.bus import ServoBus  # noqa: E402
-from hub.gripper.gr2 import Gr2Gripper  # noqa: E402
-from hub.gripper.m2 import M2Gripper  # noqa: E402
-from hub.manipulation.loop import FilterConfig, manipulate  # noqa: E402
-from hub.manipulation.online import RigEnvironment  # noqa: E402
-from hub.perception.improved import make_method  # noqa: E402
-from hub.twinrig import TwinRig  # noqa: E402
 
 RIGS = {
     "m2": ("deploy/rigs/m2/twin.toml", ("deploy/rigs/m2/edge-thumb.toml",), "deploy/rigs/m2/hub.toml"),

@@ -7,7 +7,7 @@ the improved model) and filter (papers': MAP, uniform fill; + motion kernel; + l
 estimate). Prints per variant the online error |target - true| and the belief error
 |estimate - true| (degrees, against the twin's true pose); the last line is one JSON object.
 
-    .venv/bin/python bench/online_ablation.py [--sets 3] [--frames 5] [--moves 60]
+    .venv/bin/python -m bench.online_ablation [--sets 3] [--frames 5] [--moves 60]
 """
 
 from __future__ import annotations
@@ -16,26 +16,24 @@ import argparse
 import dataclasses
 import json
 import shutil
-import sys
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
-
-from common.logs import setup_logging  # noqa: E402
-from common.session import open_session  # noqa: E402
-from hub.collect import attach_sensors, run_collect  # noqa: E402
-from hub.config import load_hub_config, load_rig_gripper  # noqa: E402
-from hub.dataset import load_feature_sets  # noqa: E402
-from hub.experiment import fit  # noqa: E402
-from hub.gripper import make_gripper  # noqa: E402
-from hub.manipulation.loop import FilterConfig, manipulate  # noqa: E402
-from hub.manipulation.online import (  # noqa: E402
+from inhand.common.logs import setup_logging
+from inhand.common.session import open_session
+from inhand.experiments.end_to_end import fit
+from inhand.hub.collect import attach_sensors, run_collect
+from inhand.hub.config import load_hub_config, load_rig_gripper
+from inhand.hub.dataset import load_feature_sets
+from inhand.hub.gripper import make_gripper
+from inhand.hub.manipulation.loop import FilterConfig, manipulate
+from inhand.hub.manipulation.online import (
     RigEnvironment,
     make_targets,
-    motion_kernel,  # noqa: E402
+    motion_kernel,
 )
-from hub.twinrig import TwinRig  # noqa: E402
+from inhand.twin.rig import TwinRig
+
+REPO = Path(__file__).resolve().parents[1]
 
 
 def main() -> None:

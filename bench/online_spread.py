@@ -2,7 +2,7 @@
 
 Seed 001's five online runs of a condition agree to +-0.2-0.6 deg; on the twin two runs of one
 condition can differ by 5 deg (docs/experiments.md, session 7). This measures why: one twin
-session (``hub.twin.synth.TwinSynth``, in process, simulated clock) collects ``--sets``
+session (``inhand.twin.synth.TwinSynth``, in process, simulated clock) collects ``--sets``
 training sets (a new grasp each, stepped up and down in turn), both pipelines are fitted on
 them, then ``--runs`` online runs follow the GR2 sinusoid, each from a new grasp with the
 object ``--online-placement`` mm from the training placement. For each run: where that grasp
@@ -12,7 +12,7 @@ every run of both pipelines starts from one grasp instead, the hand walking the 
 the start between runs (the experiments' default, seed 001's "five successive runs"): what is
 left is the spread that slip and the sensors' noise make between runs of one placement.
 
-    .venv/bin/python bench/online_spread.py [--seed 0] [--sets 10] [--runs 12]
+    .venv/bin/python -m bench.online_spread [--seed 0] [--sets 10] [--runs 12]
         [--online-placement=-1.2] [--grasp each|successive]
         [--online-reference nominal|training] [--online-sigma MM]
 
@@ -32,19 +32,18 @@ from pathlib import Path
 
 import numpy as np
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
+from inhand.common.logs import setup_logging
+from inhand.experiments.end_to_end import filter_configs, models_for
+from inhand.experiments.runner import training_placement_mm
+from inhand.hub.config import load_hub_config
+from inhand.hub.dataset import join_feature_sets
+from inhand.hub.manipulation.loop import manipulate
+from inhand.hub.manipulation.online import make_targets
+from inhand.twin.config import load_twin_config
+from inhand.twin.synth import SynthPlan, TwinSynth
+from inhand.twin.synth_env import SynthEnvironment
 
-from common.logs import setup_logging  # noqa: E402
-from hub.config import load_hub_config  # noqa: E402
-from hub.dataset import join_feature_sets  # noqa: E402
-from hub.experiment import filter_configs, models_for  # noqa: E402
-from hub.experiments.runner import training_placement_mm  # noqa: E402
-from hub.manipulation.loop import manipulate  # noqa: E402
-from hub.manipulation.online import make_targets  # noqa: E402
-from hub.twin.config import load_twin_config  # noqa: E402
-from hub.twin.synth import SynthPlan, TwinSynth  # noqa: E402
-from hub.twin.synth_env import SynthEnvironment  # noqa: E402
+REPO = Path(__file__).resolve().parents[1]
 
 PIPELINES = ("paper", "improved")
 

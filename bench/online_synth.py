@@ -1,17 +1,17 @@
 """Online manipulation error of the papers' pipeline and the improved one, in one process.
 
-For each seed and training direction: one twin session (``hub.twin.synth.TwinSynth``: the
+For each seed and training direction: one twin session (``inhand.twin.synth.TwinSynth``: the
 twin's physics and the real renderer, detector and tracker on every frame, simulated clock)
 collects the largest number of training sets asked for, stepping every set up (the papers) or
 up and down in turn (``--direction alternate``); then for each number of sets (the first N)
 both pipelines follow the GR2 sinusoid (or the M2 stepped trajectory) online from a fresh
-grasp (``hub.twin.synth_env.SynthEnvironment``), and the error |target - true pose| is
+grasp (``inhand.twin.synth_env.SynthEnvironment``), and the error |target - true pose| is
 measured against the twin's truth.
 
 - paper: histogram model, MAP decision, shifted prior with uniform fill, each move's log
   likelihood averaged over its K frames and F features (the papers' form,
-  ``hub.manipulation.filter.weigh_evidence``; the baseline);
-- improved: ``hub.experiment.models_for`` / ``filter_configs`` (the improved model, the motion
+  ``inhand.hub.manipulation.filter.weigh_evidence``; the baseline);
+- improved: ``inhand.experiments.end_to_end.models_for`` / ``filter_configs`` (the improved model, the motion
   kernel learnt from the training runs' truth, the local continuous estimate);
 - paper-sum (only when asked for): the papers' pipeline with the move's log likelihood summed
   instead (independent evidence), as this project's baseline was until session 7. The decision
@@ -21,7 +21,7 @@ measured against the twin's truth.
 No Zenoh, processes or servo bus: the over-Zenoh figures come from ``inhand-hub demo`` and
 ``inhand-hub experiment``; this is the quick way to compare protocols and filters.
 
-    .venv/bin/python bench/online_synth.py [--hand gr2] [--seeds 0] [--sets 1,5]
+    .venv/bin/python -m bench.online_synth [--hand gr2] [--seeds 0] [--sets 1,5]
         [--frames 5] [--moves 200] [--direction up,alternate] [--class-values measured]
 
 The default takes about 3 minutes here. Prints a table (mean, first and last 30 moves of
@@ -49,22 +49,21 @@ from pathlib import Path
 
 import numpy as np
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
+from inhand.common.logs import setup_logging
+from inhand.experiments.end_to_end import filter_configs, models_for
+from inhand.experiments.runner import training_placement_mm
+from inhand.hub.config import load_hub_config
+from inhand.hub.dataset import join_feature_sets
+from inhand.hub.manipulation.loop import manipulate
+from inhand.hub.manipulation.online import make_targets
+from inhand.hub.perception.features import FeatureSet
+from inhand.hub.perception.method import ScaledLikelihood
+from inhand.hub.validate_cmd import measured_class_values
+from inhand.twin.config import load_twin_config
+from inhand.twin.synth import SynthPlan, TwinSynth
+from inhand.twin.synth_env import SynthEnvironment
 
-from common.logs import setup_logging  # noqa: E402
-from hub.config import load_hub_config  # noqa: E402
-from hub.dataset import join_feature_sets  # noqa: E402
-from hub.experiment import filter_configs, models_for  # noqa: E402
-from hub.experiments.runner import training_placement_mm  # noqa: E402
-from hub.manipulation.loop import manipulate  # noqa: E402
-from hub.manipulation.online import make_targets  # noqa: E402
-from hub.perception.features import FeatureSet  # noqa: E402
-from hub.perception.method import ScaledLikelihood  # noqa: E402
-from hub.twin.config import load_twin_config  # noqa: E402
-from hub.twin.synth import SynthPlan, TwinSynth  # noqa: E402
-from hub.twin.synth_env import SynthEnvironment  # noqa: E402
-from hub.validate_cmd import measured_class_values  # noqa: E402
+REPO = Path(__file__).resolve().parents[1]
 
 PIPELINES = ("paper", "improved", "paper-sum")
 
@@ -197,7 +196,7 @@ def main() -> None:
                     help="both pipelines' class values: nominal, or a line through each class's mean true "
                          "pose in training (as seed 001 measured its orientations)")
     ap.add_argument("--improved-estimator", choices=("local", "map", "mean", "median"), default=None,
-                    help="the improved pipeline's estimator (default: hub.experiment's)")
+                    help="the improved pipeline's estimator (default: inhand.experiments.end_to_end's)")
     ap.add_argument("--improved-kernel", choices=("learnt", "none"), default="learnt",
                     help="the improved pipeline's motion kernel: learnt from the training truth, or none")
     ap.add_argument("--improved-ll-scale", type=float, default=1.0,

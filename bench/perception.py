@@ -14,26 +14,23 @@ line printed is one JSON object with every figure.
 TacTip frames (``--real``, seeded random 800 / 200 split; pose_6 in degrees and pose_2 in mm,
 each binned into 40 classes; single-frame decisions), printed as markdown tables.
 
-    .venv/bin/python bench/perception.py [--repeats N] [--accuracy [--real DIR]]
+    .venv/bin/python -m bench.perception [--repeats N] [--accuracy [--real DIR]]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from hub.perception.features import FeatureSet  # noqa: E402
-from hub.perception.histogram import HistogramModel, bin_index  # noqa: E402
-from hub.perception.improved import METHODS, make_method  # noqa: E402
-from hub.perception.validate import markdown_summary, monte_carlo, random_split  # noqa: E402
+from inhand.hub.perception.features import FeatureSet
+from inhand.hub.perception.histogram import HistogramModel, bin_index
+from inhand.hub.perception.improved import METHODS, make_method
+from inhand.hub.perception.validate import markdown_summary, monte_carlo, random_split
 
 REAL = Path(__file__).resolve().parents[2] / "shared" / "data" / "tactip-127-surface2d"
 
@@ -98,7 +95,7 @@ def timed_alternating(fns: list[Callable[[], object]], repeats: list[int], block
 
 def real_data_accuracy(folder: Path, iterations: int) -> dict[str, dict[str, float]]:
     """Mean errors of every method on the real frames, both labels; prints markdown tables."""
-    from hub.import_images import import_images, relabel
+    from inhand.hub.import_images import import_images, relabel
 
     t0 = time.perf_counter()
     pose6 = import_images(folder / "frames_bw", folder / "targets.csv", "pose_6", "deg", n_classes=40)

@@ -2,24 +2,24 @@
 
 Both papers validate manipulation offline first: the hand is replaced by a test set, each move
 draws recorded data of the true location class, and the true class shifts by each command
-(seed 000 Sec. III-B4; :class:`hub.manipulation.loop.TestSetEnvironment`). Here the recorded
+(seed 000 Sec. III-B4; :class:`inhand.hub.manipulation.loop.TestSetEnvironment`). Here the recorded
 data are the 1,000 real 127-pin TacTip taps of ``../shared/data/tactip-127-surface2d``
-(imported with the edge's detector and tracker, ``hub.import_images``), the label ``pose_6``
+(imported with the edge's detector and tracker, ``inhand.hub.import_images``), the label ``pose_6``
 (surface angle, -30..30 deg) or ``pose_2`` (contact offset, -2..2 mm) binned into 40 classes,
 and the trajectory seed 001's 200-move sinusoid over the classes' range. Each split holds out
-a fifth of each class's taps (``hub.perception.validate.stratified_split``), so the virtual
+a fifth of each class's taps (``inhand.hub.perception.validate.stratified_split``), so the virtual
 environment has every class; one tap is one move's data (K = 1: each tap is a new contact with
 its own random shear, the nuisance of these data).
 
 Pipelines: *paper* (histogram model, MAP, shifted prior with uniform fill, the move's log
-likelihood averaged over its features: the papers' form, ``hub.manipulation.filter.weigh_evidence``),
+likelihood averaged over its features: the papers' form, ``inhand.hub.manipulation.filter.weigh_evidence``),
 *paper-sum* (the same with the log likelihood summed instead, as this project's papers'
 pipeline did until session 7: an ablation) and *improved* (the registry's improved model and the
 local continuous estimate; no motion kernel, since the virtual hand lands exactly where it
 is told). Errors are |target - true class value| per move, in the label's units; the grid
 floor (a perfect estimate, whole-class moves) is about a quarter of a class.
 
-    .venv/bin/python bench/real_manipulation.py [--label pose_6] [--splits 3] [--runs 5]
+    .venv/bin/python -m bench.real_manipulation [--label pose_6] [--splits 3] [--runs 5]
         [--plot FILE.png]
 
 About 10 s here. Prints a table, then one JSON object on the last line.
@@ -36,18 +36,22 @@ from pathlib import Path
 
 import numpy as np
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
+from inhand.common.logs import setup_logging
+from inhand.hub.import_images import import_images, relabel
+from inhand.hub.manipulation.loop import (
+    FilterConfig,
+    ManipulationRun,
+    TestSetEnvironment,
+    manipulate,
+)
+from inhand.hub.manipulation.plots import plot_trajectories
+from inhand.hub.manipulation.trajectories import sinusoid
+from inhand.hub.perception.features import FeatureSet
+from inhand.hub.perception.improved import make_method
+from inhand.hub.perception.method import LocationMethod
+from inhand.hub.perception.validate import stratified_split
 
-from common.logs import setup_logging  # noqa: E402
-from hub.import_images import import_images, relabel  # noqa: E402
-from hub.manipulation.loop import FilterConfig, ManipulationRun, TestSetEnvironment, manipulate  # noqa: E402
-from hub.manipulation.plots import plot_trajectories  # noqa: E402
-from hub.manipulation.trajectories import sinusoid  # noqa: E402
-from hub.perception.features import FeatureSet  # noqa: E402
-from hub.perception.improved import make_method  # noqa: E402
-from hub.perception.method import LocationMethod  # noqa: E402
-from hub.perception.validate import stratified_split  # noqa: E402
+REPO = Path(__file__).resolve().parents[1]
 
 # where tests/conftest.py looks too: $INHAND_SHARED, beside the checkout, the workplace's
 _SHARED = [Path(os.environ["INHAND_SHARED"])] if os.environ.get("INHAND_SHARED") else []

@@ -12,7 +12,7 @@ bring-up guide sets it; it delays every reply by its bytes' time on the wire. Cl
 time (time.perf_counter) on this machine. "wire" is the bytes of a cycle at 1 Mbaud, the
 floor a perfect host and servo could reach.
 
-    .venv/bin/python bench/servo.py [--cycles 300]
+    .venv/bin/python -m bench.servo [--cycles 300]
 """
 
 from __future__ import annotations
@@ -26,15 +26,13 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+import dynamixel_sdk as dxl
+
+from inhand.hub.dynamixel.bus import BusConfig, ServoBus
+from inhand.hub.dynamixel.control_table import mx28
+from inhand.twin import dxl_packets as pk
+
 ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
-
-import dynamixel_sdk as dxl  # noqa: E402
-
-from hub.dynamixel.bus import BusConfig, ServoBus  # noqa: E402
-from hub.dynamixel.control_table import mx28  # noqa: E402
-from hub.twin import dxl_packets as pk  # noqa: E402
 
 BAUD = 1_000_000
 IDS = (1, 2)
@@ -42,7 +40,7 @@ IDS = (1, 2)
 
 def start_emulator(protocol: int) -> tuple[subprocess.Popen[str], str]:
     proc = subprocess.Popen(
-        [sys.executable, "-m", "hub.twin.servo_emulator", "--protocol", str(protocol),
+        [sys.executable, "-m", "inhand.twin.servo_emulator", "--protocol", str(protocol),
          "--ids", *map(str, IDS), "--baud", str(BAUD), "--return-delay-time", "0"],
         cwd=ROOT, stdout=subprocess.PIPE, text=True,
     )

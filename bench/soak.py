@@ -1,11 +1,11 @@
 """Soak: the whole twin manipulating online for a bounded time; memory, descriptors, moves.
 
-One rig on the digital twin (:class:`hub.twinrig.TwinRig`: the twin, which is also the Zenoh
+One rig on the digital twin (:class:`inhand.twin.rig.TwinRig`: the twin, which is also the Zenoh
 router, and one ``inhand-edge run`` per sensor, each its own process). This process is the
-hub, as :func:`hub.experiment.run_hand` does it: it grasps through the real gripper driver on
+hub, as :func:`inhand.experiments.end_to_end.run_hand` does it: it grasps through the real gripper driver on
 the emulated bus, collects one small training set over Zenoh (``--frames`` per class), fits
 the papers' method and then runs the real online loop
-(:func:`hub.manipulation.loop.manipulate` on :class:`hub.manipulation.online.RigEnvironment`)
+(:func:`inhand.hub.manipulation.loop.manipulate` on :class:`inhand.hub.manipulation.online.RigEnvironment`)
 along the configured trajectory, over and over, until ``--warmup`` + ``--seconds`` of
 manipulation have passed.
 
@@ -17,7 +17,7 @@ the soak's samples. Every move is accounted for: decisions made, frames gathered
 (one epoch each), moves commanded to the gripper, and moves scored against the twin's true
 pose must all be equal. Clock: this machine's monotonic clock; the twin runs in real time.
 
-    .venv/bin/python bench/soak.py [--seconds 120] [--warmup 20] [--hand m2] [--frames 3]
+    .venv/bin/python -m bench.soak [--seconds 120] [--warmup 20] [--hand m2] [--frames 3]
 
 Prints the figures and a verdict; the last line is one JSON object. The baseline of the
 memory verdict is measured in the same run: the samples' own scatter around their trend.
@@ -41,21 +41,19 @@ from typing import Any
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
+from inhand.common import wire
+from inhand.common.progress import Progress
+from inhand.common.session import open_session
+from inhand.hub.collect import RigContext, attach_sensors, run_collect
+from inhand.hub.config import HubConfig, load_hub_config, load_rig_gripper
+from inhand.hub.dataset import load_feature_sets
+from inhand.hub.manipulation.loop import FilterConfig, manipulate
+from inhand.hub.manipulation.online import RigEnvironment, make_targets
+from inhand.hub.perception.improved import make_method
+from inhand.twin.config import load_twin_config
+from inhand.twin.rig import TwinRig
 
-from common import wire  # noqa: E402
-from common.progress import Progress  # noqa: E402
-from common.session import open_session  # noqa: E402
-from hub.collect import RigContext, attach_sensors, run_collect  # noqa: E402
-from hub.config import HubConfig, load_hub_config, load_rig_gripper  # noqa: E402
-from hub.dataset import load_feature_sets  # noqa: E402
-from hub.manipulation.loop import FilterConfig, manipulate  # noqa: E402
-from hub.manipulation.online import RigEnvironment, make_targets  # noqa: E402
-from hub.perception.improved import make_method  # noqa: E402
-from hub.twin.config import load_twin_config  # noqa: E402
-from hub.twinrig import TwinRig  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 log = logging.getLogger("bench.soak")
 
@@ -77,7 +75,7 @@ RIGS = {
 # At the floor, a 2-minute soak flags a leak of >= 0.5 MiB/min (240 MiB over an 8 h lab day,
 # a quarter of the RAM of the Raspberry Pi that runs an edge agent); longer --seconds lower it.
 # By design, the twin keeps its ground truth in memory: one WorldState per change of the
-# world, in a deque bounded by [world] history (hub/twin/world.py). That growth is the number
+# world, in a deque bounded by [world] history (twin/world.py). That growth is the number
 # of records the world added during the soak (the hub sees their seq) times the cost of one
 # record, measured in this process (tracemalloc on the same objects): it is subtracted, and
 # the plateau it reaches is printed.
@@ -234,7 +232,7 @@ def configure(hand: str, frames: int) -> HubConfig:
 def run(hand: str, frames: int, seconds: float, warmup: float, sample_s: float) -> dict[str, Any]:
     twin, edges, _hub = RIGS[hand]
     cfg = configure(hand, frames)
-    from hub.gripper import make_gripper
+    from inhand.hub.gripper import make_gripper
 
     out: dict[str, Any] = {"bench": "soak", "hand": hand, "frames_per_class": frames, "seconds": seconds,
                            "warmup_s": warmup, "sample_s": sample_s,
@@ -257,7 +255,7 @@ def run(hand: str, frames: int, seconds: float, warmup: float, sample_s: float) 
                                                   moves=train.moves)
                 targets = make_targets(cfg)
                 filt = FilterConfig(max_step=cfg.manipulate.max_step)  # the papers' filter
-                start_cls = 0 if hand == "m2" else train.n_classes // 2  # as hub.experiment
+                start_cls = 0 if hand == "m2" else train.n_classes // 2  # as inhand.experiments.end_to_end
                 epoch0 = ctx.fusion.epoch
                 truth = ctx.truth
                 sampler = Sampler(pids, sample_s, world_seq=lambda: (

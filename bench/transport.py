@@ -6,7 +6,7 @@ latency (edge capture clock to hub receipt; same machine, same clock), loss and 
 As the floor, the same frames are then sent by two processes over plain TCP sockets
 (length-prefixed) to a server here, measured the same way, in the same run.
 
-    .venv/bin/python bench/transport.py [--seconds 10] [--rate 120] [--pins 331]
+    .venv/bin/python -m bench.transport [--seconds 10] [--rate 120] [--pins 331]
 
 The last line is one JSON object with the figures.
 """
@@ -26,12 +26,11 @@ from pathlib import Path
 
 import numpy as np
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
+from inhand.common import keys, wire
+from inhand.common.session import free_loopback_port, loopback_config, open_session
+from inhand.edge.fake import FakePins
 
-from common import keys, wire  # noqa: E402
-from common.session import free_loopback_port, loopback_config, open_session  # noqa: E402
-from edge.fake import FakePins  # noqa: E402
+REPO = Path(__file__).resolve().parents[1]
 
 
 class Recorder:
@@ -81,7 +80,7 @@ def run_zenoh(seconds: float, rate: float, pins: int) -> dict[str, float]:
     env = {**os.environ, "ZENOH_CONFIG": "", "INHAND_LOG": "WARNING"}
     procs = [
         subprocess.Popen(
-            [sys.executable, "-m", "edge.cli", "fake", "--rig", "bench", "--sensor", name,
+            [sys.executable, "-m", "inhand.edge.cli", "fake", "--rig", "bench", "--sensor", name,
              "--pins", str(pins), "--rate", str(rate), "--duration", str(seconds), "--seed", str(i),
              "--connect", f"tcp/127.0.0.1:{port}"],
             cwd=REPO, env=env, stderr=subprocess.PIPE, text=True,

@@ -1,9 +1,9 @@
-"""Render time of the twin's synthetic TacTip camera (edge.render.FrameRenderer), one core.
+"""Render time of the twin's synthetic TacTip camera (inhand.twin.render.FrameRenderer), one core.
 
 Baseline, measured in the same run: the naive renderer the patches replace, which evaluates
 every pin's disc over the whole frame. Clock: time.perf_counter (wall, this process).
 
-    .venv/bin/python bench/twin_render.py [--frames 300]
+    .venv/bin/python -m bench.twin_render [--frames 300]
 
 Prints per-case figures, then one JSON object on the last line.
 """
@@ -13,17 +13,15 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))  # before bench/, where bench/edge.py would shadow the edge package
+from inhand.twin.config import SensorSection, build_sensor
+from inhand.twin.render import TACTIP331_640, TACTIP_640, FrameRenderer, RenderParams
 
-from edge.render import TACTIP331_640, TACTIP_640, FrameRenderer, RenderParams  # noqa: E402
-from hub.twin.config import SensorSection, build_sensor  # noqa: E402
+REPO = Path(__file__).resolve().parents[1]
 
 
 def _time(fn, n: int) -> tuple[float, float]:

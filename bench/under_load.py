@@ -7,7 +7,7 @@ is a fresh output folder under ``--out``. Prints per run: whether both hands fin
 wall time, the steps redone after transient faults (results.json ``retries``) and each hand's
 online error; then the totals. The last line is one JSON object with every figure.
 
-    .venv/bin/python bench/under_load.py [--runs 5] [--full 1] [--burners N] [--out DIR]
+    .venv/bin/python -m bench.under_load [--runs 5] [--full 1] [--burners N] [--out DIR]
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ def run_demo(out: Path, quick: bool, burners: int) -> dict[str, object]:
     procs = [ctx.Process(target=_burn, daemon=True) for _ in range(burners)]
     for p in procs:
         p.start()
-    cmd = [sys.executable, "-m", "hub.cli", "demo", "--out", str(out)] + (["--quick"] if quick else [])
+    cmd = [sys.executable, "-m", "inhand.hub.cli", "demo", "--out", str(out)] + (["--quick"] if quick else [])
     t0 = time.monotonic()
     try:
         with (out.parent / f"{out.name}.log").open("wb") as log:

@@ -15,9 +15,9 @@ import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from common import __version__
-from common.errors import InhandError
-from common.logs import setup_logging
+from inhand.common import __version__
+from inhand.common.errors import InhandError
+from inhand.common.logs import setup_logging
 
 log = logging.getLogger(__name__)
 

@@ -5,10 +5,10 @@ A config class is a frozen dataclass whose fields are ``int``, ``float``, ``str`
 or ``dict[str, <config dataclass>]``. Ranges are declared with :func:`setting`; cross-field
 rules go in ``__post_init__`` raising ``ValueError``. :func:`load` turns every problem (missing
 file, TOML syntax, unknown key, wrong type, out-of-range value) into one
-:class:`common.errors.ConfigError` that names the file and the dotted key.
+:class:`inhand.common.errors.ConfigError` that names the file and the dotted key.
 
-Each process has its own file and class (``edge.config.EdgeConfig``,
-``hub.config.HubConfig``, ...); the sections both sides share live here.
+Each process has its own file and class (``inhand.edge.config.EdgeConfig``,
+``inhand.hub.config.HubConfig``, ...); the sections both sides share live here.
 """
 
 from __future__ import annotations
@@ -23,8 +23,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal, TypeVar, get_args, get_origin
 
-from common.errors import ConfigError
-from common.keys import check_name
+from inhand.common.errors import ConfigError
+from inhand.common.keys import check_name
 
 T = TypeVar("T")
 

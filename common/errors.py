@@ -15,7 +15,7 @@ class InhandError(Exception):
 class WireError(InhandError, ValueError):
     """A message received from the network could not be decoded.
 
-    The only exception :mod:`common.wire` decoders raise, whatever the bytes were.
+    The only exception :mod:`inhand.common.wire` decoders raise, whatever the bytes were.
     """
 
 

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import re
 
-from common.errors import KeyNameError
+from inhand.common.errors import KeyNameError
 
 ROOT = "inhand"
 _NAME_RE = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.\-]{0,63}$")

@@ -25,8 +25,8 @@ from dataclasses import dataclass
 
 import zenoh
 
-from common.config import ZenohSection
-from common.errors import ConfigError
+from inhand.common.config import ZenohSection
+from inhand.common.errors import ConfigError
 
 log = logging.getLogger(__name__)
 

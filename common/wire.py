@@ -7,7 +7,7 @@ uint8 for masks), never as lists of floats: a 331-pin frame is ~2.7 KB and packs
 Decoding is strict and bounded. Wrong type, unknown kind, a version newer than this code,
 missing or unexpected fields, shapes that disagree with the byte count, more than
 :data:`MAX_PINS` rows, non-finite values and payloads over :data:`MAX_PAYLOAD` bytes all
-raise :class:`common.errors.WireError` with a message that says what was wrong, and nothing
+raise :class:`inhand.common.errors.WireError` with a message that says what was wrong, and nothing
 else. A receiver counts and drops such a message; it is never fatal.
 
 Compatibility rule: a decoder accepts versions ``1..SCHEMA_VERSION`` of a kind; a newer
@@ -27,7 +27,7 @@ from typing import Any, ClassVar, TypeVar
 import msgpack
 import numpy as np
 
-from common.errors import WireError
+from inhand.common.errors import WireError
 
 SCHEMA_VERSION = 1
 MAX_PAYLOAD = 1 << 20  # bytes; a 4096-pin frame is ~37 KB, so this leaves room and bounds work

@@ -5,10 +5,10 @@ One agent serves one sensor. On its one Zenoh session it declares:
 - ``keys.pins``: the PinFrame stream (congestion control DROP, priority DATA_HIGH, express:
   a late frame is worth less than the next one, and nothing may queue behind it);
 - ``keys.sensor_token``: a liveliness token, up while the agent runs;
-- ``keys.health``: a queryable answering :class:`common.wire.SensorHealth` (fps, processing
+- ``keys.health``: a queryable answering :class:`inhand.common.wire.SensorHealth` (fps, processing
   time, pins seen, camera state, drops, reconnects), also put every ``health_period_s`` and
   at once when the camera state changes;
-- ``keys.reference``: a queryable answering the rest pins (:class:`common.wire.Reference`);
+- ``keys.reference``: a queryable answering the rest pins (:class:`inhand.common.wire.Reference`);
   an error reply while the agent is still calibrating;
 - ``keys.preview``: a JPEG with the pins drawn, at most 2 Hz, encoded off the frame path;
 - a subscriber to ``keys.hub_epoch``: each frame is stamped with the newest epoch received
@@ -41,15 +41,21 @@ import cv2
 import numpy as np
 import zenoh
 
-from common import keys
-from common.errors import WireError
-from common.logs import OncePerKind
-from common.session import StopFlag, ZenohOptions, add_zenoh_arguments, make_config, open_session
-from common.wire import Epoch, PinFrame, Reference, SensorHealth, decode, encode
-from edge.calibrate import read_reference_file
-from edge.config import EdgeConfig, load_edge_config
-from edge.detect import PinDetector
-from edge.sources import (
+from inhand.common import keys
+from inhand.common.errors import WireError
+from inhand.common.logs import OncePerKind
+from inhand.common.session import (
+    StopFlag,
+    ZenohOptions,
+    add_zenoh_arguments,
+    make_config,
+    open_session,
+)
+from inhand.common.wire import Epoch, PinFrame, Reference, SensorHealth, decode, encode
+from inhand.edge.calibrate import read_reference_file
+from inhand.edge.config import EdgeConfig, load_edge_config
+from inhand.edge.detect import PinDetector
+from inhand.edge.sources import (
     EndOfStream,
     Frame,
     FrameSource,
@@ -58,7 +64,7 @@ from edge.sources import (
     StaleFrameError,
     make_source,
 )
-from edge.track import PinTracker, ReferencePinsError, reference_from_frames
+from inhand.edge.track import PinTracker, ReferencePinsError, reference_from_frames
 
 log = logging.getLogger(__name__)
 

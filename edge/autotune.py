@@ -34,9 +34,9 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 
-from common.errors import InhandError
-from edge.detect import DetectParams, PinDetector
-from edge.detect_config import load_detection_config, params_toml, read_image
+from inhand.common.errors import InhandError
+from inhand.edge.detect import DetectParams, PinDetector
+from inhand.edge.detect_config import load_detection_config, params_toml, read_image
 
 log = logging.getLogger(__name__)
 

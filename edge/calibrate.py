@@ -2,7 +2,7 @@
 
 The reference fixes every pin's identity (its row) and is what the hub subtracts to get
 deflections, so it is taken with nothing touching the sensor. The file is JSON (readable,
-~10 KB for 331 pins, and what :func:`edge.track.load_reference` reads)::
+~10 KB for 331 pins, and what :func:`inhand.edge.track.load_reference` reads)::
 
     {"format": "inhand-reference", "version": 1, "rig": "gr2", "sensor": "left",
      "time_ns": ..., "width": 640, "height": 480, "frames": 30, "pins": [[x, y], ...]}
@@ -26,14 +26,14 @@ from pathlib import Path
 
 import numpy as np
 
-from common.atomic import write_text_atomic
-from common.errors import InhandError
-from common.session import ZenohOptions, add_zenoh_arguments, make_config, open_session
-from common.wire import Reference
-from edge.config import EdgeConfig, load_edge_config
-from edge.detect import PinDetector
-from edge.sources import FrameSource, FrameTimeout, make_source
-from edge.track import ReferencePinsError, TrackParams, load_reference, reference_from_frames
+from inhand.common.atomic import write_text_atomic
+from inhand.common.errors import InhandError
+from inhand.common.session import ZenohOptions, add_zenoh_arguments, make_config, open_session
+from inhand.common.wire import Reference
+from inhand.edge.config import EdgeConfig, load_edge_config
+from inhand.edge.detect import PinDetector
+from inhand.edge.sources import FrameSource, FrameTimeout, make_source
+from inhand.edge.track import ReferencePinsError, TrackParams, load_reference, reference_from_frames
 
 log = logging.getLogger(__name__)
 
@@ -62,7 +62,7 @@ def collect_reference(
     """Read ``frames`` frames from the open ``source`` and return their per-pin median pins.
 
     Raises :class:`ReferencePinsError` when the frames do not agree on a layout and
-    :class:`edge.sources.SourceError` when the camera fails.
+    :class:`inhand.edge.sources.SourceError` when the camera fails.
     """
     dets: list[np.ndarray] = []
     size: tuple[int, int] | None = None

@@ -4,15 +4,15 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from common.cli import Command, run
+from inhand.common.cli import Command, run
 
 COMMANDS = [
-    Command("fake", "edge.fake", "publish plausible moving PinFrames (tests and bring-up)"),
-    Command("run", "edge.agent", "the edge agent: capture, detect, track, publish pins over Zenoh"),
-    Command("calibrate", "edge.calibrate", "take the reference (rest) pins: median over N frames"),
-    Command("detect", "edge.detect_cmd", "find (and track) the pins in image files; --json for machines"),
-    Command("show", "edge.show_cmd", "draw the pins and their displacements found in an image"),
-    Command("autotune", "edge.autotune", "search detection settings on rest frames of known pin count"),
+    Command("fake", "inhand.edge.fake", "publish plausible moving PinFrames (tests and bring-up)"),
+    Command("run", "inhand.edge.agent", "the edge agent: capture, detect, track, publish pins over Zenoh"),
+    Command("calibrate", "inhand.edge.calibrate", "take the reference (rest) pins: median over N frames"),
+    Command("detect", "inhand.edge.detect_cmd", "find (and track) the pins in image files; --json for machines"),
+    Command("show", "inhand.edge.show_cmd", "draw the pins and their displacements found in an image"),
+    Command("autotune", "inhand.edge.autotune", "search detection settings on rest frames of known pin count"),
 ]
 
 

@@ -18,14 +18,15 @@ Schema (every key optional unless marked; units in the names: ``_s`` seconds, ``
                         colour_gains = [red, blue]
     [source.video]      path, fps (0: the file's), loop, gray
     [source.images]     folder, pattern, fps, loop, gray
-    [source.synthetic]  fps, seed, [source.synthetic.render] (edge.render.RenderParams;
-                        must match the twin's [sensors.<name>.render])
-    [detect]    edge.detect.DetectParams
-    [track]     edge.track.TrackParams
+    [source.synthetic]  the twin's camera: fps, seed, [source.synthetic.render]
+                        (inhand.twin.camera.SyntheticSection; the render table must match
+                        the twin's [sensors.<name>.render])
+    [detect]    inhand.edge.detect.DetectParams
+    [track]     inhand.edge.track.TrackParams
     [calibrate] at_start = true, frames = 30
     [publish]   max_rate_hz (0: the camera's rate), preview_hz (<= 2; 0: off), jpeg_quality
     [reconnect] backoff_min_s, backoff_max_s
-    [zenoh]     common.config.ZenohSection
+    [zenoh]     inhand.common.config.ZenohSection
 
 Relative paths (reference file, video, image folder, zenoh config file) are relative to the
 config file's folder, so a config and its reference can be moved together.
@@ -37,13 +38,12 @@ import dataclasses
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
-from common.config import ZenohSection, load, setting
-from common.keys import check_name
-from edge.detect import DetectParams
-from edge.render import RenderParams
-from edge.track import TrackParams
+from inhand.common.config import ZenohSection, from_dict, load, setting
+from inhand.common.keys import check_name
+from inhand.edge.detect import DetectParams
+from inhand.edge.track import TrackParams
 
 __all__ = [
     "CalibrateSection",
@@ -54,7 +54,6 @@ __all__ = [
     "PublishSection",
     "ReconnectSection",
     "SourceSection",
-    "SyntheticSection",
     "VideoSection",
     "load_edge_config",
 ]
@@ -129,17 +128,6 @@ class ImagesSection:
 
 
 @dataclass(frozen=True)
-class SyntheticSection:
-    """The digital twin's camera: renders the twin world's true pins of this sensor at
-    ``fps`` with :class:`edge.render.FrameRenderer` (``render`` must match the twin's
-    ``[sensors.<name>.render]`` and optics: image size, window, pin size)."""
-
-    fps: float = setting(60.0, lo=0.1, hi=2000.0)
-    seed: int = setting(0, lo=0, hi=2**63 - 1)
-    render: RenderParams = field(default_factory=RenderParams)
-
-
-@dataclass(frozen=True)
 class SourceSection:
     """Where frames come from: ``kind`` picks one of the sub-sections (the others are unused)."""
 
@@ -148,7 +136,9 @@ class SourceSection:
     picamera: PicameraSection = field(default_factory=PicameraSection)
     video: VideoSection = field(default_factory=VideoSection)
     images: ImagesSection = field(default_factory=ImagesSection)
-    synthetic: SyntheticSection = field(default_factory=SyntheticSection)
+    # The twin's camera reads this table (inhand.twin.camera.SyntheticSection). It is kept as
+    # read so that a sensor's own config never imports the twin; load_edge_config checks it.
+    synthetic: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if self.kind == "video" and not self.video.path:
@@ -247,6 +237,11 @@ def resolve_paths(cfg: EdgeConfig, base: str | Path) -> EdgeConfig:
 
 
 def load_edge_config(path: str | Path) -> EdgeConfig:
-    """Read an edge TOML file; raises :class:`common.errors.ConfigError` naming file and key."""
+    """Read an edge TOML file; raises :class:`inhand.common.errors.ConfigError` naming file and key."""
     cfg = load(EdgeConfig, path)
+    if cfg.source.kind == "synthetic" or cfg.source.synthetic:
+        # Only a twin's edge config names the synthetic camera; a Pi's never imports the twin.
+        from inhand.twin.camera import SyntheticSection
+
+        from_dict(SyntheticSection, cfg.source.synthetic, source=str(path), prefix="source.synthetic.")
     return resolve_paths(cfg, Path(path).resolve().parent)

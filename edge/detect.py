@@ -32,7 +32,7 @@ from typing import Literal
 import cv2
 import numpy as np
 
-from common.config import setting
+from inhand.common.config import setting
 
 log = logging.getLogger(__name__)
 

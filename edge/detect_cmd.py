@@ -22,9 +22,9 @@ import logging
 
 import numpy as np
 
-from edge.detect import PinDetector
-from edge.detect_config import load_detection_config, read_image
-from edge.track import PinTracker, load_reference
+from inhand.edge.detect import PinDetector
+from inhand.edge.detect_config import load_detection_config, read_image
+from inhand.edge.track import PinTracker, load_reference
 
 log = logging.getLogger(__name__)
 

@@ -3,10 +3,10 @@
 Schema (every key optional)::
 
     reference_file = "ref.json"   # rest pins (inhand-edge calibrate); "" = no tracking
-    [detect]                      # edge.detect.DetectParams
-    [track]                       # edge.track.TrackParams
+    [detect]                      # inhand.edge.detect.DetectParams
+    [track]                       # inhand.edge.track.TrackParams
 
-This is the part of the agent's config (:class:`edge.config.EdgeConfig`) that detection and
+This is the part of the agent's config (:class:`inhand.edge.config.EdgeConfig`) that detection and
 tracking read, so either file works: a file that also holds the agent's keys (``rig``,
 ``sensor``, ``[source]``, ...) is loaded and validated as a whole agent config. Unknown keys
 are errors either way. A relative ``reference_file`` is relative to the config's folder.
@@ -24,10 +24,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from common.config import load
-from common.errors import InhandError
-from edge.detect import DetectParams
-from edge.track import TrackParams
+from inhand.common.config import load
+from inhand.common.errors import InhandError
+from inhand.edge.detect import DetectParams
+from inhand.edge.track import TrackParams
 
 log = logging.getLogger(__name__)
 
@@ -52,7 +52,7 @@ class DetectionConfig:
 def load_detection_config(path: str | Path | None) -> DetectionConfig:
     """Read ``path`` (a detection or a whole agent config); None gives the defaults.
 
-    Raises :class:`common.errors.ConfigError` naming the file and the key.
+    Raises :class:`inhand.common.errors.ConfigError` naming the file and the key.
     """
     if path is None:
         return DetectionConfig()
@@ -60,9 +60,9 @@ def load_detection_config(path: str | Path | None) -> DetectionConfig:
     try:
         keys = set(tomllib.loads(path.read_text(encoding="utf-8")))
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
-        keys = set()  # let common.config.load say what is wrong with the file
+        keys = set()  # let inhand.common.config.load say what is wrong with the file
     if keys - _OWN_KEYS:
-        from edge.config import load_edge_config  # an agent config: validate all of it
+        from inhand.edge.config import load_edge_config  # an agent config: validate all of it
 
         edge = load_edge_config(path)
         return DetectionConfig(edge.reference_file, edge.detect, edge.track)

@@ -21,9 +21,9 @@ import time
 import numpy as np
 import zenoh
 
-from common import keys, wire
-from common.errors import UsageError, WireError
-from common.session import (
+from inhand.common import keys, wire
+from inhand.common.errors import UsageError, WireError
+from inhand.common.session import (
     StopFlag,
     ZenohOptions,
     add_zenoh_arguments,

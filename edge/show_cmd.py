@@ -15,9 +15,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from edge.detect import PinDetector
-from edge.detect_config import ImageError, load_detection_config, read_image
-from edge.track import PinTracker, load_reference
+from inhand.edge.detect import PinDetector
+from inhand.edge.detect_config import ImageError, load_detection_config, read_image
+from inhand.edge.track import PinTracker, load_reference
 
 log = logging.getLogger(__name__)
 

@@ -24,7 +24,7 @@ pitch, it costs one gather. And identities heal: a frame at rest that matches th
 reference beyond doubt, while some tracked pin sits a pitch from its rest position (motion
 beyond the gate earlier), re-anchors every pin to the reference.
 
-Pixels as in :mod:`edge.detect`: x right, y down.
+Pixels as in :mod:`inhand.edge.detect`: x right, y down.
 """
 
 from __future__ import annotations
@@ -40,9 +40,9 @@ from scipy import sparse
 from scipy.optimize import linear_sum_assignment
 from scipy.spatial import cKDTree
 
-from common.config import setting
-from common.errors import InhandError
-from edge.detect import Detection
+from inhand.common.config import setting
+from inhand.common.errors import InhandError
+from inhand.edge.detect import Detection
 
 log = logging.getLogger(__name__)
 

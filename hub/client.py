@@ -30,11 +30,11 @@ from collections.abc import Callable
 
 import zenoh
 
-from common import keys, wire
-from common.config import ZenohSection
-from common.errors import InhandError, UsageError, WireError
-from common.session import ZenohOptions, add_zenoh_arguments, make_config, open_session
-from hub.jobs import TERMINAL
+from inhand.common import keys, wire
+from inhand.common.config import ZenohSection
+from inhand.common.errors import InhandError, UsageError, WireError
+from inhand.common.session import ZenohOptions, add_zenoh_arguments, make_config, open_session
+from inhand.hub.jobs import TERMINAL
 
 log = logging.getLogger(__name__)
 
@@ -180,7 +180,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def _rig_and_zenoh(args: argparse.Namespace) -> tuple[str, ZenohSection]:
     if args.config:
-        from hub.config import load_hub_config
+        from inhand.hub.config import load_hub_config
 
         cfg = load_hub_config(args.config)
         if args.rig and args.rig != cfg.rig.name:

@@ -2,8 +2,8 @@
 
 Grasps the object, goes to one end of the range, and steps through the location classes,
 taking K frames per sensor at each after the move settled (the epoch protocol of
-:mod:`hub.fusion`), N times. Each set is written as one dataset file
-(``set_01.npz`` ...; :mod:`hub.dataset`), atomically: a crash never leaves a file that looks
+:mod:`inhand.hub.fusion`), N times. Each set is written as one dataset file
+(``set_01.npz`` ...; :mod:`inhand.hub.dataset`), atomically: a crash never leaves a file that looks
 complete. ``--resume`` keeps every set already on disk that verifies and collects the rest.
 On the twin the world's true pose of every frame is stored too.
 
@@ -24,11 +24,17 @@ from typing import Protocol
 
 import numpy as np
 
-from common.errors import InhandError
-from common.progress import Progress
-from common.session import StopFlag, ZenohOptions, add_zenoh_arguments, make_config, open_session
-from hub.config import HubConfig, load_hub_config, load_rig_gripper
-from hub.dataset import (
+from inhand.common.errors import InhandError
+from inhand.common.progress import Progress
+from inhand.common.session import (
+    StopFlag,
+    ZenohOptions,
+    add_zenoh_arguments,
+    make_config,
+    open_session,
+)
+from inhand.hub.config import HubConfig, load_hub_config, load_rig_gripper
+from inhand.hub.dataset import (
     Dataset,
     DatasetError,
     DiskFullError,
@@ -37,10 +43,10 @@ from hub.dataset import (
     remove_partials,
     save_dataset,
 )
-from hub.fusion import SensorFusion
-from hub.gripper.base import Gripper
-from hub.transient import Retries, redo
-from hub.truth import WorldTruth
+from inhand.hub.fusion import SensorFusion
+from inhand.hub.gripper.base import Gripper
+from inhand.hub.transient import Retries, redo
+from inhand.hub.truth import WorldTruth
 
 log = logging.getLogger(__name__)
 
@@ -242,7 +248,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from hub.gripper import make_gripper
+    from inhand.hub.gripper import make_gripper
 
     if not 1 <= args.sets <= 100:
         raise CollectError(f"--sets must be 1..100, got {args.sets}")

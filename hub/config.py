@@ -5,7 +5,7 @@
     gripper = "gripper.toml"        # the gripper's own file (relative to this one)
     sensors = ["left", "right"]     # the rig's edge agents, in feature order
     [rig]         name, hand
-    [zenoh]       common.config.ZenohSection
+    [zenoh]       inhand.common.config.ZenohSection
     [object]      name, diameter_mm, label_lo, label_hi, units   # what the classes span
     [collect]     frames_per_class, settle_s, gather_timeout_s, online_timeout_s, ground_truth
     [perception]  method, bins
@@ -26,9 +26,9 @@ from typing import Literal
 
 import numpy as np
 
-from common.config import RigSection, ZenohSection, load, setting
-from common.keys import check_name
-from hub.gripper.base import GripperConfig, load_gripper_config
+from inhand.common.config import RigSection, ZenohSection, load, setting
+from inhand.common.keys import check_name
+from inhand.hub.gripper.base import GripperConfig, load_gripper_config
 
 
 @dataclass(frozen=True)
@@ -79,7 +79,7 @@ class ManipulateSection:
     estimator: Literal["map", "mean", "local", "median"] = "map"
     # how a move's log likelihood enters Bayes rule: "mean" over its frames and features (the
     # papers' histogram method), "sum" (as the model gives it), "auto": "mean" for the papers'
-    # model, "sum" for the calibrated ones (hub.manipulation.loop.evidence_for)
+    # model, "sum" for the calibrated ones (inhand.hub.manipulation.loop.evidence_for)
     evidence: Literal["auto", "mean", "sum"] = "auto"
     max_step: int = setting(5, lo=1, hi=40)
     # learn the motion-noise kernel from the training sets' true poses (what each step added to
@@ -135,7 +135,7 @@ def load_rig_gripper(cfg: HubConfig) -> GripperConfig:
     """The gripper config the hub file points at; its hand must match the rig's."""
     g = load_gripper_config(cfg.gripper)
     if g.hand != cfg.rig.hand:
-        from common.errors import ConfigError
+        from inhand.common.errors import ConfigError
 
         raise ConfigError(f"{cfg.gripper}: hand {g.hand!r} does not match rig hand {cfg.rig.hand!r} "
                           "of the hub config that names it: a gripper file of another rig?")

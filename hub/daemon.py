@@ -1,17 +1,17 @@
 """The hub daemon: ``inhand-hub run --config HUB.toml``, the long-running service of one rig.
 
 It owns the servo bus (one gripper, on the configured port or ``--port``) and the sensor
-subscriptions (:class:`hub.fusion.SensorFusion`), on one Zenoh session for the process, and:
+subscriptions (:class:`inhand.hub.fusion.SensorFusion`), on one Zenoh session for the process, and:
 
-- publishes its state (:class:`common.wire.HubState`: what it does, the epoch, the job and its
+- publishes its state (:class:`inhand.common.wire.HubState`: what it does, the epoch, the job and its
   progress, the posterior, estimate and target of a manipulation, each sensor's liveliness)
   on ``keys.hub_state`` at ``--state-hz`` and at once on every change;
 - declares the liveliness token ``keys.hub_token`` (clients see the daemon come and go);
-- serves jobs on the queryable ``keys.hub_jobs``: a :class:`common.wire.JobRequest` gets one
-  :class:`common.wire.JobStatus` reply per job asked about (accepted, or refused with the
+- serves jobs on the queryable ``keys.hub_jobs``: a :class:`inhand.common.wire.JobRequest` gets one
+  :class:`inhand.common.wire.JobStatus` reply per job asked about (accepted, or refused with the
   reason); progress of every job is published on ``keys.hub_job_status``
-  (:mod:`hub.jobs` checks requests; :mod:`hub.client` is the command line that sends them);
-- never crashes on a request: a bad one (empty, over :data:`common.wire.MAX_REQUEST` bytes,
+  (:mod:`inhand.hub.jobs` checks requests; :mod:`inhand.hub.client` is the command line that sends them);
+- never crashes on a request: a bad one (empty, over :data:`inhand.common.wire.MAX_REQUEST` bytes,
   malformed, for another rig, with bad names or parameters) is refused, counted and logged
   once per kind;
 - when a sensor's liveliness token disappears during a job, the gather stops at once, the job
@@ -44,15 +44,30 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from common import keys, wire
-from common.errors import UsageError, WireError
-from common.logs import OncePerKind
-from common.session import StopFlag, ZenohOptions, add_zenoh_arguments, make_config, open_session
-from hub.config import HubConfig, load_hub_config, load_rig_gripper
-from hub.fusion import SensorFusion
-from hub.gripper.base import Gripper, GripperCommError, GripperFault
-from hub.jobs import DataRoot, Job, JobQueue, JobRefused, Rig, check_parameters, plan_job, run_job
-from hub.truth import WorldTruth
+from inhand.common import keys, wire
+from inhand.common.errors import UsageError, WireError
+from inhand.common.logs import OncePerKind
+from inhand.common.session import (
+    StopFlag,
+    ZenohOptions,
+    add_zenoh_arguments,
+    make_config,
+    open_session,
+)
+from inhand.hub.config import HubConfig, load_hub_config, load_rig_gripper
+from inhand.hub.fusion import SensorFusion
+from inhand.hub.gripper.base import Gripper, GripperCommError, GripperFault
+from inhand.hub.jobs import (
+    DataRoot,
+    Job,
+    JobQueue,
+    JobRefused,
+    Rig,
+    check_parameters,
+    plan_job,
+    run_job,
+)
+from inhand.hub.truth import WorldTruth
 
 log = logging.getLogger(__name__)
 
@@ -375,7 +390,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from hub.gripper import make_gripper
+    from inhand.hub.gripper import make_gripper
 
     if not 0.5 <= args.state_hz <= 50:
         raise UsageError(f"--state-hz must be 0.5..50, got {args.state_hz}")

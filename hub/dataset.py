@@ -29,10 +29,10 @@ from typing import Any
 
 import numpy as np
 
-from common import __version__
-from common.atomic import atomic_file
-from common.errors import InhandError
-from hub.perception.features import FeatureSet, feature_names
+from inhand.common import __version__
+from inhand.common.atomic import atomic_file
+from inhand.common.errors import InhandError
+from inhand.hub.perception.features import FeatureSet, feature_names
 
 log = logging.getLogger(__name__)
 
@@ -95,7 +95,7 @@ class Dataset:
     """One set of labelled frames with everything needed to reuse it without its context.
 
     Arrays (S frames, P = total pins over sensors, in the feature order of
-    :mod:`hub.perception.features`): ``pins`` (S, P, 2) px; ``reference`` (P, 2) rest pins px;
+    :mod:`inhand.hub.perception.features`): ``pins`` (S, P, 2) px; ``reference`` (P, 2) rest pins px;
     ``deflections`` (S, P, 2) px = pins - reference; ``seen`` (S, P) whether the tracker saw
     each pin in that frame; ``labels`` (S,) location in ``units``; ``classes`` (S,) class index
     0..C-1; ``class_values`` (C,) each class's nominal location in ``units``; ``epochs`` (S,)

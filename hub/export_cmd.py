@@ -1,7 +1,7 @@
 """``inhand-hub export --mat DATASET... --out DIR``: dataset files for other tools.
 
 ``--mat`` writes each dataset (verified on load: checksum, manifest) as a MATLAB v5 ``.mat``
-file of the same name in ``DIR`` (:func:`hub.dataset.export_mat`; layout in
+file of the same name in ``DIR`` (:func:`inhand.hub.dataset.export_mat`; layout in
 ``docs/datasets.md``: the same array names, ``classes`` 0-based, the header as JSON text).
 """
 
@@ -11,8 +11,8 @@ import argparse
 import logging
 from pathlib import Path
 
-from common.errors import UsageError
-from hub.dataset import export_mat, load_dataset
+from inhand.common.errors import UsageError
+from inhand.hub.dataset import export_mat, load_dataset
 
 log = logging.getLogger(__name__)
 

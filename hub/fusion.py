@@ -1,6 +1,6 @@
 """Sensor fusion on the hub: every sensor of a rig, their liveliness, and per-move gathers.
 
-After a move has settled the hub publishes a new :class:`~common.wire.Epoch`; every edge stamps
+After a move has settled the hub publishes a new :class:`~inhand.common.wire.Epoch`; every edge stamps
 its frames with the latest epoch it saw, so frames stamped ``E`` were captured after move ``E``
 settled, whatever the machines' clocks say. :meth:`SensorFusion.gather` then waits for ``K``
 such frames from each sensor and returns them stacked; a sensor that is gone or too slow ends
@@ -22,9 +22,9 @@ from dataclasses import dataclass
 import numpy as np
 import zenoh
 
-from common import keys, wire
-from common.errors import InhandError, WireError
-from common.logs import OncePerKind
+from inhand.common import keys, wire
+from inhand.common.errors import InhandError, WireError
+from inhand.common.logs import OncePerKind
 
 log = logging.getLogger(__name__)
 

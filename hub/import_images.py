@@ -2,7 +2,7 @@
 
 Published TacTip datasets come as camera frames (often already binarised) plus a targets CSV,
 one row per image, with continuous labels. This runs the edge's own pin detector and tracker
-offline and writes one dataset file (:mod:`hub.dataset`).
+offline and writes one dataset file (:mod:`inhand.hub.dataset`).
 
 The CSV's first column names each image (relative to ``--images``) unless ``--image-column``
 says otherwise; ``--label-column`` is the location label in ``--units``. ``--classes N`` bins
@@ -12,7 +12,7 @@ per frame in the dataset's ``true_pose`` (so the same import can be relabelled w
 :func:`relabel`, e.g. by another pose component).
 
 Reference (rest) pins come from ``--reference IMAGE`` or, without one, the per-pin median of
-the whole set (:func:`edge.track.reference_from_frames`).
+the whole set (:func:`inhand.edge.track.reference_from_frames`).
 
 Tracking: recorded taps are independent frames, and a strong tap moves pins by more than the
 tracker's gate from rest, so matching each frame straight to the rest pins loses or swaps pins.
@@ -36,11 +36,11 @@ from typing import Literal
 
 import numpy as np
 
-from common.config import load
-from common.errors import InhandError
-from edge.detect import DetectParams, PinDetector
-from edge.track import PinTracker, ReferencePinsError, TrackParams, reference_from_frames
-from hub.dataset import Dataset, Sensor, save_dataset
+from inhand.common.config import load
+from inhand.common.errors import InhandError
+from inhand.edge.detect import DetectParams, PinDetector
+from inhand.edge.track import PinTracker, ReferencePinsError, TrackParams, reference_from_frames
+from inhand.hub.dataset import Dataset, Sensor, save_dataset
 
 log = logging.getLogger(__name__)
 

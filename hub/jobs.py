@@ -1,6 +1,6 @@
 """The hub daemon's jobs: requests checked against the data root, a bounded queue, the runners.
 
-A client sends a :class:`common.wire.JobRequest` to the daemon's queryable
+A client sends a :class:`inhand.common.wire.JobRequest` to the daemon's queryable
 (``keys.hub_jobs``); :func:`plan_job` turns it into a job spec or raises :class:`JobRefused`
 saying what was wrong. Nothing from the network becomes a path, a command or an object
 without a check here:
@@ -9,7 +9,7 @@ without a check here:
   leading ``.``), resolved inside the daemon's :class:`DataRoot`; a name that is a symbolic
   link, or resolves outside the root, is refused. Training and test names must be folders
   of the root holding ``set_NN.npz`` files (at most :data:`MAX_SETS_PER_JOB`).
-- ``method`` must be a key of :data:`hub.perception.improved.METHODS`.
+- ``method`` must be a key of :data:`inhand.hub.perception.improved.METHODS`.
 - a kind takes only its own parameters (:data:`PARAMETERS`); another one set is refused, so a
   client's mistake is not silently ignored.
 - ``collect`` refuses an ``out`` that already holds the sets it would write (unless
@@ -36,22 +36,22 @@ from pathlib import Path
 
 import numpy as np
 
-from common import wire
-from common.atomic import write_text_atomic
-from common.errors import InhandError
-from common.progress import Progress
-from common.session import StopFlag
-from hub.collect import CollectError, RigContext, existing_sets, run_collect, set_path
-from hub.config import HubConfig
-from hub.dataset import Dataset, check_rig, load_feature_sets
-from hub.fusion import SensorFusion
-from hub.gripper.base import Gripper, GripperInterrupted
-from hub.manipulation.loop import manipulate
-from hub.manipulation.online import RigEnvironment, filter_config, make_targets, run_summary
-from hub.perception.improved import METHODS, make_method
-from hub.perception.validate import DEFAULT_ITERATIONS, PAPER_REGIONS, monte_carlo
-from hub.transient import redo
-from hub.truth import WorldTruth
+from inhand.common import wire
+from inhand.common.atomic import write_text_atomic
+from inhand.common.errors import InhandError
+from inhand.common.progress import Progress
+from inhand.common.session import StopFlag
+from inhand.hub.collect import CollectError, RigContext, existing_sets, run_collect, set_path
+from inhand.hub.config import HubConfig
+from inhand.hub.dataset import Dataset, check_rig, load_feature_sets
+from inhand.hub.fusion import SensorFusion
+from inhand.hub.gripper.base import Gripper, GripperInterrupted
+from inhand.hub.manipulation.loop import manipulate
+from inhand.hub.manipulation.online import RigEnvironment, filter_config, make_targets, run_summary
+from inhand.hub.perception.improved import METHODS, make_method
+from inhand.hub.perception.validate import DEFAULT_ITERATIONS, PAPER_REGIONS, monte_carlo
+from inhand.hub.transient import redo
+from inhand.hub.truth import WorldTruth
 
 log = logging.getLogger(__name__)
 
@@ -432,7 +432,7 @@ def _context(rig: Rig, cfg: HubConfig) -> RigContext:
 
 def _ensure_grasped(ctx: RigContext, stop: Callable[[], bool]) -> None:
     """Grasp unless the hand holds the object; a grasp cut short by a transient fault is redone
-    from a release (:func:`hub.transient.redo`)."""
+    from a release (:func:`inhand.hub.transient.redo`)."""
     g = ctx.gripper
     if g.state().grasped:
         return

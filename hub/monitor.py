@@ -33,10 +33,16 @@ from dataclasses import dataclass, field
 import numpy as np
 import zenoh
 
-from common import keys, wire
-from common.errors import WireError
-from common.logs import OncePerKind
-from common.session import StopFlag, ZenohOptions, add_zenoh_arguments, make_config, open_session
+from inhand.common import keys, wire
+from inhand.common.errors import WireError
+from inhand.common.logs import OncePerKind
+from inhand.common.session import (
+    StopFlag,
+    ZenohOptions,
+    add_zenoh_arguments,
+    make_config,
+    open_session,
+)
 
 log = logging.getLogger(__name__)
 

@@ -2,13 +2,13 @@
 
 A busy host or a marginal cable makes a servo miss a status packet now and then, a move miss
 its settle time, or a sensor's frames come late. The gripper driver has already held the hand
-when it raises (:class:`~hub.gripper.base.GripperCommError`,
-:class:`~hub.gripper.base.GripperMotionError`); a task that moves the hand (collect,
+when it raises (:class:`~inhand.hub.gripper.base.GripperCommError`,
+:class:`~inhand.hub.gripper.base.GripperMotionError`); a task that moves the hand (collect,
 manipulate, the demo, the daemon's jobs) then redoes the step with :func:`redo`: hold, re-read
 every servo (a servo that is really gone fails here, named), wait for the sensors, and run the
 step again; each redo is logged and counted in :class:`Retries`, which the task reports. A
 fault that persists through :data:`ATTEMPTS` attempts is raised as it came, naming the servo,
-with the hand held. Hardware faults (:class:`~hub.gripper.base.GripperFault`), limits and a
+with the hand held. Hardware faults (:class:`~inhand.hub.gripper.base.GripperFault`), limits and a
 lost sensor are not transient: they are raised at once (a lost sensor has its own policy,
 ``[manipulate] on_sensor_lost``).
 """
@@ -21,8 +21,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TypeVar
 
-from hub.fusion import GatherError, SensorFusion
-from hub.gripper.base import Gripper, GripperCommError, GripperError, GripperMotionError
+from inhand.hub.fusion import GatherError, SensorFusion
+from inhand.hub.gripper.base import Gripper, GripperCommError, GripperError, GripperMotionError
 
 log = logging.getLogger(__name__)
 

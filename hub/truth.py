@@ -11,15 +11,15 @@ import threading
 
 import zenoh
 
-from common import keys, wire
-from common.errors import WireError
-from common.logs import OncePerKind
+from inhand.common import keys, wire
+from inhand.common.errors import WireError
+from inhand.common.logs import OncePerKind
 
 log = logging.getLogger(__name__)
 
 
 class WorldTruth:
-    """Keeps the newest :class:`~common.wire.WorldState` of ``rig``."""
+    """Keeps the newest :class:`~inhand.common.wire.WorldState` of ``rig``."""
 
     FIELDS = ("pose", "grip_force", "placement_mm", "world_seq")
 

@@ -2,7 +2,7 @@
 
 ``inhand-hub validate --train FILES --test FILES --method NAME [NAME ...] --iterations N --out DIR``
 fits each method on the training files and runs the papers' Monte Carlo on the test files
-(:func:`hub.perception.validate.monte_carlo`: ``N`` decisions per location class, 1,000 by
+(:func:`inhand.hub.perception.validate.monte_carlo`: ``N`` decisions per location class, 1,000 by
 default, each from the frames of one random test move), then writes into ``DIR``:
 
 - ``results.json``: the first method's result at the top level (``method``, ``units``,
@@ -39,13 +39,13 @@ from typing import Any
 
 import numpy as np
 
-from common.atomic import write_text_atomic
-from common.errors import InhandError, UsageError
-from common.progress import Progress
-from hub.dataset import Dataset, load_feature_sets, provenance
-from hub.perception.features import FeatureSet
-from hub.perception.improved import METHODS, make_method
-from hub.perception.validate import (
+from inhand.common.atomic import write_text_atomic
+from inhand.common.errors import InhandError, UsageError
+from inhand.common.progress import Progress
+from inhand.hub.dataset import Dataset, load_feature_sets, provenance
+from inhand.hub.perception.features import FeatureSet
+from inhand.hub.perception.improved import METHODS, make_method
+from inhand.hub.perception.validate import (
     DEFAULT_ITERATIONS,
     PAPER_REGIONS,
     ValidationResult,
@@ -421,7 +421,7 @@ def main(args: argparse.Namespace) -> int:
         raise ValidationInputError(f"cannot validate these files: {exc}") from exc
     figures: list[Path] = []
     if not args.no_figures:
-        from hub.validate_figures import (
+        from inhand.hub.validate_figures import (
             plot_error_per_location,
             plot_training_data,
             plot_training_sets,

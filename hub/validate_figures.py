@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from hub.dataset import Dataset
+from inhand.hub.dataset import Dataset
 
 log = logging.getLogger(__name__)
 

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from common.session import free_loopback_port
+from inhand.common.session import free_loopback_port
 
 REPO = Path(__file__).resolve().parents[1]
 _SHARED = [Path(os.environ["INHAND_SHARED"])] if os.environ.get("INHAND_SHARED") else []
@@ -23,7 +23,7 @@ REAL_DATA = next(
 def m2_twin_hub_config(tmp: Path, frames_per_class: int | None = None) -> Path:
     """The shipped M2 hub config in ``tmp``, pointing at a copy of its gripper file that waits
     longer for the emulated bus (a process on a loaded 2-core machine, not a servo: see
-    hub/twinrig.py); optionally with another number of frames per class."""
+    twin/rig.py); optionally with another number of frames per class."""
     m2 = REPO / "deploy" / "rigs" / "m2"
     g = (m2 / "gripper.toml").read_text()
     for old, new in (("retries = 2 ", "retries = 3 "),

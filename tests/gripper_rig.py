@@ -14,10 +14,10 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
-from hub.gripper.base import GripperConfig, load_gripper_config
-from hub.twin.config import load_twin_config
-from hub.twin.plant import Gr2Plant, M2Plant, SlipParams
-from hub.twin.servo_emulator import EmulatorConfig, ServoEmulator
+from inhand.hub.gripper.base import GripperConfig, load_gripper_config
+from inhand.twin.config import load_twin_config
+from inhand.twin.plant import Gr2Plant, M2Plant, SlipParams
+from inhand.twin.servo_emulator import EmulatorConfig, ServoEmulator
 
 REPO = Path(__file__).resolve().parents[1]
 TORQUE = {1: ("Torque Limit", 1023), 2: ("Goal PWM", 885)}

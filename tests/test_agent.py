@@ -21,19 +21,19 @@ import numpy as np
 import pytest
 import zenoh
 
-from common import keys, wire
-from common.session import loopback_config, open_session
-from edge.agent import Backoff, EdgeAgent, epoch_at
-from edge.calibrate import read_reference_file, write_reference_file
-from edge.config import (
+from inhand.common import keys, wire
+from inhand.common.session import loopback_config, open_session
+from inhand.edge.agent import Backoff, EdgeAgent, epoch_at
+from inhand.edge.calibrate import read_reference_file, write_reference_file
+from inhand.edge.config import (
     CalibrateSection,
     EdgeConfig,
     PublishSection,
     ReconnectSection,
 )
-from edge.render import FrameRenderer, RenderParams
-from edge.sources import Frame, FrameSource, FrameTimeout, SourceError
-from edge.track import ReferencePinsError
+from inhand.edge.sources import Frame, FrameSource, FrameTimeout, SourceError
+from inhand.edge.track import ReferencePinsError
+from inhand.twin.render import FrameRenderer, RenderParams
 from tests.conftest import REPO, free_loopback_port
 
 RIG, SENSOR = "gr2", "left"
@@ -106,7 +106,7 @@ def spawn(args: list[str], tmp_path: Path, python: str) -> tuple[subprocess.Pope
     log = tmp_path / f"{args[0]}-{time.monotonic_ns()}.log"
     env = {**os.environ, "INHAND_LOG": "INFO"}
     with log.open("wb") as out:
-        proc = subprocess.Popen([python, "-m", "edge.cli", *args], cwd=REPO, env=env,
+        proc = subprocess.Popen([python, "-m", "inhand.edge.cli", *args], cwd=REPO, env=env,
                                 stdout=out, stderr=subprocess.STDOUT)
     return proc, log
 
@@ -489,8 +489,8 @@ def test_agent_with_the_real_opencv_source_recovers_when_the_camera_goes_away(
 ) -> None:
     """The OpenCV camera on an MJPG file: its end is the camera vanishing; reopening it is
     the camera coming back. The agent reconnects and publishes only fresh frames."""
-    from edge.config import OpenCVSection
-    from edge.sources.opencv_camera import OpenCVCamera
+    from inhand.edge.config import OpenCVSection
+    from inhand.edge.sources.opencv_camera import OpenCVCamera
 
     avi = tmp_path / "cam.avi"
     writer = cv2.VideoWriter(str(avi), cv2.VideoWriter.fourcc(*"MJPG"), 100.0, (320, 240), isColor=True)

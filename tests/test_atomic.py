@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from common.atomic import atomic_file, write_text_atomic
+from inhand.common.atomic import atomic_file, write_text_atomic
 
 
 def test_a_write_replaces_the_file_and_leaves_no_temporary(tmp_path: Path) -> None:

@@ -1,7 +1,7 @@
 """Config and dataset files that are truncated, of the wrong type or from another rig (issue #8).
 
 For every file the system reads (hub, edge, twin and gripper TOML; reference pins JSON; dataset
-``.npz``) and every kind of damage, the loader must raise an :class:`~common.errors.InhandError`
+``.npz``) and every kind of damage, the loader must raise an :class:`~inhand.common.errors.InhandError`
 whose message names the file, never a traceback from deep inside a parser; the command-line
 programs turn that into one ``error:`` line and exit status 2. Datasets of the GR2 given to the
 M2's hub (manipulate on the command line, validate and manipulate jobs of the daemon) are
@@ -19,13 +19,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from common.errors import InhandError
-from edge.agent import load_initial_reference
-from edge.config import load_edge_config
-from hub.config import load_hub_config, load_rig_gripper
-from hub.dataset import Dataset, Sensor, load_dataset, save_dataset
-from hub.gripper.base import load_gripper_config
-from hub.twin.config import load_twin_config
+from inhand.common.errors import InhandError
+from inhand.edge.agent import load_initial_reference
+from inhand.edge.config import load_edge_config
+from inhand.hub.config import load_hub_config, load_rig_gripper
+from inhand.hub.dataset import Dataset, Sensor, load_dataset, save_dataset
+from inhand.hub.gripper.base import load_gripper_config
+from inhand.twin.config import load_twin_config
 
 REPO = Path(__file__).resolve().parents[1]
 RIGS = REPO / "deploy" / "rigs"
@@ -293,10 +293,10 @@ def test_the_programs_exit_2_with_one_line_naming_a_truncated_config(tmp_path: P
     bad.write_text(truncate_in_a_string(bad.read_text()))
     copy_shipped(tmp_path, M2 / "gripper.toml")  # what the hub file names beside it
     argv = {
-        "hub-collect": ["-m", "hub.cli", "collect", "--config", str(bad), "--out", str(tmp_path / "o")],
-        "hub-run": ["-m", "hub.cli", "run", "--config", str(bad), "--data-root", str(tmp_path / "d")],
-        "edge-run": ["-m", "edge.cli", "run", "--config", str(bad)],
-        "twin": ["-m", "hub.cli", "twin", "--config", str(bad)],
+        "hub-collect": ["-m", "inhand.hub.cli", "collect", "--config", str(bad), "--out", str(tmp_path / "o")],
+        "hub-run": ["-m", "inhand.hub.cli", "run", "--config", str(bad), "--data-root", str(tmp_path / "d")],
+        "edge-run": ["-m", "inhand.edge.cli", "run", "--config", str(bad)],
+        "twin": ["-m", "inhand.hub.cli", "twin", "--config", str(bad)],
     }[program]
     r = run_cli(argv, tmp_path)
     assert r.returncode == 2, r.stderr
@@ -305,7 +305,7 @@ def test_the_programs_exit_2_with_one_line_naming_a_truncated_config(tmp_path: P
 
 def test_gr2_sets_given_to_the_m2_hub_manipulate_are_refused_naming_the_file(tmp_path: Path) -> None:
     gr2 = _npz(tmp_path, "gr2")
-    r = run_cli(["-m", "hub.cli", "manipulate", "--config", str(M2 / "hub.toml"), "--train", str(gr2),
+    r = run_cli(["-m", "inhand.hub.cli", "manipulate", "--config", str(M2 / "hub.toml"), "--train", str(gr2),
                  "--out", str(tmp_path / "out"), "--port", "/dev/null/no-servo-here"], tmp_path)
     assert r.returncode == 2, r.stderr
     assert "Traceback" not in r.stderr and f"{gr2}: a dataset of another rig" in r.stderr, r.stderr
@@ -316,8 +316,8 @@ def test_gr2_sets_given_to_the_m2_hub_manipulate_are_refused_naming_the_file(tmp
 
 @pytest.mark.parametrize("kind", ["validate", "manipulate"])
 def test_gr2_sets_given_to_the_m2_daemon_jobs_fail_naming_the_file(tmp_path: Path, kind: str) -> None:
-    from common import wire
-    from hub.jobs import DataRoot, Job, Rig, plan_job, run_job
+    from inhand.common import wire
+    from inhand.hub.jobs import DataRoot, Job, Rig, plan_job, run_job
 
     cfg = load_hub_config(M2 / "hub.toml")
     root = DataRoot(tmp_path / "data")

@@ -7,15 +7,15 @@ import sys
 
 import pytest
 
-from edge.cli import COMMANDS as EDGE
-from hub.cli import COMMANDS as HUB
+from inhand.edge.cli import COMMANDS as EDGE
+from inhand.hub.cli import COMMANDS as HUB
 
 
 def _run(*args: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run([sys.executable, *args], capture_output=True, text=True, timeout=60)
 
 
-@pytest.mark.parametrize(("module", "commands"), [("edge.cli", EDGE), ("hub.cli", HUB)])
+@pytest.mark.parametrize(("module", "commands"), [("inhand.edge.cli", EDGE), ("inhand.hub.cli", HUB)])
 def test_help_lists_and_describes_every_command(module: str, commands) -> None:
     top = _run("-m", module, "--help")
     assert top.returncode == 0
@@ -27,7 +27,7 @@ def test_help_lists_and_describes_every_command(module: str, commands) -> None:
 
 
 def test_user_error_is_one_clear_line() -> None:
-    r = _run("-m", "edge.cli", "fake", "--sensor", "bad/name", "--duration", "0")
+    r = _run("-m", "inhand.edge.cli", "fake", "--sensor", "bad/name", "--duration", "0")
     assert r.returncode == 2
     assert "inhand-edge: error: sensor 'bad/name' is not a valid name" in r.stderr
     assert "Traceback" not in r.stderr

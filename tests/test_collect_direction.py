@@ -9,9 +9,9 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-import hub.collect as collect
-from common.config import ConfigError
-from hub.config import load_hub_config
+import inhand.hub.collect as collect
+from inhand.common.config import ConfigError
+from inhand.hub.config import load_hub_config
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -88,7 +88,7 @@ def test_an_unknown_direction_is_a_config_error(tmp_path: Path) -> None:
 
 def test_a_settle_longer_than_the_watchdog_does_not_make_it_hold_the_hand() -> None:
     """observe() feeds the gripper's watchdog while the move settles (settle_s 0.6 s > 0.25 s)."""
-    from hub.gripper.safety import Watchdog
+    from inhand.hub.gripper.safety import Watchdog
 
     stalls: list[float] = []
     dog = Watchdog(0.25, stalls.append).start()
@@ -112,8 +112,8 @@ def test_a_settle_longer_than_the_watchdog_does_not_make_it_hold_the_hand() -> N
 
 @pytest.mark.parametrize(("ways", "warned"), [(("up", "up"), True), (("up", "down"), False), ((None, None), False)])
 def test_training_for_manipulation_warns_when_every_set_went_one_way(tmp_path, rng, caplog, ways, warned):
-    from hub.dataset import save_dataset
-    from hub.manipulation.online import train_method
+    from inhand.hub.dataset import save_dataset
+    from inhand.hub.manipulation.online import train_method
     from tests.test_dataset import make_dataset
 
     files = []
@@ -121,7 +121,7 @@ def test_training_for_manipulation_warns_when_every_set_went_one_way(tmp_path, r
         p = tmp_path / f"set_{i}.npz"
         save_dataset(make_dataset(rng, n_classes=6, extra={} if way is None else {"direction": way}), p)
         files.append(str(p))
-    with caplog.at_level("WARNING", logger="hub.manipulation.online"):
+    with caplog.at_level("WARNING", logger="inhand.hub.manipulation.online"):
         method, fs = train_method("paper", files)
     assert fs.X.shape[0] == 2 * 18 and method.class_values.size == 6
     assert ('direction = "alternate"' in caplog.text) is warned

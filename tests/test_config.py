@@ -8,8 +8,8 @@ from typing import Literal
 
 import pytest
 
-from common.config import RigSection, ZenohSection, from_dict, load, setting
-from common.errors import ConfigError
+from inhand.common.config import RigSection, ZenohSection, from_dict, load, setting
+from inhand.common.errors import ConfigError
 
 
 @dataclass(frozen=True)

@@ -5,8 +5,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from hub.manipulation.controller import Controller
-from hub.manipulation.trajectories import TrajectoryError, from_csv, sinusoid, stepped
+from inhand.hub.manipulation.controller import Controller
+from inhand.hub.manipulation.trajectories import TrajectoryError, from_csv, sinusoid, stepped
 
 
 @given(st.integers(2, 80), st.integers(1, 10), st.floats(-100, 100), st.floats(-100, 100), st.data())

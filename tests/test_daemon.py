@@ -1,7 +1,7 @@
 """The hub daemon on the twin: jobs over Zenoh, progress, refusals, sensor loss, SIGTERM.
 
 Everything here is the real software: the twin (emulated servo bus + world) and the M2's edge
-agent run as separate processes (:class:`hub.twin.TwinRig`), the daemon is ``python -m hub.cli
+agent run as separate processes (:class:`inhand.twin.TwinRig`), the daemon is ``python -m inhand.hub.cli
 run`` in its own process driving the emulated servos through dynamixel-sdk, and this process
 is a client on real Zenoh over 127.0.0.1.
 """
@@ -23,12 +23,12 @@ import numpy as np
 import pytest
 import zenoh
 
-from common import keys, wire
-from common.config import ZenohSection
-from common.session import make_config, open_session
-from hub.client import request, request_raw, wait_for
-from hub.dataset import load_dataset
-from hub.twinrig import TwinRig
+from inhand.common import keys, wire
+from inhand.common.config import ZenohSection
+from inhand.common.session import make_config, open_session
+from inhand.hub.client import request, request_raw, wait_for
+from inhand.hub.dataset import load_dataset
+from inhand.twin.rig import TwinRig
 from tests.conftest import m2_twin_hub_config
 
 REPO = Path(__file__).resolve().parents[1]
@@ -59,7 +59,7 @@ class Hub:
         self.log = self.logdir / f"daemon-{self.started}.log"
         with self.log.open("wb") as f:
             self.proc = subprocess.Popen(
-                [sys.executable, "-m", "hub.cli", "run", "--config", str(self.hub_toml),
+                [sys.executable, "-m", "inhand.hub.cli", "run", "--config", str(self.hub_toml),
                  "--port", self.rig.port, "--connect", self.rig.endpoint, "--mode", "client",
                  "--data-root", str(self.root), "--frames-per-class", "2", "--state-hz", "5"],
                 cwd=REPO, stdout=f, stderr=subprocess.STDOUT,
@@ -223,7 +223,7 @@ def test_collect_job_reports_progress_from_0_to_1_and_writes_a_set_that_verifies
     assert again.state == "refused" and "already holds set_01.npz" in again.message
 
     cli = subprocess.run(
-        [sys.executable, "-m", "hub.cli", "job", "status", job, "--rig", RIG, "--mode", "client",
+        [sys.executable, "-m", "inhand.hub.cli", "job", "status", job, "--rig", RIG, "--mode", "client",
          "--connect", hub.rig.endpoint, "--json"],
         cwd=REPO, capture_output=True, text=True, timeout=30)
     assert cli.returncode == 0, cli.stderr
@@ -289,8 +289,8 @@ def test_a_sensor_lost_during_a_job_fails_it_naming_the_sensor_and_holds_the_han
 def test_the_systemd_unit_runs_the_daemon_with_a_data_root_and_stops_it_with_sigterm() -> None:
     import shlex
 
-    from common.cli import build_parser
-    from hub.cli import COMMANDS
+    from inhand.common.cli import build_parser
+    from inhand.hub.cli import COMMANDS
 
     kv: dict[str, list[str]] = {}
     for line in (REPO / "deploy/systemd/inhand-hub.service").read_text().splitlines():

@@ -10,7 +10,7 @@ import zipfile
 import numpy as np
 import pytest
 
-from hub.dataset import (
+from inhand.hub.dataset import (
     PARTIAL_SUFFIX,
     Dataset,
     DatasetError,
@@ -142,7 +142,7 @@ CRASH = textwrap.dedent("""
     sys.path.insert(0, {repo!r})
     sys.path.insert(0, {tests!r})
     from test_dataset import make_dataset
-    from hub.dataset import save_dataset
+    from inhand.hub.dataset import save_dataset
     ds = make_dataset(np.random.default_rng(7), frames_per_move=50)
     def crash(fd):
         os._exit(3)      # the process dies after writing, before the rename
@@ -227,7 +227,7 @@ def test_export_mat_round_trip(tmp_path, rng):
     (["down", "up", "up"], [0, 0, 1]),
 ])
 def test_alternating_sets_are_grouped_in_up_down_pairs(directions, groups):
-    from hub.dataset import calibration_groups
+    from inhand.hub.dataset import calibration_groups
 
     assert calibration_groups(directions) == groups
 

@@ -11,8 +11,8 @@ from pathlib import Path
 
 import pytest
 
-from hub.experiment import GR2_ONLINE_PLACEMENT_MM
-from hub.twin.config import load_twin_config
+from inhand.experiments.end_to_end import GR2_ONLINE_PLACEMENT_MM
+from inhand.twin.config import load_twin_config
 from tests.conftest import REPO
 
 REQUIRED = ("hand", "object", "method", "training_sets", "units", "passive_mean_error", "active_mean_error",
@@ -23,7 +23,7 @@ REQUIRED = ("hand", "object", "method", "training_sets", "units", "passive_mean_
 @pytest.mark.timeout(300)
 def test_quick_demo_writes_both_hands_results_report_and_figures(tmp_path: Path) -> None:
     out = tmp_path / "demo"
-    proc = subprocess.run([sys.executable, "-m", "hub.cli", "demo", "--quick", "--out", str(out)],
+    proc = subprocess.run([sys.executable, "-m", "inhand.hub.cli", "demo", "--quick", "--out", str(out)],
                           cwd=REPO, capture_output=True, text=True, timeout=280)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     res = json.loads((out / "results.json").read_text())

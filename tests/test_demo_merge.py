@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from hub.demo import PART_FILE, merge_parts, report_markdown
+from inhand.experiments.demo import PART_FILE, merge_parts, report_markdown
 
 
 def _run(hand: str, method: str) -> dict:

@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from common.errors import ConfigError
-from hub.experiment import (
+from inhand.common.errors import ConfigError
+from inhand.experiments.end_to_end import (
     GR2_ONLINE_PLACEMENT_MM,
     GR2_ONLINE_PLACEMENT_SIGMA_MM,
     _configure,
@@ -17,9 +17,9 @@ from hub.experiment import (
     plans,
     run_hand,
 )
-from hub.manipulation.online import make_targets
-from hub.twin.config import load_twin_config
-from hub.twinrig import TwinRigError
+from inhand.hub.manipulation.online import make_targets
+from inhand.twin.config import load_twin_config
+from inhand.twin.rig import TwinRigError
 from tests.conftest import REPO
 
 

@@ -18,11 +18,11 @@ import pytest
 from scipy.optimize import linear_sum_assignment
 from scipy.spatial import cKDTree
 
-from common.config import from_dict
-from common.errors import ConfigError
-from edge.detect import DetectParams, PinDetector, Window, find_window, to_grey
-from edge.detect_config import read_image
-from edge.render import (
+from inhand.common.config import from_dict
+from inhand.common.errors import ConfigError
+from inhand.edge.detect import DetectParams, PinDetector, Window, find_window, to_grey
+from inhand.edge.detect_config import read_image
+from inhand.twin.render import (
     TACTHUMB_640,
     TACTIP331_640,
     TACTIP_640,
@@ -248,7 +248,7 @@ def _real_frames(folder: Path, every: int = 1) -> list[Path]:
 
 
 def test_real_frames_127_pins_and_no_rim_blobs(real_data: Path) -> None:
-    from edge.autotune import autotune
+    from inhand.edge.autotune import autotune
 
     paths = _real_frames(real_data)
     assert len(paths) == 1000

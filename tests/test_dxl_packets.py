@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hub.twin import dxl_packets as pk
+from inhand.twin import dxl_packets as pk
 
 # Bytes rich in the values that matter for headers and stuffing.
 tricky_bytes = st.binary(max_size=40) | st.lists(
@@ -97,7 +97,7 @@ def test_sdk_4_1_sends_instructions_unstuffed():
     """dynamixel-sdk 4.1.0's txPacket drops addStuffing's result when stuffing lengthens the
     packet. A servo still decodes ``FF FF FD xx`` right (only ``FF FF FD FD`` is unstuffed) but
     loses a byte of ``FF FF FD FD``; ServoBus refuses such values. If this test fails, the SDK
-    was fixed: remove the guard in hub.dynamixel.bus."""
+    was fixed: remove the guard in inhand.hub.dynamixel.bus."""
     port = CapturePort()
     dxl.PacketHandler(2.0).writeTxOnly(port, 1, 116, 4, [0xFF, 0xFF, 0xFD, 0x00])
     assert b"\xff\xff\xfd\xfd" not in port.written  # not stuffed

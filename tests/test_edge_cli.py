@@ -9,11 +9,11 @@ import cv2
 import numpy as np
 import pytest
 
-from common.errors import ConfigError
-from edge.cli import main
-from edge.detect_config import load_detection_config, read_image
-from edge.render import TACTIP_640, FrameRenderer
-from edge.track import reference_from_frames
+from inhand.common.errors import ConfigError
+from inhand.edge.cli import main
+from inhand.edge.detect_config import load_detection_config, read_image
+from inhand.edge.track import reference_from_frames
+from inhand.twin.render import TACTIP_640, FrameRenderer
 from tests.test_detect import layout_for, match_truth
 
 
@@ -57,7 +57,7 @@ def test_detect_json_is_one_object_keyed_by_the_paths_given(frames, capsys, monk
 
 def test_detect_tracks_against_the_configured_reference(frames, capsys, tmp_path: Path) -> None:
     paths, truths = frames
-    from edge.detect import PinDetector
+    from inhand.edge.detect import PinDetector
 
     ref = reference_from_frames([PinDetector().detect(read_image(paths[0]))])
     (tmp_path / "ref.json").write_text(json.dumps({"pins": ref.tolist()}))

@@ -6,8 +6,10 @@ from pathlib import Path
 
 import pytest
 
-from common.errors import ConfigError
-from edge.config import EdgeConfig, load_edge_config
+from inhand.common.config import from_dict
+from inhand.common.errors import ConfigError
+from inhand.edge.config import EdgeConfig, load_edge_config
+from inhand.twin.camera import SyntheticSection
 from tests.conftest import REPO
 
 EXAMPLES = {
@@ -28,13 +30,14 @@ def test_shipped_configs_load(rel: str) -> None:
 
 def test_twin_edge_configs_render_what_the_twin_draws() -> None:
     """The synthetic camera must render the twin's window and pins (size, shape, pin size)."""
-    from hub.twin.config import load_twin_config
-    from hub.twin.world import World
+    from inhand.twin.config import load_twin_config
+    from inhand.twin.world import World
 
     for rig, sensors in (("m2", ("thumb",)), ("gr2", ("left", "right"))):
         world = World.from_config(load_twin_config(REPO / f"deploy/rigs/{rig}/twin.toml"))
         for s in sensors:
-            mine = load_edge_config(REPO / f"deploy/rigs/{rig}/edge-{s}.toml").source.synthetic.render
+            table = load_edge_config(REPO / f"deploy/rigs/{rig}/edge-{s}.toml").source.synthetic
+            mine = from_dict(SyntheticSection, table).render
             twin = world.render[s]
             for name in ("width", "height", "window", "pin_radius", "glints", "vignetting"):
                 assert getattr(mine, name) == getattr(twin, name), (rig, s, name)
@@ -124,8 +127,8 @@ def unit_settings(path: Path) -> dict[str, list[str]]:
 def test_systemd_unit_is_hardened_and_runs_the_agent_command() -> None:
     import shlex
 
-    from common.cli import build_parser
-    from edge.cli import COMMANDS
+    from inhand.common.cli import build_parser
+    from inhand.edge.cli import COMMANDS
 
     kv = unit_settings(REPO / "deploy/systemd/inhand-edge.service")
     expected = {

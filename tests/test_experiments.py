@@ -11,21 +11,21 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from common.errors import ConfigError, UsageError
-from hub.cli import main as hub_main
-from hub.experiment import GR2_ONLINE_PLACEMENT_MM, GR2_ONLINE_PLACEMENT_SIGMA_MM
-from hub.experiments import EXPERIMENTS
-from hub.experiments.cli import plan_for, run_experiment
-from hub.experiments.identification import fit_joint, identify_manipulate
-from hub.experiments.rig import ExperimentError
-from hub.experiments.runner import ideal_error
-from hub.experiments.seed000_tracking import TWINS, Plan
-from hub.manipulation.loop import FilterConfig, TestSetEnvironment
-from hub.manipulation.trajectories import stepped
-from hub.perception.features import FeatureSet
-from hub.twin.config import load_twin_config
-from hub.twin.synth import SynthPlan, config_with, synth_sets
-from hub.twinrig import TwinRigError, write_twin_config
+from inhand.common.errors import ConfigError, UsageError
+from inhand.experiments import EXPERIMENTS
+from inhand.experiments.cli import plan_for, run_experiment
+from inhand.experiments.end_to_end import GR2_ONLINE_PLACEMENT_MM, GR2_ONLINE_PLACEMENT_SIGMA_MM
+from inhand.experiments.identification import fit_joint, identify_manipulate
+from inhand.experiments.rig import ExperimentError
+from inhand.experiments.runner import ideal_error
+from inhand.experiments.seed000_tracking import TWINS, Plan
+from inhand.hub.cli import main as hub_main
+from inhand.hub.manipulation.loop import FilterConfig, TestSetEnvironment
+from inhand.hub.manipulation.trajectories import stepped
+from inhand.hub.perception.features import FeatureSet
+from inhand.twin.config import load_twin_config
+from inhand.twin.rig import TwinRigError, write_twin_config
+from inhand.twin.synth import SynthPlan, config_with, synth_sets
 
 REQUIRED = ("hand", "object", "method", "training_sets", "units", "passive_mean_error", "active_mean_error",
             "active_first30_error", "active_last30_error", "paper")
@@ -102,8 +102,12 @@ def test_twin_config_per_placement_and_seed(tmp_path: Path) -> None:
 
 
 def test_the_larger_cylinders_run_online_at_the_same_fraction_of_their_radius(tmp_path: Path) -> None:
-    from hub.experiment import GR2_ONLINE_REFERENCE_MM, gr2_online_placement_mm, online_twin
-    from hub.experiments.seed001_training_sets import rig_files
+    from inhand.experiments.end_to_end import (
+        GR2_ONLINE_REFERENCE_MM,
+        gr2_online_placement_mm,
+        online_twin,
+    )
+    from inhand.experiments.seed001_training_sets import rig_files
 
     assert gr2_online_placement_mm(GR2_ONLINE_REFERENCE_MM) == GR2_ONLINE_PLACEMENT_MM
     for d in (20.0, 25.0, 30.0, 35.0):
@@ -160,8 +164,8 @@ def test_every_experiment_has_a_full_and_a_quick_plan(name: str) -> None:
 def test_a_transient_failure_is_redone_a_bounded_number_of_times(tmp_path: Path) -> None:
     from types import SimpleNamespace
 
-    from hub.experiments.rig import ATTEMPTS, RIGS, RigSession, hub_config
-    from hub.fusion import GatherError
+    from inhand.experiments.rig import ATTEMPTS, RIGS, RigSession, hub_config
+    from inhand.hub.fusion import GatherError
 
     seen: list[str] = []
     rs = RigSession(hub_config(RIGS / "m2" / "hub.toml"), TWINS[25.0], tmp_path, on_retry=seen.append)
@@ -195,8 +199,8 @@ def test_successive_online_runs_keep_the_grasp_and_a_retry_regrasps(tmp_path: Pa
     failure, grasps afresh first."""
     from types import SimpleNamespace
 
-    from hub.experiments import rig
-    from hub.fusion import GatherError
+    from inhand.experiments import rig
+    from inhand.hub.fusion import GatherError
 
     log: list[object] = []
 
@@ -289,8 +293,8 @@ def test_each_online_run_records_where_its_grasp_held_the_object() -> None:
     mean placement; sets without the twin's truth give None, not a made-up zero."""
     from types import SimpleNamespace
 
-    from hub.experiments.runner import grasp_offset_mm, online_summary, training_placement_mm
-    from hub.manipulation.loop import ManipulationRun
+    from inhand.experiments.runner import grasp_offset_mm, online_summary, training_placement_mm
+    from inhand.hub.manipulation.loop import ManipulationRun
 
     fields = ("pose", "grip_force", "placement_mm", "world_seq")
     sets = [SimpleNamespace(true_pose=np.column_stack([np.zeros(4), np.ones(4), np.full(4, v), np.arange(4)]),
@@ -313,11 +317,11 @@ def test_each_online_run_records_where_its_grasp_held_the_object() -> None:
 
 
 def test_the_placement_report_fits_where_each_curve_is_lowest(tmp_path: Path) -> None:
-    """seed001-placement's report: a V per curve (hub/experiments/placement_curve.py), the
+    """seed001-placement's report: a V per curve (experiments/placement_curve.py), the
     paper's Table III among them, in report.md and results.json."""
-    from hub.experiments import seed001_placement as sp
-    from hub.experiments.placement_curve import fit_v
-    from hub.experiments.runner import Experiment
+    from inhand.experiments import seed001_placement as sp
+    from inhand.experiments.placement_curve import fit_v
+    from inhand.experiments.runner import Experiment
 
     p = sp.plan(False, 1)
     ex = Experiment(sp.NAME, tmp_path / "pl", quick=False, plan=p)

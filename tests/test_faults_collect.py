@@ -1,7 +1,7 @@
 """The hub killed, stopped or out of disk in the middle of ``inhand-hub collect`` (issue #8).
 
-The collect command runs as its own process (``python -m hub.cli collect``) against the twin
-(:class:`hub.twinrig.TwinRig`: twin and edge agent processes, the real dynamixel-sdk on the
+The collect command runs as its own process (``python -m inhand.hub.cli collect``) against the twin
+(:class:`inhand.twin.rig.TwinRig`: twin and edge agent processes, the real dynamixel-sdk on the
 emulated bus, real Zenoh on 127.0.0.1), with one frame per class so that a set takes seconds.
 After SIGKILL or SIGTERM every ``set_NN.npz`` in the output folder verifies (sha256) or is
 absent, nothing else there looks like a set, and ``collect --resume`` completes the run
@@ -24,8 +24,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hub.dataset import PARTIAL_SUFFIX, DatasetError, DiskFullError, load_dataset, save_dataset
-from hub.twinrig import TwinRig
+from inhand.hub.dataset import (
+    PARTIAL_SUFFIX,
+    DatasetError,
+    DiskFullError,
+    load_dataset,
+    save_dataset,
+)
+from inhand.twin.rig import TwinRig
 from tests.conftest import m2_twin_hub_config
 
 REPO = Path(__file__).resolve().parents[1]
@@ -47,7 +53,7 @@ class Collect:
         log = self.logdir / f"collect-{self.n}.log"
         with log.open("wb") as f:
             p = subprocess.Popen(
-                [sys.executable, "-m", "hub.cli", "collect", "--config", str(self.hub_toml),
+                [sys.executable, "-m", "inhand.hub.cli", "collect", "--config", str(self.hub_toml),
                  "--sets", str(SETS), "--out", str(out), "--port", self.rig.port,
                  "--mode", "client", "--connect", self.rig.endpoint, *extra],
                 cwd=REPO, stdout=f, stderr=subprocess.STDOUT,
@@ -100,7 +106,7 @@ CRASH = textwrap.dedent("""
     import os, sys
     import numpy as np
     sys.path.insert(0, {repo!r})
-    from hub.dataset import load_dataset, save_dataset
+    from inhand.hub.dataset import load_dataset, save_dataset
     ds = load_dataset({source!r})
     os.fsync = lambda fd: os._exit(3)
     save_dataset(ds, {target!r})
@@ -170,7 +176,7 @@ def tiny_fs(tmp_path: Path) -> Iterator[Path]:
 
 
 def big_dataset(rng: np.random.Generator):  # type: ignore[no-untyped-def]
-    from hub.dataset import Dataset, Sensor
+    from inhand.hub.dataset import Dataset, Sensor
 
     pins = rng.normal(100.0, 5.0, (400, 64, 2))  # ~0.8 MB of arrays: far beyond 64 KiB
     classes = np.repeat(np.arange(40), 10)
@@ -217,7 +223,7 @@ def test_a_full_disk_in_the_lowest_write_is_reported_the_same_way(tmp_path: Path
         f = real_fdopen(fd, mode, *a, **k)
         return FullFile(f) if "w" in mode else f
 
-    monkeypatch.setattr("common.atomic.os.fdopen", fdopen)
+    monkeypatch.setattr("inhand.common.atomic.os.fdopen", fdopen)
     target = tmp_path / "set_01.npz"
     with pytest.raises(DiskFullError, match="the disk is full") as info:
         save_dataset(big_dataset(np.random.default_rng(4)), target)

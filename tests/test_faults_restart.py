@@ -1,7 +1,7 @@
 """The hub daemon killed during a run and started again (issue #8): it reattaches by itself.
 
 The rig of tests/test_daemon.py (its ``hub`` fixture: the twin and the M2's edge agent as
-processes, ``python -m hub.cli run`` as the daemon process, this process a Zenoh client): a
+processes, ``python -m inhand.hub.cli run`` as the daemon process, this process a Zenoh client): a
 collect job is running when the daemon is SIGKILLed (no shutdown code runs: no exit policy, no
 undeclare, the serial port closed only by the kernel). A new daemon process on the same
 config, port and data root, with no manual step in between, must see its sensors live again,
@@ -15,9 +15,9 @@ import time
 import numpy as np
 import pytest
 
-from common import keys
-from hub.client import wait_for
-from hub.dataset import PARTIAL_SUFFIX, load_dataset
+from inhand.common import keys
+from inhand.hub.client import wait_for
+from inhand.hub.dataset import PARTIAL_SUFFIX, load_dataset
 from tests.test_daemon import RIG, Hub, hub  # noqa: F401  (the rig fixture, reused)
 
 pytestmark = pytest.mark.timeout(60)

@@ -30,18 +30,18 @@ from typing import Literal
 import numpy as np
 import pytest
 
-from common.config import ZenohSection
-from common.session import make_config, open_session
-from edge.calibrate import write_reference_file
-from hub.collect import RigContext, attach_sensors
-from hub.config import HubConfig, load_hub_config, load_rig_gripper
-from hub.fusion import SensorFusion, SensorLostError
-from hub.gripper import make_gripper
-from hub.gripper.driver import ServoGripper
-from hub.manipulation.loop import FilterConfig, manipulate
-from hub.manipulation.online import RigEnvironment
-from hub.perception.improved import LocationMethod, make_method
-from hub.twinrig import TwinRig
+from inhand.common.config import ZenohSection
+from inhand.common.session import make_config, open_session
+from inhand.edge.calibrate import write_reference_file
+from inhand.hub.collect import RigContext, attach_sensors
+from inhand.hub.config import HubConfig, load_hub_config, load_rig_gripper
+from inhand.hub.fusion import SensorFusion, SensorLostError
+from inhand.hub.gripper import make_gripper
+from inhand.hub.gripper.driver import ServoGripper
+from inhand.hub.manipulation.loop import FilterConfig, manipulate
+from inhand.hub.manipulation.online import RigEnvironment
+from inhand.hub.perception.improved import LocationMethod, make_method
+from inhand.twin.rig import TwinRig
 from tests.conftest import free_loopback_port
 
 REPO = Path(__file__).resolve().parents[1]
@@ -80,7 +80,7 @@ def test_a_frozen_agent_is_noticed_within_the_shipped_lease_and_seen_again_after
         fusion = SensorFusion(session, "fz", ["frozen"])
         log = (tmp_path / "fake.log").open("wb")
         edge = subprocess.Popen(
-            [sys.executable, "-m", "edge.cli", "--log-level", "WARNING", "fake", "--rig", "fz",
+            [sys.executable, "-m", "inhand.edge.cli", "--log-level", "WARNING", "fake", "--rig", "fz",
              "--sensor", "frozen", "--pins", "64", "--rate", "50", "--duration", "60",
              "--zenoh-config", str(ZENOH / "edge-client.json5"), "--connect", f"tcp/127.0.0.1:{port}"],
             cwd=REPO, env={"PATH": "/usr/bin:/bin", "ZENOH_CONFIG": ""}, stdout=log, stderr=subprocess.STDOUT)
@@ -133,7 +133,7 @@ class Manip:
 
     def start_agent(self) -> subprocess.Popen[bytes]:
         log = (self.logdir / f"edge-restart-{len(self.restarts) + 1}.log").open("wb")
-        p = subprocess.Popen([sys.executable, "-m", "edge.cli", "run", "--config", str(self.edge_toml),
+        p = subprocess.Popen([sys.executable, "-m", "inhand.edge.cli", "run", "--config", str(self.edge_toml),
                               "--mode", "client", "--connect", self.rig.endpoint],
                              cwd=REPO, stdout=log, stderr=subprocess.STDOUT,
                              env={"PATH": "/usr/bin:/bin", "ZENOH_CONFIG": "", "PYTHONUNBUFFERED": "1"})

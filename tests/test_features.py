@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hub.perception.features import (
+from inhand.hub.perception.features import (
     FeatureSet,
     deflections,
     feature_names,

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hub.manipulation.filter import (
+from inhand.hub.manipulation.filter import (
     estimate,
     learn_motion_kernel,
     predict,

@@ -1,8 +1,8 @@
 """Bad input: every key the hub and the agents subscribe to, flooded over real Zenoh.
 
 The flood itself is bench/flood.py (also a benchmark printing the same figures): per key
-(each sensor's pins: hub.fusion and hub.monitor; the hub's epoch: edge.agent; the twin's
-contact: edge.sources.synthetic; the twin's world: hub.truth) 1,000 messages of each of nine
+(each sensor's pins: inhand.hub.fusion and inhand.hub.monitor; the hub's epoch: inhand.edge.agent; the twin's
+contact: inhand.twin.camera; the twin's world: inhand.hub.truth) 1,000 messages of each of nine
 kinds of bad input, while valid traffic and gathers go on from other sessions, then a
 liveliness flood and frames of unknown sensors. It runs once per module (~10 s); the tests
 below read its figures and log records.
@@ -24,10 +24,10 @@ import numpy as np
 import pytest
 
 from bench import flood
-from common import keys, wire
-from common.errors import WireError
-from common.session import loopback_config, open_session
-from hub.truth import WorldTruth
+from inhand.common import keys, wire
+from inhand.common.errors import WireError
+from inhand.common.session import loopback_config, open_session
+from inhand.hub.truth import WorldTruth
 from tests.conftest import free_loopback_port
 
 PER_KIND = 1000
@@ -135,27 +135,27 @@ def test_flood_valid_traffic_keeps_flowing(run: flood.FloodResult) -> None:
 
 
 def test_flood_the_agent_camera_and_truth_log_once_per_kind(run: flood.FloodResult) -> None:
-    agent = lines(run, "edge.agent", logging.WARNING)
+    agent = lines(run, "inhand.edge.agent", logging.WARNING)
     assert len(agent) == 2 and all("only counted" in m for m in agent), agent  # bad epoch, other rig
-    camera = lines(run, "edge.sources.synthetic", logging.WARNING)
+    camera = lines(run, "inhand.twin.camera", logging.WARNING)
     # bad contact, other name (the camera looks only at the newest: it may miss one kind)
     assert 1 <= len(camera) <= 2 and all("only counted" in m for m in camera), camera
-    truth = lines(run, "hub.truth", logging.WARNING)
+    truth = lines(run, "inhand.hub.truth", logging.WARNING)
     assert 1 <= len(truth) <= MAX_KINDS and all("only counted" in m for m in truth), truth
     # no lifecycle noise either: the agent's camera never changed state
-    assert lines(run, "edge.agent") == agent
+    assert lines(run, "inhand.edge.agent") == agent
 
 
 def test_flood_fusion_ignores_liveliness_of_unknown_and_impostor_tokens(run: flood.FloodResult) -> None:
     """Unknown sensors' tokens are ignored; a second token of a configured sensor's name
     while it is up is merged by Zenoh (no DELETE when the impostor withdraws it)."""
-    assert [m for m in lines(run, "hub.fusion") if "sensor " in m and ("is up" in m or "GONE" in m)] == []
+    assert [m for m in lines(run, "inhand.hub.fusion") if "sensor " in m and ("is up" in m or "GONE" in m)] == []
     assert run.figures["tokens_flooded"] >= 40
 
 
 # ----------------------------------------------------------------------------- reported defects
 def test_flood_fusion_logs_bad_frames_once_per_kind(run: flood.FloodResult) -> None:
-    n = len(lines(run, "hub.fusion", logging.WARNING))
+    n = len(lines(run, "inhand.hub.fusion", logging.WARNING))
     kinds = run.figures["fusion_problem_kinds"]
     assert n <= MAX_KINDS and kinds <= MAX_KINDS, (
         f"hub/fusion.py SensorFusion._make_cb: {n} warning lines and {kinds} problem kinds for "
@@ -167,8 +167,8 @@ def test_flood_fusion_logs_bad_frames_once_per_kind(run: flood.FloodResult) -> N
 
 
 def test_flood_monitor_logs_once_per_kind_and_bounds_its_streams(run: flood.FloodResult) -> None:
-    warn = len(lines(run, "hub.monitor", logging.WARNING))
-    info = [m for m in lines(run, "hub.monitor") if m.startswith("sensor ")]
+    warn = len(lines(run, "inhand.hub.monitor", logging.WARNING))
+    info = [m for m in lines(run, "inhand.hub.monitor") if m.startswith("sensor ")]
     streams = run.figures["monitor_streams"]
     assert warn <= MAX_KINDS and len(info) <= MAX_KINDS and streams <= 64, (
         f"hub/monitor.py Monitor: {warn} warning lines for bad frames (same text-derived "
@@ -234,7 +234,7 @@ def test_synthetic_camera_survives_contacts_of_another_image_size() -> None:
         reconnects, state = s.agent.stats.reconnects, s.agent.stats.camera
         lost = s.agent.stats.message
     assert reconnects == 0 and state == "ok", (
-        "edge/sources/synthetic.py SyntheticCamera._newest_contact raises SourceError on any "
+        "twin/camera.py SyntheticCamera._newest_contact raises SourceError on any "
         "well-formed SensorContact whose width/height differ from its render size, so a "
         f"stream of them from anyone makes the agent drop and reopen the camera with backoff "
         f"(reconnects {reconnects}, camera {state!r}: {lost!r}). Count and drop such a "

@@ -10,15 +10,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from common.session import loopback_config, open_session
-from hub.fusion import GatherError, SensorFusion, SensorLostError
+from inhand.common.session import loopback_config, open_session
+from inhand.hub.fusion import GatherError, SensorFusion, SensorLostError
 
 REPO = Path(__file__).resolve().parents[1]
 
 
 def _fake(port: int, sensor: str, pins: int, duration: float = 20.0, rate: float = 100.0):
     return subprocess.Popen(
-        [sys.executable, "-m", "edge.cli", "--log-level", "WARNING", "fake", "--rig", "fz",
+        [sys.executable, "-m", "inhand.edge.cli", "--log-level", "WARNING", "fake", "--rig", "fz",
          "--sensor", sensor, "--pins", str(pins), "--rate", str(rate), "--duration", str(duration),
          "--connect", f"tcp/127.0.0.1:{port}"],
         cwd=REPO, env={"PATH": "/usr/bin:/bin", "ZENOH_CONFIG": ""},

@@ -11,8 +11,8 @@ from pathlib import Path
 
 import pytest
 
-from hub.gripper.calibration import load_calibration
-from hub.twin.servo_emulator import ServoEmulator
+from inhand.hub.gripper.calibration import load_calibration
+from inhand.twin.servo_emulator import ServoEmulator
 from tests.gripper_rig import REPO, twin_rig, wait_for
 
 both = pytest.mark.parametrize("protocol", [1, 2])
@@ -32,7 +32,7 @@ def _config(tmp_path: Path, hand: str, **replace: str) -> Path:
 
 
 def _argv(config: Path, port: str, protocol: int, cal: Path, *action: str) -> list[str]:
-    return [sys.executable, "-m", "hub.gripper.cli", "--config", str(config), "--port", port,
+    return [sys.executable, "-m", "inhand.hub.gripper.cli", "--config", str(config), "--port", port,
             "--protocol", str(protocol), "--calibration", str(cal), *action]
 
 
@@ -44,7 +44,7 @@ def _run(argv: list[str]) -> tuple[int, dict, str]:  # type: ignore[type-arg]
 
 def test_ping_through_the_hub_entry_point_and_a_missing_servo():
     with ServoEmulator.with_servos([1], protocol=2, return_delay_time=0) as emu:
-        p = subprocess.run([sys.executable, "-m", "hub.cli", "gripper", "--config",
+        p = subprocess.run([sys.executable, "-m", "inhand.hub.cli", "gripper", "--config",
                             str(REPO / "deploy" / "rigs" / "m2" / "gripper.toml"), "--port", emu.port_path,
                             "ping", "--json"], capture_output=True, text=True, timeout=60, env=ENV, cwd=REPO)
         assert p.returncode == 1, p.stderr  # servo 2 is missing

@@ -6,10 +6,10 @@ import math
 
 import pytest
 
-from hub.gripper import Gr2Gripper
-from hub.gripper.calibration import Calibration
-from hub.twin.config import load_twin_config
-from hub.twin.plant import GR2_RANGES_DEG, ServoMap, gr2_range_deg
+from inhand.hub.gripper import Gr2Gripper
+from inhand.hub.gripper.calibration import Calibration
+from inhand.twin.config import load_twin_config
+from inhand.twin.plant import GR2_RANGES_DEG, ServoMap, gr2_range_deg
 from tests.gripper_rig import REPO, TORQUE, gripper_config, twin_rig
 
 both = pytest.mark.parametrize("protocol", [1, 2])

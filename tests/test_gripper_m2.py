@@ -7,18 +7,23 @@ import math
 
 import pytest
 
-from common.config import ConfigError, from_dict
-from hub.gripper import M2Gripper, make_gripper
-from hub.gripper.base import (
+from inhand.common.config import ConfigError, from_dict
+from inhand.hub.gripper import M2Gripper, make_gripper
+from inhand.hub.gripper.base import (
     GripperConfig,
     GripperLimitError,
     GripperStateError,
     M2Config,
     ServoConfig,
 )
-from hub.gripper.calibration import Calibration, calibrate, load_calibration, save_calibration
-from hub.twin.config import load_twin_config
-from hub.twin.plant import ServoMap
+from inhand.hub.gripper.calibrate import calibrate
+from inhand.hub.gripper.calibration import (
+    Calibration,
+    load_calibration,
+    save_calibration,
+)
+from inhand.twin.config import load_twin_config
+from inhand.twin.plant import ServoMap
 from tests.gripper_rig import REPO, TORQUE, gripper_config, twin_rig
 
 both = pytest.mark.parametrize("protocol", [1, 2])

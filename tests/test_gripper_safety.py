@@ -15,18 +15,18 @@ import pytest
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
-from hub.dynamixel.bus import ServoBus
-from hub.dynamixel.errors import (
+from inhand.hub.dynamixel.bus import ServoBus
+from inhand.hub.dynamixel.errors import (
     HW_INPUT_VOLTAGE,
     HW_OVERHEATING,
     HW_OVERLOAD,
     ServoCorruptError,
     ServoTimeoutError,
 )
-from hub.gripper import M2Gripper, make_gripper
-from hub.gripper.base import GripperCommError, GripperFault, GripperLimitError
-from hub.gripper.calibration import Calibration
-from hub.gripper.safety import GoalGuard
+from inhand.hub.gripper import M2Gripper, make_gripper
+from inhand.hub.gripper.base import GripperCommError, GripperFault, GripperLimitError
+from inhand.hub.gripper.calibration import Calibration
+from inhand.hub.gripper.safety import GoalGuard
 from tests.gripper_rig import REPO, TORQUE, twin_rig, wait_for
 
 both = pytest.mark.parametrize("protocol", [1, 2])

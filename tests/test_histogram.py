@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from hub.perception.histogram import (
+from inhand.hub.perception.histogram import (
     HistogramModel,
     ModelFileError,
     bin_index,
@@ -107,8 +107,8 @@ def test_decides_separable_classes(rng):
 
 
 def test_the_model_itself_can_be_validated(rng):
-    from hub.perception.features import FeatureSet
-    from hub.perception.validate import monte_carlo
+    from inhand.hub.perception.features import FeatureSet
+    from inhand.hub.perception.validate import monte_carlo
 
     centres = rng.normal(size=(5, 8)) * 10
     y = np.repeat(np.arange(5), 12)

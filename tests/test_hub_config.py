@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from common.errors import ConfigError
-from hub.config import load_hub_config, load_rig_gripper
+from inhand.common.errors import ConfigError
+from inhand.hub.config import load_hub_config, load_rig_gripper
 
 DEPLOY = Path(__file__).resolve().parents[1] / "deploy" / "rigs"
 
@@ -38,7 +38,7 @@ def test_hub_config_errors(tmp_path: Path) -> None:
 
 
 def test_manipulate_evidence_is_checked_and_reaches_the_filter(tmp_path: Path) -> None:
-    from hub.manipulation.online import filter_config
+    from inhand.hub.manipulation.online import filter_config
 
     p = tmp_path / "hub.toml"
     base = 'sensors = ["a"]\n[rig]\nname = "x"\nhand = "m2"\n[manipulate]\n'

@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hub.manipulation.filter import shift
-from hub.manipulation.identify import (
+from inhand.hub.manipulation.filter import shift
+from inhand.hub.manipulation.identify import (
     certain_at,
     joint_estimate,
     joint_predict,

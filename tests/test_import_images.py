@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hub.dataset import load_dataset
-from hub.import_images import (
+from inhand.hub.dataset import load_dataset
+from inhand.hub.import_images import (
     ImageImportError,
     bin_labels,
     import_images,
@@ -87,7 +87,7 @@ def test_import_of_real_frames(small_import, real_data):
 
 
 def test_cli_writes_a_loadable_dataset(small_import, real_data, tmp_path):
-    from hub.cli import main
+    from inhand.hub.cli import main
 
     csv, ds = small_import
     out = tmp_path / "few.npz"

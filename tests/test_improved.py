@@ -8,9 +8,9 @@ import dataclasses
 import numpy as np
 import pytest
 
-from hub.dataset import join_feature_sets
-from hub.perception.features import FeatureSet
-from hub.perception.improved import (
+from inhand.hub.dataset import join_feature_sets
+from inhand.hub.perception.features import FeatureSet
+from inhand.hub.perception.improved import (
     METHODS,
     GaussianMethod,
     LocationMethod,
@@ -21,9 +21,9 @@ from hub.perception.improved import (
     parabola_index,
     softmax,
 )
-from hub.perception.validate import validate
-from hub.twin.config import load_twin_config
-from hub.twin.synth import SynthPlan, TwinSynth, config_with
+from inhand.hub.perception.validate import validate
+from inhand.twin.config import load_twin_config
+from inhand.twin.synth import SynthPlan, TwinSynth, config_with
 from tests.conftest import REPO
 
 
@@ -329,7 +329,7 @@ def test_calibration_repairs_the_papers_overconfidence(hard):
 
 
 def test_a_scaled_likelihood_keeps_the_decision_and_scales_the_evidence():
-    from hub.perception.method import ScaledLikelihood
+    from inhand.hub.perception.method import ScaledLikelihood
 
     train = synthetic_sets(1, seed=3, n_classes=10, n_pins=12, frames=4)
     paper = make_method("paper").fit(train.X, train.classes, train.n_classes, class_values=train.class_values)

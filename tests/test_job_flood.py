@@ -1,7 +1,7 @@
 """The hub daemon's job interface, flooded: nothing crashes, everything bad is refused and counted.
 
 ``tests/test_daemon.py`` checks one request of each main kind of refusal on the daemon
-process. This module floods the same interface (the :class:`hub.daemon.HubDaemon` queryable
+process. This module floods the same interface (the :class:`inhand.hub.daemon.HubDaemon` queryable
 on ``keys.hub_jobs``, over real Zenoh on 127.0.0.1) with ~1,000 bad requests: random bytes,
 truncated and mutated valid requests of every kind, oversized payloads, wrong types in every
 field, path traversal (``../../etc/passwd``, absolute paths, NUL bytes and newlines in
@@ -36,16 +36,16 @@ import numpy as np
 import pytest
 import zenoh
 
-from common import keys, wire
-from common.errors import WireError
-from common.session import StopFlag, loopback_config, open_session
-from hub.client import ClientError, request_raw, wait_for
-from hub.config import load_hub_config
-from hub.daemon import HubDaemon
-from hub.gripper import M2Gripper
-from hub.jobs import CLIENT_RE, DataRoot
-from hub.twin.config import load_twin_config
-from hub.twin.synth import SynthPlan, write_sets
+from inhand.common import keys, wire
+from inhand.common.errors import WireError
+from inhand.common.session import StopFlag, loopback_config, open_session
+from inhand.hub.client import ClientError, request_raw, wait_for
+from inhand.hub.config import load_hub_config
+from inhand.hub.daemon import HubDaemon
+from inhand.hub.gripper import M2Gripper
+from inhand.hub.jobs import CLIENT_RE, DataRoot
+from inhand.twin.config import load_twin_config
+from inhand.twin.synth import SynthPlan, write_sets
 from tests.conftest import REPO, free_loopback_port
 from tests.gripper_rig import twin_rig
 
@@ -115,7 +115,7 @@ def hub(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Daemon]:
     port = free_loopback_port()
     records: list[logging.LogRecord] = []
     handler = _Recorder(records)
-    loggers = [logging.getLogger(n) for n in ("hub.daemon", "hub.jobs")]
+    loggers = [logging.getLogger(n) for n in ("inhand.hub.daemon", "inhand.hub.jobs")]
     levels = [lg.level for lg in loggers]
     for lg in loggers:
         lg.addHandler(handler)

@@ -2,8 +2,8 @@ from __future__ import annotations
 
 import pytest
 
-from common import keys
-from common.errors import KeyNameError
+from inhand.common import keys
+from inhand.common.errors import KeyNameError
 
 
 def test_keys_are_built_from_names() -> None:

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hub.manipulation.loop import FilterConfig, TestSetEnvironment, manipulate
-from hub.manipulation.trajectories import sinusoid, stepped
-from hub.perception.features import FeatureSet
-from hub.perception.improved import make_method
+from inhand.hub.manipulation.loop import FilterConfig, TestSetEnvironment, manipulate
+from inhand.hub.manipulation.trajectories import sinusoid, stepped
+from inhand.hub.perception.features import FeatureSet
+from inhand.hub.perception.improved import make_method
 
 
 def synthetic_world(rng: np.random.Generator, sets: int, noise: float) -> FeatureSet:
@@ -50,7 +50,7 @@ def test_offline_tracks_a_separable_world(method: str) -> None:
 def test_the_papers_model_weighs_a_move_by_its_mean_log_likelihood() -> None:
     """"auto" evidence: the papers' uncalibrated histogram averages each move's log likelihood
     over its K frames and F features; a calibrated model's is used as it is."""
-    from hub.manipulation.loop import evidence_for
+    from inhand.hub.manipulation.loop import evidence_for
 
     rng = np.random.default_rng(5)
     train, test = synthetic_world(rng, 3, 1.2), synthetic_world(rng, 1, 1.2)

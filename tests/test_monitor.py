@@ -21,11 +21,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from common import keys, wire
-from common.session import loopback_config, open_session
-from edge.fake import run_fake
-from hub import monitor
-from hub.monitor import Monitor
+from inhand.common import keys, wire
+from inhand.common.session import loopback_config, open_session
+from inhand.edge.fake import run_fake
+from inhand.hub import monitor
+from inhand.hub.monitor import Monitor
 from tests.gripper_rig import wait_for
 
 REPO = Path(__file__).resolve().parents[1]
@@ -59,7 +59,7 @@ def test_monitor_cli_without_rig_lists_every_rig_of_real_fake_edges(port: int, t
     up, with a non-zero rate."""
     endpoint = f"tcp/127.0.0.1:{port}"
     err = (tmp_path / "monitor.err").open("w")
-    mon = _program("hub.cli", "monitor", "--listen", endpoint, "--interval", "0.5", "--duration", "90",
+    mon = _program("inhand.hub.cli", "monitor", "--listen", endpoint, "--interval", "0.5", "--duration", "90",
                    stdout=subprocess.PIPE, stderr=err)
     lines: queue.Queue[str] = queue.Queue(maxsize=100_000)
     assert mon.stdout is not None
@@ -79,7 +79,7 @@ def test_monitor_cli_without_rig_lists_every_rig_of_real_fake_edges(port: int, t
         assert header.split()[:3] == ["rig", "sensor", "state"], (header, (tmp_path / "monitor.err").read_text())
         for extra in ((), ("--rig", "gr2")):  # the default rig, and a second one at once
             sensor = "right" if extra else "left"
-            fakes.append(_program("edge.cli", "--log-level", "WARNING", "fake", *extra, "--sensor", sensor,
+            fakes.append(_program("inhand.edge.cli", "--log-level", "WARNING", "fake", *extra, "--sensor", sensor,
                                   "--pins", "127", "--rate", "40", "--duration", "90", "--connect", endpoint))
 
         def seen() -> bool:

@@ -8,9 +8,9 @@ import logging
 import numpy as np
 import pytest
 
-from hub.config import load_hub_config
-from hub.manipulation.online import filter_config, motion_kernel
-from hub.perception.features import FeatureSet
+from inhand.hub.config import load_hub_config
+from inhand.hub.manipulation.online import filter_config, motion_kernel
+from inhand.hub.perception.features import FeatureSet
 from tests.conftest import REPO
 
 K = 3  # frames per move

@@ -11,16 +11,16 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from common import keys, wire
-from common.session import loopback_config, open_session
-from hub.monitor import Monitor
+from inhand.common import keys, wire
+from inhand.common.session import loopback_config, open_session
+from inhand.hub.monitor import Monitor
 
 REPO = Path(__file__).resolve().parents[1]
 
 
 def _fake(port: int, sensor: str, duration: float, rate: float = 100.0, pins: int = 127, rig: str = "t"):
     return subprocess.Popen(
-        [sys.executable, "-m", "edge.cli", "--log-level", "WARNING", "fake", "--rig", rig,
+        [sys.executable, "-m", "inhand.edge.cli", "--log-level", "WARNING", "fake", "--rig", rig,
          "--sensor", sensor, "--pins", str(pins), "--rate", str(rate), "--duration", str(duration),
          "--connect", f"tcp/127.0.0.1:{port}"],
         cwd=REPO, env={"PATH": "/usr/bin:/bin", "ZENOH_CONFIG": ""},

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hub.experiments.placement_curve import fit_v
+from inhand.experiments.placement_curve import fit_v
 
 PLACEMENTS = np.array([-3.0, -1.5, 0.0, 1.5, 3.0])
 
@@ -61,7 +61,7 @@ def test_never_upside_down() -> None:
 
 
 def test_the_papers_table_iii() -> None:
-    from hub.experiments.paper_values import GR2_TABLE_III
+    from inhand.experiments.paper_values import GR2_TABLE_III
 
     pl = sorted(GR2_TABLE_III)
     f = fit_v(pl, [GR2_TABLE_III[p]["active_mean_error"] for p in pl])

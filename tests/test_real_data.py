@@ -11,11 +11,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hub.import_images import import_images, relabel
-from hub.manipulation.loop import FilterConfig, TestSetEnvironment, manipulate
-from hub.manipulation.trajectories import sinusoid
-from hub.perception.improved import make_method
-from hub.perception.validate import monte_carlo, random_split, stratified_split
+from inhand.hub.import_images import import_images, relabel
+from inhand.hub.manipulation.loop import FilterConfig, TestSetEnvironment, manipulate
+from inhand.hub.manipulation.trajectories import sinusoid
+from inhand.hub.perception.improved import make_method
+from inhand.hub.perception.validate import monte_carlo, random_split, stratified_split
 
 
 @pytest.fixture(scope="module")

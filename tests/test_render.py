@@ -7,7 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from edge.render import (
+from inhand.twin.config import SensorSection, build_sensor
+from inhand.twin.render import (
     TACTHUMB_640,
     TACTIP331_640,
     TACTIP_640,
@@ -15,7 +16,6 @@ from edge.render import (
     RenderParams,
     window_geometry,
 )
-from hub.twin.config import SensorSection, build_sensor
 
 QUIET = dict(noise_sigma=0.0, jitter_px=0.0, micro_move_px=0.0)
 

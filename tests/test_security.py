@@ -24,8 +24,8 @@ import numpy as np
 import pytest
 import zenoh
 
-from common import keys, wire
-from common.session import close_bounded
+from inhand.common import keys, wire
+from inhand.common.session import close_bounded
 from tests.conftest import REPO, free_loopback_port
 
 SCRIPT = REPO / "deploy" / "make-certs.sh"
@@ -431,8 +431,8 @@ def test_only_the_hub_may_publish_hub_keys(
 
 # ----------------------------------------------------------------------------- the shipped files
 def test_the_shipped_tls_configs_load_through_make_config() -> None:
-    from common.config import ZenohSection
-    from common.session import make_config
+    from inhand.common.config import ZenohSection
+    from inhand.common.session import make_config
 
     for name, mode in (("hub-router", "router"), ("edge-client", "client"), ("hub-client", "client")):
         conf = make_config(ZenohSection(config_file=str(TLS_CONF / f"{name}.json5")), env={})

@@ -11,11 +11,11 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from common.config import ConfigError, load
-from common.errors import InhandError
-from hub.dynamixel.bus import BusConfig, HardwareStatus, ServoBus
-from hub.dynamixel.control_table import UnknownRegisterError, baud_register, mx28, p1_baud
-from hub.dynamixel.errors import (
+from inhand.common.config import ConfigError, load
+from inhand.common.errors import InhandError
+from inhand.hub.dynamixel.bus import BusConfig, HardwareStatus, ServoBus
+from inhand.hub.dynamixel.control_table import UnknownRegisterError, baud_register, mx28, p1_baud
+from inhand.hub.dynamixel.errors import (
     HW_OVERLOAD,
     ServoCorruptError,
     ServoError,
@@ -29,7 +29,7 @@ from hub.dynamixel.errors import (
     hardware_bits_from_p1,
     p1_bits_from_hardware,
 )
-from hub.twin.servo_emulator import FaultConfig, ServoEmulator
+from inhand.twin.servo_emulator import FaultConfig, ServoEmulator
 
 both = pytest.mark.parametrize("protocol", [1, 2])
 TIMEOUT_MS = 100.0
@@ -402,7 +402,7 @@ def test_a_stale_short_reply_is_skipped_not_taken_for_the_answer():
     """dynamixel-sdk's 2.0 ping reads the model number at fixed offsets of whatever status
     comes back: a stale empty status of the same ID (a late answer to an earlier write) would
     give its CRC as the model. The bus skips it and waits for the real reply."""
-    from hub.twin import dxl_packets as pk
+    from inhand.twin import dxl_packets as pk
 
     with bus_on_emulator(2, retries=1) as (_, bus):
         assert bus._port is not None
@@ -416,7 +416,7 @@ def test_a_late_longer_reply_is_not_read_as_another_registers_value(protocol):
     """A reply that came after its instruction timed out (here: a 14-byte block, as the
     driver's status read asks for) must not be read as the answer to a 4-byte Goal Position
     read: the SDK's readRx would return its first four bytes."""
-    from hub.twin import dxl_packets as pk
+    from inhand.twin import dxl_packets as pk
 
     with bus_on_emulator(protocol) as (emu, bus):
         assert bus._port is not None
@@ -427,7 +427,7 @@ def test_a_late_longer_reply_is_not_read_as_another_registers_value(protocol):
 
 
 def test_a_late_reply_in_front_of_a_sync_read_is_skipped():
-    from hub.twin import dxl_packets as pk
+    from inhand.twin import dxl_packets as pk
 
     with bus_on_emulator(2) as (emu, bus):
         assert bus._port is not None

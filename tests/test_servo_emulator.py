@@ -16,11 +16,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from common.config import ConfigError, load
-from hub.dynamixel.control_table import mx28
-from hub.dynamixel.errors import HW_OVERHEATING, HW_OVERLOAD
-from hub.twin import dxl_packets as pk
-from hub.twin.servo_emulator import EmulatorConfig, FaultConfig, ServoEmulator
+from inhand.common.config import ConfigError, load
+from inhand.hub.dynamixel.control_table import mx28
+from inhand.hub.dynamixel.errors import HW_OVERHEATING, HW_OVERLOAD
+from inhand.twin import dxl_packets as pk
+from inhand.twin.servo_emulator import EmulatorConfig, FaultConfig, ServoEmulator
 
 BAUD = 1_000_000
 # The SDK waits 2 x LATENCY_TIMER + 2 ms for a reply (34 ms). SDK and emulator share this
@@ -131,10 +131,10 @@ def test_broadcast_ping_finds_every_servo():
 
 @both
 def test_the_stock_sdk_talks_to_an_emulator_in_another_process(protocol):
-    """As the twin runs it: ``python -m hub.twin.servo_emulator`` in its own process."""
+    """As the twin runs it: ``python -m inhand.twin.servo_emulator`` in its own process."""
     repo = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     proc = subprocess.Popen(
-        [sys.executable, "-m", "hub.twin.servo_emulator", "--protocol", str(protocol), "--ids", "1", "2"],
+        [sys.executable, "-m", "inhand.twin.servo_emulator", "--protocol", str(protocol), "--ids", "1", "2"],
         cwd=repo, stdout=subprocess.PIPE, text=True,
     )
     try:

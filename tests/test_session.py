@@ -12,9 +12,9 @@ from pathlib import Path
 
 import pytest
 
-from common.config import ZenohSection
-from common.errors import ConfigError
-from common.session import ZenohOptions, make_config, open_session
+from inhand.common.config import ZenohSection
+from inhand.common.errors import ConfigError
+from inhand.common.session import ZenohOptions, make_config, open_session
 
 
 def _get(conf, key):
@@ -65,8 +65,8 @@ def test_sigterm_closes_session_and_exits(port: int, tmp_path: Path) -> None:
     script = tmp_path / "victim.py"
     script.write_text(textwrap.dedent(f"""
         import sys
-        from common.config import ZenohSection
-        from common.session import StopFlag, make_config, open_session
+        from inhand.common.config import ZenohSection
+        from inhand.common.session import StopFlag, make_config, open_session
         conf = make_config(ZenohSection(listen=("tcp/127.0.0.1:{port}",)), env={{}})
         with StopFlag() as stop, open_session(conf) as s:
             sub = s.declare_subscriber("inhand/x/**", lambda sample: None)

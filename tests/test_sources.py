@@ -14,19 +14,17 @@ import cv2
 import numpy as np
 import pytest
 
-from common import keys, wire
-from common.session import loopback_config, open_session
-from edge.config import (
+from inhand.common import keys, wire
+from inhand.common.session import loopback_config, open_session
+from inhand.edge.config import (
     ImagesSection,
     OpenCVSection,
     PicameraSection,
     SourceSection,
-    SyntheticSection,
     VideoSection,
 )
-from edge.detect import PinDetector
-from edge.render import RenderParams
-from edge.sources import (
+from inhand.edge.detect import PinDetector
+from inhand.edge.sources import (
     EndOfStream,
     FrameTimeout,
     LatestFrame,
@@ -34,10 +32,11 @@ from edge.sources import (
     StaleFrameError,
     make_source,
 )
-from edge.sources.files import ImageFolderSource, VideoFileSource, natural_key
-from edge.sources.opencv_camera import OpenCVCamera
-from edge.sources.picamera import PicameraSource
-from edge.sources.synthetic import SyntheticCamera
+from inhand.edge.sources.files import ImageFolderSource, VideoFileSource, natural_key
+from inhand.edge.sources.opencv_camera import OpenCVCamera
+from inhand.edge.sources.picamera import PicameraSource
+from inhand.twin.camera import SyntheticCamera, SyntheticSection
+from inhand.twin.render import RenderParams
 from tests.conftest import free_loopback_port
 
 W, H, N_FRAMES, STEP = 64, 48, 30, 8  # frame i is a flat grey image of level STEP * i
@@ -242,7 +241,7 @@ class FakeRequest:
 
 
 class FakePicamera2:
-    """Implements edge.sources.picamera.Picamera2Like, as libcamera would on a Pi."""
+    """Implements inhand.edge.sources.picamera.Picamera2Like, as libcamera would on a Pi."""
 
     instances: list[FakePicamera2] = []
 

@@ -9,13 +9,20 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from common.errors import UsageError
-from edge.track import canonical_order
-from hub.dataset import load_dataset
-from hub.twin.config import load_twin_config
-from hub.twin.plant import Gr2Params, Gr2Plant, M2Params, M2Plant, SlipParams
-from hub.twin.synth import SynthPlan, TwinSynth, class_values, config_with, synth_sets, write_sets
-from hub.twin.world import World
+from inhand.common.errors import UsageError
+from inhand.edge.track import canonical_order
+from inhand.hub.dataset import load_dataset
+from inhand.twin.config import load_twin_config
+from inhand.twin.plant import Gr2Params, Gr2Plant, M2Params, M2Plant, SlipParams
+from inhand.twin.synth import (
+    SynthPlan,
+    TwinSynth,
+    class_values,
+    config_with,
+    synth_sets,
+    write_sets,
+)
+from inhand.twin.world import World
 
 REPO = Path(__file__).resolve().parents[1]
 GR2 = REPO / "deploy/rigs/gr2/twin.toml"
@@ -105,7 +112,7 @@ def test_m2_sets_step_half_a_millimetre_from_the_grasp(tmp_path: Path) -> None:
 
 
 def test_the_cli_writes_the_files_and_reports(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    from hub.cli import main
+    from inhand.hub.cli import main
 
     rc = main(["synth", "--config", str(GR2), "--sets", "1", "--out", str(tmp_path / "o"), "--seed", "3",
                "--classes", "4", "--frames", "2", "--object-mm", "25"])
@@ -124,7 +131,7 @@ def test_the_cli_writes_the_files_and_reports(tmp_path: Path, capsys: pytest.Cap
 ])
 def test_the_cli_refuses_bad_arguments(tmp_path: Path, argv: list[str], message: str,
                                        capsys: pytest.CaptureFixture[str]) -> None:
-    from hub.cli import main
+    from inhand.hub.cli import main
 
     assert main(["synth", "--config", str(GR2), "--out", str(tmp_path), *argv]) == 2
     assert message in capsys.readouterr().err

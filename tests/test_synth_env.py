@@ -7,12 +7,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hub.manipulation.loop import FilterConfig, manipulate
-from hub.perception.features import FeatureSet
-from hub.perception.improved import make_method
-from hub.twin.config import load_twin_config
-from hub.twin.synth import SynthPlan, TwinSynth
-from hub.twin.synth_env import SynthEnvironment
+from inhand.hub.manipulation.loop import FilterConfig, manipulate
+from inhand.hub.perception.features import FeatureSet
+from inhand.hub.perception.improved import make_method
+from inhand.twin.config import load_twin_config
+from inhand.twin.synth import SynthPlan, TwinSynth
+from inhand.twin.synth_env import SynthEnvironment
 
 REPO = Path(__file__).resolve().parents[1]
 PLAN = SynthPlan(classes=8, frames_per_class=3, reference_frames=5, direction="alternate")

@@ -11,9 +11,8 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from edge.detect import PinDetector
-from edge.render import TACTIP331_640, TACTIP_640, FrameRenderer
-from edge.track import (
+from inhand.edge.detect import PinDetector
+from inhand.edge.track import (
     PinTracker,
     ReferencePinsError,
     TrackParams,
@@ -23,6 +22,7 @@ from edge.track import (
     pitch_of,
     reference_from_frames,
 )
+from inhand.twin.render import TACTIP331_640, TACTIP_640, FrameRenderer
 from tests.test_detect import hex_pins, layout_for
 
 

@@ -1,4 +1,4 @@
-"""Transient bus faults are redone from a safe state (hub.transient), in collect and online.
+"""Transient bus faults are redone from a safe state (inhand.hub.transient), in collect and online.
 
 The real gripper driver on the real dynamixel-sdk talks to the twin's plant on an emulated bus
 in this process, so the test can make a servo stop answering mid-collect and start again. The
@@ -14,14 +14,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hub.collect import RigContext, run_collect
-from hub.config import load_hub_config
-from hub.dataset import PARTIAL_SUFFIX, load_dataset
-from hub.fusion import Gathered, GatherError
-from hub.gripper import make_gripper
-from hub.gripper.base import GripperCommError
-from hub.manipulation.online import RigEnvironment
-from hub.transient import Retries, redo
+from inhand.hub.collect import RigContext, run_collect
+from inhand.hub.config import load_hub_config
+from inhand.hub.dataset import PARTIAL_SUFFIX, load_dataset
+from inhand.hub.fusion import Gathered, GatherError
+from inhand.hub.gripper import make_gripper
+from inhand.hub.gripper.base import GripperCommError
+from inhand.hub.manipulation.online import RigEnvironment
+from inhand.hub.transient import Retries, redo
 from tests.gripper_rig import REPO, twin_rig
 
 pytestmark = pytest.mark.timeout(120)

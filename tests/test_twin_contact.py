@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from hub.twin.config import SensorSection, build_sensor, contact_defaults
-from hub.twin.contact import (
+from inhand.twin.config import SensorSection, build_sensor, contact_defaults
+from inhand.twin.contact import (
     ContactParams,
     ContactState,
     contact_depth,

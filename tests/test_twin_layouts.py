@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from hub.twin.layouts import (
+from inhand.twin.layouts import (
     CapGeometry,
     hex_count,
     hex_rings,

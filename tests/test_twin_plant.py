@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from hub.twin.contact import grip_wave
-from hub.twin.plant import (
+from inhand.twin.contact import grip_wave
+from inhand.twin.plant import (
     GR2_RANGES_DEG,
     Gr2Params,
     Gr2Plant,

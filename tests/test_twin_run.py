@@ -9,16 +9,16 @@ import sys
 import time
 from pathlib import Path
 
-from common import keys, wire
-from common.session import loopback_config, open_session
-from hub.dynamixel.bus import BusConfig, ServoBus
+from inhand.common import keys, wire
+from inhand.common.session import loopback_config, open_session
+from inhand.hub.dynamixel.bus import BusConfig, ServoBus
 
 REPO = Path(__file__).resolve().parents[1]
 
 
 def test_twin_process_moves_the_object_when_the_sdk_moves_servos(port: int) -> None:
     p = subprocess.Popen(
-        [sys.executable, "-m", "hub.cli", "twin", "--config", "deploy/rigs/m2/twin.toml",
+        [sys.executable, "-m", "inhand.hub.cli", "twin", "--config", "deploy/rigs/m2/twin.toml",
          "--listen", f"tcp/127.0.0.1:{port}"],
         cwd=REPO, stdout=subprocess.PIPE, text=True, env={"PATH": "/usr/bin:/bin", "ZENOH_CONFIG": ""},
     )

@@ -7,9 +7,9 @@ import json
 import numpy as np
 import pytest
 
-from hub.perception.features import FeatureSet
-from hub.perception.improved import make_method
-from hub.perception.validate import (
+from inhand.hub.perception.features import FeatureSet
+from inhand.hub.perception.improved import make_method
+from inhand.hub.perception.validate import (
     PAPER_REGIONS,
     _sample_frames,
     calibration_report,

@@ -10,11 +10,9 @@ import numpy as np
 import pytest
 import scipy.io
 
-from hub.cli import main
-from hub.dataset import load_dataset, save_dataset
-from hub.twin.config import load_twin_config
-from hub.twin.synth import SynthPlan, config_with, write_sets
-from hub.validate_cmd import (
+from inhand.hub.cli import main
+from inhand.hub.dataset import load_dataset, save_dataset
+from inhand.hub.validate_cmd import (
     ValidationInputError,
     check_compatible,
     compare_training_sets,
@@ -22,6 +20,8 @@ from hub.validate_cmd import (
     measured_class_values,
     set_groups,
 )
+from inhand.twin.config import load_twin_config
+from inhand.twin.synth import SynthPlan, config_with, write_sets
 
 REPO = Path(__file__).resolve().parents[1]
 PLAN = SynthPlan(classes=10, frames_per_class=3, reference_frames=5)

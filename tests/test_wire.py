@@ -10,8 +10,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from common import wire
-from common.errors import WireError
+from inhand.common import wire
+from inhand.common.errors import WireError
 
 
 def _pinframe(n: int = 127, **kw) -> wire.PinFrame:

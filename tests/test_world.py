@@ -11,13 +11,13 @@ import numpy as np
 import pytest
 import zenoh
 
-from common import keys, wire
-from common.errors import ConfigError
-from common.session import loopback_config, open_session
-from edge.render import FrameRenderer
-from hub.twin.config import load_twin_config
-from hub.twin.recorder import Recorder, read_recording, record_sequence
-from hub.twin.world import World, WorldPublisher
+from inhand.common import keys, wire
+from inhand.common.errors import ConfigError
+from inhand.common.session import loopback_config, open_session
+from inhand.twin.config import load_twin_config
+from inhand.twin.recorder import Recorder, read_recording, record_sequence
+from inhand.twin.render import FrameRenderer
+from inhand.twin.world import World, WorldPublisher
 
 REPO = Path(__file__).resolve().parents[1]
 M2_TOML = REPO / "deploy" / "rigs" / "m2" / "twin.toml"

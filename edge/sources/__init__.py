@@ -12,8 +12,8 @@ from collections.abc import Callable
 
 import zenoh
 
-from edge.config import SourceSection
-from edge.sources.base import (
+from inhand.edge.config import SourceSection
+from inhand.edge.sources.base import (
     EndOfStream,
     Frame,
     FrameSource,
@@ -47,15 +47,15 @@ def make_source(
     """The (unopened) source of ``cfg.kind``; ``session`` is needed by ``synthetic`` only."""
     name = f"{cfg.kind}-{sensor}"
     if cfg.kind == "opencv":
-        return _cls("edge.sources.opencv_camera", "OpenCVCamera")(cfg.opencv, name)
+        return _cls("inhand.edge.sources.opencv_camera", "OpenCVCamera")(cfg.opencv, name)
     if cfg.kind == "picamera":
-        return _cls("edge.sources.picamera", "PicameraSource")(cfg.picamera, name)
+        return _cls("inhand.edge.sources.picamera", "PicameraSource")(cfg.picamera, name)
     if cfg.kind == "video":
-        return _cls("edge.sources.files", "VideoFileSource")(cfg.video, name)
+        return _cls("inhand.edge.sources.files", "VideoFileSource")(cfg.video, name)
     if cfg.kind == "images":
-        return _cls("edge.sources.files", "ImageFolderSource")(cfg.images, name)
+        return _cls("inhand.edge.sources.files", "ImageFolderSource")(cfg.images, name)
     if cfg.kind == "synthetic":
         if session is None:
             raise SourceError("the synthetic source needs the agent's zenoh session")
-        return _cls("edge.sources.synthetic", "SyntheticCamera")(cfg.synthetic, session, rig, sensor, name)
+        return _cls("inhand.twin.camera", "SyntheticCamera")(cfg.synthetic, session, rig, sensor, name)
     raise SourceError(f"unknown source kind {cfg.kind!r}")

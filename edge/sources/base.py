@@ -30,7 +30,7 @@ from typing import Any, ClassVar, Self
 
 import numpy as np
 
-from common.errors import InhandError
+from inhand.common.errors import InhandError
 
 log = logging.getLogger(__name__)
 

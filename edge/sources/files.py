@@ -16,8 +16,15 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from edge.config import ImagesSection, VideoSection
-from edge.sources.base import EndOfStream, Frame, FrameSource, FrameTimeout, SourceError, check_age
+from inhand.edge.config import ImagesSection, VideoSection
+from inhand.edge.sources.base import (
+    EndOfStream,
+    Frame,
+    FrameSource,
+    FrameTimeout,
+    SourceError,
+    check_age,
+)
 
 log = logging.getLogger(__name__)
 

@@ -24,8 +24,8 @@ import time
 import cv2
 import numpy as np
 
-from edge.config import OpenCVSection
-from edge.sources.base import LatestFrame, SourceError, ThreadedSource
+from inhand.edge.config import OpenCVSection
+from inhand.edge.sources.base import LatestFrame, SourceError, ThreadedSource
 
 log = logging.getLogger(__name__)
 

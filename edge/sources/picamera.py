@@ -20,8 +20,8 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from edge.config import PicameraSection
-from edge.sources.base import LatestFrame, SourceError, ThreadedSource
+from inhand.edge.config import PicameraSection
+from inhand.edge.sources.base import LatestFrame, SourceError, ThreadedSource
 
 log = logging.getLogger(__name__)
 

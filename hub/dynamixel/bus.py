@@ -13,7 +13,7 @@ The interface a gripper driver builds on (all methods are thread-safe):
 
 - ``ping(id) -> int`` model number; ``scan(ids) -> list[int]`` the IDs that answer.
 - ``read(id, name) -> int`` / ``write(id, name, value)``: one register, by its control-table
-  name (:mod:`hub.dynamixel.control_table`), values signed where the register is (two's
+  name (:mod:`inhand.hub.dynamixel.control_table`), values signed where the register is (two's
   complement on 2.0; bit 10 = clockwise = negative for 1.0 Present Load/Speed, Moving Speed).
   Every write waits for the servo's status packet.
 - ``sync_read(ids, *names) -> {id: {name: value}}``: one instruction for all servos and all
@@ -34,7 +34,7 @@ The interface a gripper driver builds on (all methods are thread-safe):
 - ``reboot(id)`` (2.0 only; clears a latched hardware error and waits for the servo).
 - ``close()``; the bus is a context manager.
 
-Failures raise :class:`~hub.dynamixel.errors.ServoError` subclasses naming servo, register
+Failures raise :class:`~inhand.hub.dynamixel.errors.ServoError` subclasses naming servo, register
 and the SDK's reason: ``ServoTimeoutError`` (no reply), ``ServoCorruptError`` (damaged
 reply), ``ServoStatusError`` (servo refused: range, limit, access, EEPROM with torque on),
 ``ServoHardwareError`` (overload, overheating, voltage, ...: stop motion), ``ServoPortError``
@@ -66,9 +66,9 @@ from typing import Any, Literal, TypeVar
 import dynamixel_sdk as dxl
 import serial  # pyserial, dynamixel-sdk's transport
 
-from common.config import setting
-from hub.dynamixel.control_table import ControlTable, Register, mx28
-from hub.dynamixel.errors import (
+from inhand.common.config import setting
+from inhand.hub.dynamixel.control_table import ControlTable, Register, mx28
+from inhand.hub.dynamixel.errors import (
     P1_CHECKSUM,
     P1_HARDWARE_BITS,
     P2_ALERT,

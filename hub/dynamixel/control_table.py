@@ -7,7 +7,7 @@ Two firmwares run on the same MX-28 hardware and have different tables:
 - Protocol 2.0 firmware, model number 30 (``mx28(2)``): Torque Enable 64, Goal PWM 100,
   Profile Velocity 112, Goal Position 116, Present Load 126, Present Position 132, ...
 
-Both the servo bus (``hub.dynamixel.bus``) and the emulator (``hub.twin.servo_emulator``) take
+Both the servo bus (``inhand.hub.dynamixel.bus``) and the emulator (``inhand.twin.servo_emulator``) take
 addresses, sizes, access, area, initial values and ranges from here, so the two cannot drift
 apart. Values are integers in the register's own units (ticks, 0.229 rpm, 0.1 %, ...);
 ``Register.decode``/``encode`` convert between the unsigned wire value and the signed value:

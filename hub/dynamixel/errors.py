@@ -15,7 +15,7 @@ Every :class:`ServoError` names the servo ID, the register, the SDK's own reason
 
 from __future__ import annotations
 
-from common.errors import InhandError
+from inhand.common.errors import InhandError
 
 __all__ = [
     "HW_ELECTRICAL_SHOCK",

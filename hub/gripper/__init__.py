@@ -14,11 +14,11 @@ Position choke point, the watchdog), ``cli`` (``inhand-hub gripper``).
 
 from __future__ import annotations
 
-from hub.gripper.base import Gripper, GripperConfig, load_gripper_config
-from hub.gripper.calibration import Calibration, load_calibration, save_calibration
-from hub.gripper.driver import ServoGripper, StopSignal
-from hub.gripper.gr2 import Gr2Gripper
-from hub.gripper.m2 import M2Gripper
+from inhand.hub.gripper.base import Gripper, GripperConfig, load_gripper_config
+from inhand.hub.gripper.calibration import Calibration, load_calibration, save_calibration
+from inhand.hub.gripper.driver import ServoGripper, StopSignal
+from inhand.hub.gripper.gr2 import Gr2Gripper
+from inhand.hub.gripper.m2 import M2Gripper
 
 __all__ = [
     "Calibration",

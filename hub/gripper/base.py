@@ -4,7 +4,7 @@ A gripper moves a grasped object along one manipulation axis in **location class
 (0..C-1, C = ``motion.n_classes``, 40 in both seed papers): the M2 rolls a cylinder along the
 TacThumb (class k = k rolling steps down from the grasp, ~0.5 mm each), the GR2 reorients it
 (class 0 = the most negative orientation, C-1 the most positive, equal increments in motor
-space). Implementations: :class:`hub.gripper.m2.M2Gripper`, :class:`hub.gripper.gr2.Gr2Gripper`.
+space). Implementations: :class:`inhand.hub.gripper.m2.M2Gripper`, :class:`inhand.hub.gripper.gr2.Gr2Gripper`.
 
 Servo positions are **normalised 0..1 per servo** as in the OpenHand software: ``ticks =
 4095 * (lo + a * (hi - lo))``, or from ``hi`` down for a reversed servo; ``a`` increasing =
@@ -17,7 +17,7 @@ Configuration (one TOML file per rig, ``deploy/rigs/<rig>/gripper.toml``, loaded
 
     hand = "m2"                     # or "gr2"
     calibration = ""                # calibration file (relative to this file); "" = default path
-    [bus]        hub.dynamixel.bus.BusConfig: port, protocol, baudrate, retries, timeout_ms, ...
+    [bus]        inhand.hub.dynamixel.bus.BusConfig: port, protocol, baudrate, retries, timeout_ms, ...
     [servos.<role>]  id, lo, hi, reversed   (M2: antagonist, agonist; GR2: left, right)
     [torque]     max, grasp, hold, contact  (fractions of full torque)
     [motion]     n_classes, max_steps_per_move, speed_rpm, settle_ticks, settle_polls, poll_s,
@@ -37,9 +37,9 @@ from pathlib import Path
 from types import TracebackType
 from typing import Literal, Self
 
-from common.config import load, setting
-from common.errors import InhandError
-from hub.dynamixel.bus import BusConfig
+from inhand.common.config import load, setting
+from inhand.common.errors import InhandError
+from inhand.hub.dynamixel.bus import BusConfig
 
 __all__ = [
     "CalibrationError",
@@ -106,7 +106,7 @@ class GripperCommError(GripperError, ConnectionError):
     """The servo bus failed (no reply, damaged reply, port gone) after its retries.
 
     The message names the servo, the register and the SDK's reason; the hand was held as far
-    as the bus still allowed. ``cause`` is the :class:`hub.dynamixel.errors.ServoError`.
+    as the bus still allowed. ``cause`` is the :class:`inhand.hub.dynamixel.errors.ServoError`.
     """
 
 
@@ -115,7 +115,7 @@ class GripperFault(GripperError):
 
     Motion stopped (every servo held, then ``safety.fault_policy`` applied) and the gripper
     refuses to move until :meth:`Gripper.clear_fault`. ``causes`` are the keywords of
-    :mod:`hub.dynamixel.errors` (``"overload"``, ``"overheating"``, ``"input voltage"``, ...).
+    :mod:`inhand.hub.dynamixel.errors` (``"overload"``, ``"overheating"``, ``"input voltage"``, ...).
     """
 
     def __init__(self, message: str, *, servo_id: int | None = None, role: str | None = None,

@@ -28,32 +28,24 @@ with errors naming file and key)::
     # GR2 instead: range_lo / range_hi, motor-space d = (a_left - a_right)/2 relative to the
     # grasp; class k at d = range_lo + k (range_hi - range_lo) / (n_classes - 1)
 
-:func:`calibrate` finds the values on the bus: it pings the servos, intersects the configured
-range with each servo's own position limits (Min/Max Position Limit on 2.0, CW/CCW Angle
-Limit on 1.0), closes on the object under the grasp torque to find contact (which also checks
-each servo's direction: a closing servo must be stopped by a load in its closing direction),
-and checks that the whole class range fits inside the limits from that grasp pose.
+:func:`inhand.hub.gripper.calibrate.calibrate` finds the values on the bus;
 :meth:`Calibration.from_config` takes everything from the config instead (no grasp pose).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import datetime
 import logging
 import math
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Literal
+from typing import Literal
 
-from common.atomic import write_text_atomic
-from common.config import ConfigError, load, setting
-from hub.gripper.base import ROLES, CalibrationError, GripperConfig
-
-if TYPE_CHECKING:
-    from hub.gripper.driver import ServoGripper
+from inhand.common.atomic import write_text_atomic
+from inhand.common.config import ConfigError, load, setting
+from inhand.hub.gripper.base import ROLES, CalibrationError, GripperConfig
 
 log = logging.getLogger(__name__)
 
@@ -62,7 +54,6 @@ __all__ = [
     "ClassMap",
     "ServoCalibration",
     "TICKS_MAX",
-    "calibrate",
     "default_calibration_path",
     "dump_toml",
     "load_calibration",
@@ -266,40 +257,3 @@ def dump_toml(data: Mapping[str, object], prefix: str = "") -> str:
         if nested:
             out += dump_toml(nested, prefix=f"{name}.")
     return out
-
-
-# ----------------------------------------------------------------------------- on the bus
-def _now() -> str:
-    return datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
-
-
-def calibrate(gripper: ServoGripper) -> Calibration:
-    """Find limits, directions and the grasp pose on the bus; the class map from the config.
-
-    The gripper must be connected with an object between the fingers: the routine opens the
-    hand, then grasps (closing under the grasp torque until contact). Returns the new
-    calibration (also installed in ``gripper``); save it with :func:`save_calibration`.
-    """
-    cfg = gripper.config
-    base = Calibration.from_config(cfg)
-    servos = {}
-    for role, (lo_t, hi_t) in gripper.servo_position_limits().items():
-        s = base.servos[role]
-        lo, hi = max(s.min_ticks, lo_t), min(s.max_ticks, hi_t)
-        if lo >= hi:
-            raise CalibrationError(
-                f"servo {s.id} ({role}): its own position limits {lo_t}..{hi_t} ticks do not overlap the "
-                f"configured range {s.min_ticks}..{s.max_ticks}; fix the servo's limit registers or the config"
-            )
-        if (lo, hi) != (s.min_ticks, s.max_ticks):
-            log.info("servo %d (%s): limits narrowed to %d..%d ticks by the servo's own", s.id, role, lo, hi)
-        servos[role] = dataclasses.replace(s, min_ticks=lo, max_ticks=hi)
-    cal = dataclasses.replace(base.with_servos(servos), source="bus", created=_now(),
-                              protocol=cfg.bus.protocol)
-    gripper.set_calibration(cal)
-    gripper.release()
-    gripper.grasp()  # checks contact and directions, and that the class range fits
-    cal = cal.with_grasp(gripper.start_pose())
-    gripper.set_calibration(cal, keep_grasp=True)
-    log.info("calibrated the %s: grasp %s", cfg.hand, {k: round(v, 4) for k, v in cal.grasp.items()})
-    return cal

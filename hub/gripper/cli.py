@@ -27,21 +27,26 @@ import logging
 import sys
 from pathlib import Path
 
-from common.errors import UsageError
-from common.session import StopFlag
-from hub.dynamixel.bus import ServoBus
-from hub.dynamixel.control_table import baud_from_register
-from hub.dynamixel.errors import ServoError, ServoHardwareError
-from hub.gripper import make_gripper
-from hub.gripper.base import GripperConfig, GripperInterrupted, GripperState, load_gripper_config
-from hub.gripper.calibration import (
+from inhand.common.errors import UsageError
+from inhand.common.session import StopFlag
+from inhand.hub.dynamixel.bus import ServoBus
+from inhand.hub.dynamixel.control_table import baud_from_register
+from inhand.hub.dynamixel.errors import ServoError, ServoHardwareError
+from inhand.hub.gripper import make_gripper
+from inhand.hub.gripper.base import (
+    GripperConfig,
+    GripperInterrupted,
+    GripperState,
+    load_gripper_config,
+)
+from inhand.hub.gripper.calibrate import calibrate
+from inhand.hub.gripper.calibration import (
     Calibration,
-    calibrate,
     default_calibration_path,
     load_calibration,
     save_calibration,
 )
-from hub.gripper.driver import ServoGripper
+from inhand.hub.gripper.driver import ServoGripper
 
 log = logging.getLogger(__name__)
 
@@ -181,7 +186,7 @@ def main(args: argparse.Namespace) -> int:
 
 
 if __name__ == "__main__":
-    from common.cli import Command, run
+    from inhand.common.cli import Command, run
 
-    raise SystemExit(run("inhand-hub", "gripper bring-up", [Command("gripper", "hub.gripper.cli", "gripper")],
+    raise SystemExit(run("inhand-hub", "gripper bring-up", [Command("gripper", "inhand.hub.gripper.cli", "gripper")],
                          ["gripper", *sys.argv[1:]]))

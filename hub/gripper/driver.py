@@ -1,13 +1,13 @@
 """``ServoGripper``: the engine both hands share; a hand only says *where* its servos go.
 
-A hand (:mod:`hub.gripper.m2`, :mod:`hub.gripper.gr2`) turns a move into a :class:`Plan`:
+A hand (:mod:`inhand.hub.gripper.m2`, :mod:`inhand.hub.gripper.gr2`) turns a move into a :class:`Plan`:
 per servo a normalised goal, a torque limit and a mode ("position": the servo must arrive;
 "press": torque-limited with the goal beyond the object, it stops where the object pushes
 back with that torque). This module executes plans the same way for both:
 
 1. poll the servos (fresh positions for the jump check; a hardware error shows up here);
 2. compute goal ticks; "press" goals are clamped inside the hard limits (they only say
-   "beyond the object"); all goals are checked by :class:`~hub.gripper.safety.GoalGuard`
+   "beyond the object"); all goals are checked by :class:`~inhand.hub.gripper.safety.GoalGuard`
    before anything is written;
 3. torque limits that go *down* are written first, then all goals in one SYNC_WRITE, then
    the torque limits that go *up* (so no servo ever pushes a goal beyond the object with
@@ -19,7 +19,7 @@ Moves between classes are split into segments of at most ``motion.max_steps_per_
 (each settled before the next); a position-controlled goal may not jump further than that
 from where the servo is (the guard refuses it). Any bus error during a command stops the
 hand (every servo held at its present position) and becomes a
-:class:`~hub.gripper.base.GripperCommError`, or a :class:`~hub.gripper.base.GripperFault` for
+:class:`~inhand.hub.gripper.base.GripperCommError`, or a :class:`~inhand.hub.gripper.base.GripperFault` for
 a hardware condition, after which ``safety.fault_policy`` applies and motion is refused until
 :meth:`ServoGripper.clear_fault`. The watchdog holds the hand when ``feed()`` (or any command)
 has not come for ``safety.watchdog_s``; between commands it polls for hardware errors.
@@ -40,10 +40,10 @@ from dataclasses import dataclass
 from types import TracebackType
 from typing import Literal, Protocol
 
-from common.logs import OncePerKind
-from hub.dynamixel.bus import ServoBus
-from hub.dynamixel.errors import ServoError, ServoHardwareError, ServoTimeoutError
-from hub.gripper.base import (
+from inhand.common.logs import OncePerKind
+from inhand.hub.dynamixel.bus import ServoBus
+from inhand.hub.dynamixel.errors import ServoError, ServoHardwareError, ServoTimeoutError
+from inhand.hub.gripper.base import (
     Gripper,
     GripperConfig,
     GripperError,
@@ -56,8 +56,8 @@ from hub.gripper.base import (
     GripperStateError,
     ServoState,
 )
-from hub.gripper.calibration import Calibration, ServoCalibration
-from hub.gripper.safety import GoalGuard, Watchdog, translate
+from inhand.hub.gripper.calibration import Calibration, ServoCalibration
+from inhand.hub.gripper.safety import GoalGuard, Watchdog, translate
 
 log = logging.getLogger(__name__)
 
@@ -78,7 +78,7 @@ _SNAP = 0.25  # classes: a hold this close to the commanded pose keeps the comma
 
 
 class StopSignal(Protocol):
-    """Anything with ``is_set()``: a ``threading.Event`` or ``common.session.StopFlag``."""
+    """Anything with ``is_set()``: a ``threading.Event`` or ``inhand.common.session.StopFlag``."""
 
     def is_set(self) -> bool: ...
 

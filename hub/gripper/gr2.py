@@ -16,7 +16,7 @@ orientation.
   (``a_left = grasp_left + Δd``, ``a_right = grasp_right - Δd``), the other is torque-limited
   at ``torque.hold`` with its goal ``gr2.overshoot`` (OpenHand ~0.15) beyond its nominal
   position, so it yields while keeping the grasp. Roles swap with the direction of motion;
-  the finger whose torque goes down is switched first (see :mod:`hub.gripper.driver`).
+  the finger whose torque goes down is switched first (see :mod:`inhand.hub.gripper.driver`).
 - **Release**: both fingers position-controlled to ``gr2.open``.
 """
 
@@ -24,7 +24,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 
-from hub.gripper.driver import Drive, Plan, Reading, ServoGripper
+from inhand.hub.gripper.driver import Drive, Plan, Reading, ServoGripper
 
 __all__ = ["Gr2Gripper"]
 

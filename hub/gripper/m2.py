@@ -19,7 +19,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 
-from hub.gripper.driver import Drive, Plan, Reading, ServoGripper
+from inhand.hub.gripper.driver import Drive, Plan, Reading, ServoGripper
 
 __all__ = ["M2Gripper"]
 

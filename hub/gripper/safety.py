@@ -3,13 +3,13 @@
 - :class:`GoalGuard` is the only code in the gripper package that writes Goal Position. Every
   goal is checked against the calibrated hard limits (``min_ticks..max_ticks`` per servo) and,
   for position-controlled manipulation moves, against the per-move jump bound; a goal that
-  fails is never sent (:class:`~hub.gripper.base.GripperLimitError`, nothing of that command
+  fails is never sent (:class:`~inhand.hub.gripper.base.GripperLimitError`, nothing of that command
   is written). Goals go out in one SYNC_WRITE so the servos start together.
 - :class:`Watchdog` runs one thread: if the controlling loop has not fed it for longer than
   ``timeout_s`` while armed, it calls ``on_stall`` once (the driver holds the hand: goal :=
   present position) and disarms until the next feed; it also calls ``on_idle`` at
   ``monitor_hz`` (the driver polls the servos for hardware errors while nothing else runs).
-- :func:`translate` turns a :class:`~hub.dynamixel.errors.ServoError` into the gripper's error
+- :func:`translate` turns a :class:`~inhand.hub.dynamixel.errors.ServoError` into the gripper's error
   naming the servo (by id and role), the register and the cause.
 """
 
@@ -21,10 +21,10 @@ import time
 from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
 
-from hub.dynamixel.bus import ServoBus
-from hub.dynamixel.errors import ServoError, ServoHardwareError, describe
-from hub.gripper.base import GripperCommError, GripperError, GripperFault, GripperLimitError
-from hub.gripper.calibration import ServoCalibration
+from inhand.hub.dynamixel.bus import ServoBus
+from inhand.hub.dynamixel.errors import ServoError, ServoHardwareError, describe
+from inhand.hub.gripper.base import GripperCommError, GripperError, GripperFault, GripperLimitError
+from inhand.hub.gripper.calibration import ServoCalibration
 
 log = logging.getLogger(__name__)
 

@@ -7,7 +7,7 @@ class c) factorises exactly as::
 
     p(o, c | z_1..t) = p(o | z_1..t) * p(c | o, z_1..t)
 
-so each object keeps its own location filter (:mod:`hub.manipulation.filter`: shift by the
+so each object keeps its own location filter (:mod:`inhand.hub.manipulation.filter`: shift by the
 move, optional motion-noise blur, Bayes update), and the object posterior is the prior times
 each object's accumulated **evidence**, the sum over moves of the log predictive likelihood
 ``log sum_c prior_o(c) * exp(ll_o(c))`` of that move under object o. Objects do not change
@@ -17,14 +17,14 @@ Shapes: beliefs ``(O, C)`` (each row a probability vector over the object's clas
 likelihoods ``(O, C)`` natural log (one offset shared by all objects: they must come from one
 model, or models whose likelihoods are comparable, e.g. histograms on shared bin edges),
 log evidence ``(O,)``. Pure numpy; the loop that drives a hand with it lives with the
-experiment (:mod:`hub.experiments.identification`).
+experiment (:mod:`inhand.experiments.identification`).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from hub.manipulation.filter import Estimator, Fill, estimate, predict, update
+from inhand.hub.manipulation.filter import Estimator, Fill, estimate, predict, update
 
 __all__ = ["certain_at", "joint_estimate", "joint_predict", "joint_update", "object_posterior",
            "uniform_beliefs"]
@@ -59,7 +59,7 @@ def joint_update(priors: np.ndarray, log_evidence: np.ndarray,
     """One move's evidence: per object the Bayes update, and its log evidence accumulated.
 
     ``priors`` (O, C), ``log_evidence`` (O,), ``log_likelihoods`` (O, C). Returns the
-    posteriors (O, C) (rows from :func:`hub.manipulation.filter.update`) and the new log
+    posteriors (O, C) (rows from :func:`inhand.hub.manipulation.filter.update`) and the new log
     evidence (O,). An object under which this move is impossible gets -inf evidence; its
     location belief is kept as it was.
     """
@@ -87,7 +87,7 @@ def joint_update(priors: np.ndarray, log_evidence: np.ndarray,
 def joint_predict(posteriors: np.ndarray, move: float, kernel: np.ndarray | None = None,
                   fill: Fill = "uniform") -> np.ndarray:
     """The prediction step of every object's filter: shift by ``move`` classes, blur by
-    ``kernel`` (see :func:`hub.manipulation.filter.predict`). Returns the priors (O, C)."""
+    ``kernel`` (see :func:`inhand.hub.manipulation.filter.predict`). Returns the priors (O, C)."""
     posteriors = _check_beliefs(posteriors, "posteriors")
     return np.stack([predict(p, move, kernel, fill) for p in posteriors])
 
@@ -114,7 +114,7 @@ def object_posterior(log_evidence: np.ndarray, log_prior: np.ndarray | None = No
 def joint_estimate(posteriors: np.ndarray, log_evidence: np.ndarray,
                    method: Estimator = "map") -> tuple[int, float, np.ndarray]:
     """The most probable object, its location estimate in class units (per ``method``, see
-    :func:`hub.manipulation.filter.estimate`) and the object posterior (O,)."""
+    :func:`inhand.hub.manipulation.filter.estimate`) and the object posterior (O,)."""
     posteriors = _check_beliefs(posteriors, "posteriors")
     po = object_posterior(log_evidence)
     if po.shape[0] != posteriors.shape[0]:

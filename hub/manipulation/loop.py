@@ -2,7 +2,7 @@
 
 Every move: observe K frames -> likelihood -> Bayes update -> estimate -> command toward the
 target -> move -> shift (and optionally blur) the posterior into the next prior. The same loop
-drives the hand online (:mod:`hub.manipulation.online`) and the offline "virtual environment"
+drives the hand online (:mod:`inhand.hub.manipulation.online`) and the offline "virtual environment"
 both papers use (:class:`TestSetEnvironment`: frames sampled from a test set at the true
 location, the true location shifted by each command).
 
@@ -19,8 +19,8 @@ from typing import Literal, Protocol
 
 import numpy as np
 
-from hub.manipulation.controller import Controller
-from hub.manipulation.filter import (
+from inhand.hub.manipulation.controller import Controller
+from inhand.hub.manipulation.filter import (
     Estimator,
     Evidence,
     Fill,
@@ -29,12 +29,12 @@ from hub.manipulation.filter import (
     update,
     weigh_evidence,
 )
-from hub.perception.features import FeatureSet
-from hub.perception.improved import LocationMethod, PaperMethod
+from inhand.hub.perception.features import FeatureSet
+from inhand.hub.perception.improved import LocationMethod, PaperMethod
 
 log = logging.getLogger(__name__)
 
-#: ``FilterConfig.evidence``: a form of :data:`hub.manipulation.filter.Evidence`, or "auto"
+#: ``FilterConfig.evidence``: a form of :data:`inhand.hub.manipulation.filter.Evidence`, or "auto"
 EvidenceSetting = Literal["auto", "mean", "sum"]
 
 
@@ -64,7 +64,7 @@ class FilterConfig:
 
     The papers: ``fill="uniform"``, no kernel, ``estimator="map"``, each move's log likelihood
     averaged over its frames and features (``evidence="mean"``,
-    :func:`hub.manipulation.filter.weigh_evidence`). Improvements: ``kernel`` (the
+    :func:`inhand.hub.manipulation.filter.weigh_evidence`). Improvements: ``kernel`` (the
     motion-noise prediction step), ``estimator="local"`` (continuous). ``evidence="auto"``
     takes the form that suits the model (:func:`evidence_for`).
     """
@@ -147,7 +147,7 @@ class Travel:
     ``turn_classes`` classes the new way after a reversal (or its first way after the grasp,
     which leaves the skin sheared neither way), the skin is between its two looks,
     and the direction is reported unknown (None) so that such a model scores the frames at
-    the looks between (:class:`hub.perception.improved.GaussianMethod`). An environment
+    the looks between (:class:`inhand.hub.perception.improved.GaussianMethod`). An environment
     whose frames do not follow the hand (a recorded test set) says their direction itself, by
     a ``frames_direction()`` method.
     """

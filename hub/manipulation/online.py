@@ -19,17 +19,23 @@ from typing import TypeVar
 
 import numpy as np
 
-from common.session import StopFlag, ZenohOptions, add_zenoh_arguments, make_config, open_session
-from hub.collect import RigContext, attach_sensors, observe
-from hub.config import HubConfig, load_hub_config, load_rig_gripper
-from hub.dataset import check_rig, load_feature_sets
-from hub.fusion import GatherError, SensorLostError
-from hub.manipulation.filter import learn_motion_kernel
-from hub.manipulation.loop import FilterConfig, ManipulationRun, manipulate
-from hub.manipulation.trajectories import from_csv, sinusoid, stepped
-from hub.perception.features import FeatureSet
-from hub.perception.improved import LocationMethod, make_method
-from hub.transient import redo
+from inhand.common.session import (
+    StopFlag,
+    ZenohOptions,
+    add_zenoh_arguments,
+    make_config,
+    open_session,
+)
+from inhand.hub.collect import RigContext, attach_sensors, observe
+from inhand.hub.config import HubConfig, load_hub_config, load_rig_gripper
+from inhand.hub.dataset import check_rig, load_feature_sets
+from inhand.hub.fusion import GatherError, SensorLostError
+from inhand.hub.manipulation.filter import learn_motion_kernel
+from inhand.hub.manipulation.loop import FilterConfig, ManipulationRun, manipulate
+from inhand.hub.manipulation.trajectories import from_csv, sinusoid, stepped
+from inhand.hub.perception.features import FeatureSet
+from inhand.hub.perception.improved import LocationMethod, make_method
+from inhand.hub.transient import redo
 
 log = logging.getLogger(__name__)
 
@@ -52,9 +58,9 @@ class SensorOutage:
 
 
 class RigEnvironment:
-    """The loop's :class:`~hub.manipulation.loop.Environment` on a live rig.
+    """The loop's :class:`~inhand.hub.manipulation.loop.Environment` on a live rig.
 
-    A sensor lost while gathering (:class:`~hub.fusion.SensorLostError`) holds the hand at
+    A sensor lost while gathering (:class:`~inhand.hub.fusion.SensorLostError`) holds the hand at
     once; then ``[manipulate] on_sensor_lost`` decides: "abort" raises the error (naming the
     sensor, saying the hand is held), "resume" waits up to ``sensor_return_timeout_s`` for
     every sensor's liveliness, fetches the rest pins again (a restarted agent may have
@@ -199,7 +205,7 @@ def train_method(name: str, train_files: list[str],
                  cfg: HubConfig | None = None) -> tuple[LocationMethod, FeatureSet]:
     """Fit method ``name`` on dataset files; returns it and the training feature set.
 
-    With ``cfg``, files recorded on another rig are refused first (:func:`hub.dataset.check_rig`).
+    With ``cfg``, files recorded on another rig are refused first (:func:`inhand.hub.dataset.check_rig`).
     """
     fs, datasets = load_feature_sets(train_files)
     if cfg is not None:
@@ -239,7 +245,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from hub.gripper import make_gripper
+    from inhand.hub.gripper import make_gripper
 
     cfg = load_hub_config(args.config)
     method_name = args.method or cfg.perception.method

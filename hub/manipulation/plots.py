@@ -20,7 +20,7 @@ def _plt():  # type: ignore[no-untyped-def]
 def plot_trajectories(runs: Mapping[str, object], path: str | Path, *, title: str, units: str) -> Path:
     """Target and actual trajectories of several runs (seed 000 Figs. 9-11, seed 001 Fig. 9).
 
-    ``runs``: label -> :class:`~hub.manipulation.loop.ManipulationRun`.
+    ``runs``: label -> :class:`~inhand.hub.manipulation.loop.ManipulationRun`.
     """
     plt = _plt()
     fig, ax = plt.subplots(figsize=(8, 3.6), dpi=110)

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from common.errors import InhandError
+from inhand.common.errors import InhandError
 
 
 class TrajectoryError(InhandError, ValueError):

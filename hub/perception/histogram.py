@@ -44,7 +44,7 @@ from typing import Any
 
 import numpy as np
 
-from common.errors import InhandError
+from inhand.common.errors import InhandError
 
 log = logging.getLogger(__name__)
 
@@ -319,7 +319,7 @@ class HistogramModel:
 
     def save(self, path: str | Path) -> None:
         """Write the model and its metadata to an ``.npz`` file, atomically."""
-        from hub.dataset import write_npz_atomic
+        from inhand.hub.dataset import write_npz_atomic
 
         header = {
             "format": FORMAT, "format_version": FORMAT_VERSION,

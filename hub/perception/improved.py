@@ -1,7 +1,7 @@
 """Location models that do better than the seed papers' on the same data, and the method registry.
 
-Every method has the same small interface (:class:`~hub.perception.method.LocationMethod`,
-with the shared behaviour in :mod:`hub.perception.method`). Each improvement can be switched
+Every method has the same small interface (:class:`~inhand.hub.perception.method.LocationMethod`,
+with the shared behaviour in :mod:`inhand.hub.perception.method`). Each improvement can be switched
 on alone, so its effect is measurable on its own:
 
 (a) continuous estimate between classes: ``estimator="parabola"`` fits a parabola through the
@@ -48,14 +48,14 @@ import numpy as np
 from scipy.signal import fftconvolve, savgol_filter
 from scipy.special import logsumexp
 
-from hub.perception.histogram import (
+from inhand.hub.perception.histogram import (
     DEFAULT_BINS,
     DEFAULT_FLOOR,
     HistogramModel,
     bin_index,
     histogram_counts,
 )
-from hub.perception.method import (  # noqa: F401 - the interface is re-exported for its users
+from inhand.hub.perception.method import (  # noqa: F401 - the interface is re-exported for its users
     ESTIMATORS,
     LOCAL_WINDOW,
     BaseMethod,

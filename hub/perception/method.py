@@ -3,13 +3,13 @@
 :class:`LocationMethod` is what the validation and the manipulation loop use: ``fit`` on
 training features, ``frame_log_likelihood`` per frame and class, ``log_likelihood`` of K
 frames (their sum: frames independent given the class; how the manipulation filter weighs it:
-:func:`hub.manipulation.filter.weigh_evidence`), ``decide``
+:func:`inhand.hub.manipulation.filter.weigh_evidence`), ``decide``
 (most likely class), ``estimate`` (a continuous location in label units) and ``posterior``.
 :class:`BaseMethod` implements it around two hooks a concrete method fills (``_fit``,
 ``_raw_frame_ll``): input checks, the continuous estimators (pure functions below), the
 direction of travel of each training frame as a mode index, and the temperature learnt by
 cross-validation over training sets (``calibrate=True``). The concrete methods and their
-registry are in :mod:`hub.perception.improved`.
+registry are in :mod:`inhand.hub.perception.improved`.
 """
 
 from __future__ import annotations
@@ -23,8 +23,8 @@ import numpy as np
 from scipy.optimize import minimize_scalar
 from scipy.special import logsumexp
 
-from hub.perception.features import FeatureSet
-from hub.perception.histogram import check_training
+from inhand.hub.perception.features import FeatureSet
+from inhand.hub.perception.histogram import check_training
 
 log = logging.getLogger(__name__)
 
@@ -403,7 +403,7 @@ class ScaledLikelihood:
     For ablations of how much one move's evidence weighs against the shifted prior: the
     decision of a move is unchanged, its posterior is not (``bench/online_synth.py
     --improved-ll-scale``). The papers' mean over K frames and F features is not done here but
-    in the manipulation filter, :func:`hub.manipulation.filter.weigh_evidence`. Every other
+    in the manipulation filter, :func:`inhand.hub.manipulation.filter.weigh_evidence`. Every other
     attribute is the wrapped method's.
     """
 

@@ -36,8 +36,8 @@ from typing import Any, Protocol
 import numpy as np
 from scipy.special import logsumexp
 
-from hub.perception.features import FeatureSet
-from hub.perception.improved import LocationMethod
+from inhand.hub.perception.features import FeatureSet
+from inhand.hub.perception.improved import LocationMethod
 
 log = logging.getLogger(__name__)
 
@@ -55,7 +55,7 @@ PAPER_REGIONS: dict[str, dict[str, tuple[float, float]]] = {
 
 class Scorer(Protocol):
     """What the Monte Carlo needs of a fitted model (any :class:`LocationMethod`, or the bare
-    :class:`~hub.perception.histogram.HistogramModel`)."""
+    :class:`~inhand.hub.perception.histogram.HistogramModel`)."""
 
     @property
     def class_values(self) -> np.ndarray: ...
@@ -325,7 +325,7 @@ def stratified_split(data: FeatureSet, test_fraction: float = 0.2,
 
     Each class gives ``round(test_fraction * its moves)`` of its moves (at least one, and at
     least one left for training) to the test set, so that a virtual environment built on the
-    test set (:class:`hub.manipulation.loop.TestSetEnvironment`) has every class, which a
+    test set (:class:`inhand.hub.manipulation.loop.TestSetEnvironment`) has every class, which a
     plain random split of a few frames per class does not guarantee. Raises ``ValueError``
     for a class with fewer than two moves.
     """

@@ -1,10 +1,10 @@
 """The digital twin's camera: renders the twin world's true pins of one sensor into frames.
 
-The twin world (``hub.twin.world``) publishes, on ``keys.sim_contact(rig, sensor)``, a
-:class:`common.wire.SensorContact` with the true (noise-free) pin image positions whenever the
+The twin world (``inhand.twin.world``) publishes, on ``keys.sim_contact(rig, sensor)``, a
+:class:`inhand.common.wire.SensorContact` with the true (noise-free) pin image positions whenever the
 contact changes and as a heartbeat. This source keeps only the newest one (a ``RingChannel``
 of one: nothing runs in Zenoh's callback thread) and, at the configured camera rate, renders
-it with :class:`edge.render.FrameRenderer`: the frames then go through the real detector and
+it with :class:`inhand.twin.render.FrameRenderer`: the frames then go through the real detector and
 tracker, exactly as a real camera's would. Only the physics is simulated.
 
 A frame's ``capture_ns`` is the moment the scene was sampled (the newest contact taken),
@@ -19,23 +19,37 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import zenoh
 
-from common import keys
-from common.errors import WireError
-from common.logs import OncePerKind
-from common.wire import SensorContact, decode
-from edge.config import SyntheticSection
-from edge.render import FrameRenderer
-from edge.sources.base import Frame, FrameSource, FrameTimeout, SourceError, check_age
+from inhand.common import keys
+from inhand.common.config import from_dict, setting
+from inhand.common.errors import WireError
+from inhand.common.logs import OncePerKind
+from inhand.common.wire import SensorContact, decode
+from inhand.edge.sources.base import Frame, FrameSource, FrameTimeout, SourceError, check_age
+from inhand.twin.render import FrameRenderer, RenderParams
 
 log = logging.getLogger(__name__)
 
-__all__ = ["SyntheticCamera"]
+__all__ = ["SyntheticCamera", "SyntheticSection"]
 
 _POLL_S = 0.005  # while no contact has arrived yet
+
+
+@dataclass(frozen=True)
+class SyntheticSection:
+    """An edge config's ``[source.synthetic]``: renders the twin world's true pins of this
+    sensor at ``fps`` with :class:`inhand.twin.render.FrameRenderer` (``render`` must match the
+    twin's ``[sensors.<name>.render]`` and optics: image size, window, pin size)."""
+
+    fps: float = setting(60.0, lo=0.1, hi=2000.0)
+    seed: int = setting(0, lo=0, hi=2**63 - 1)
+    render: RenderParams = field(default_factory=RenderParams)
 
 
 class SyntheticCamera(FrameSource):
@@ -43,17 +57,19 @@ class SyntheticCamera(FrameSource):
 
     kind = "synthetic"
 
-    def __init__(self, cfg: SyntheticSection, session: zenoh.Session, rig: str, sensor: str,
-                 name: str | None = None) -> None:
+    def __init__(self, cfg: SyntheticSection | Mapping[str, Any], session: zenoh.Session, rig: str,
+                 sensor: str, name: str | None = None) -> None:
         super().__init__()
-        self.cfg = cfg
+        # An edge config holds the table as read (inhand.edge.config.SourceSection.synthetic).
+        self.cfg = cfg if isinstance(cfg, SyntheticSection) else from_dict(
+            SyntheticSection, cfg, source="[source.synthetic]", prefix="source.synthetic.")
         self.session = session
         self.rig, self.sensor = rig, sensor
         self.key = keys.sim_contact(rig, sensor)
         self.name = name or f"synthetic-{sensor}"
         self._sub: zenoh.Subscriber | None = None
         self._renderer: FrameRenderer | None = None
-        self._period = 1.0 / cfg.fps
+        self._period = 1.0 / self.cfg.fps
         self._next_t = 0.0
         self._index = 0
         self._bad = OncePerKind(log)

@@ -22,19 +22,18 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from hub.dataset import load_feature_sets
-from hub.experiment import (
+from inhand.experiments.end_to_end import (
     GR2_ONLINE_PLACEMENT_MM,
     GR2_ONLINE_PLACEMENT_SIGMA_MM,
     _start_class,
     filter_configs,
     models_for,
 )
-from hub.experiments.figures import plot_errors_by, plot_mean_trajectories
-from hub.experiments.paper_values import GR2_TABLE_III, TABLE_III_SOURCE, with_source
-from hub.experiments.placement_curve import fit_v
-from hub.experiments.rig import RIGS, hub_config
-from hub.experiments.runner import (
+from inhand.experiments.figures import plot_errors_by, plot_mean_trajectories
+from inhand.experiments.paper_values import GR2_TABLE_III, TABLE_III_SOURCE, with_source
+from inhand.experiments.placement_curve import fit_v
+from inhand.experiments.rig import RIGS, hub_config
+from inhand.experiments.runner import (
     Experiment,
     PlanBase,
     fmt,
@@ -46,10 +45,11 @@ from hub.experiments.runner import (
     table,
     training_placement_mm,
 )
-from hub.manipulation.loop import ManipulationRun
-from hub.manipulation.online import make_targets
-from hub.perception.validate import monte_carlo
-from hub.twinrig import write_twin_config
+from inhand.hub.dataset import load_feature_sets
+from inhand.hub.manipulation.loop import ManipulationRun
+from inhand.hub.manipulation.online import make_targets
+from inhand.hub.perception.validate import monte_carlo
+from inhand.twin.rig import write_twin_config
 
 NAME = "seed001-placement"
 DEFAULT_RUNS = 5  # seed 001: "the experiment is run 5 times at each initial placement"
@@ -70,7 +70,7 @@ class Plan(PlanBase):
     # Table III's placements are the paper's, whose "0 mm" online runs erred like its other online
     # runs (5.7 deg): each test placement's twin session holds the object this much further on
     online_placement_mm: float = GR2_ONLINE_PLACEMENT_MM
-    # each test session's grasps within this rms of it (hub.experiment.GR2_ONLINE_PLACEMENT_SIGMA_MM)
+    # each test session's grasps within this rms of it (inhand.experiments.end_to_end.GR2_ONLINE_PLACEMENT_SIGMA_MM)
     online_placement_sigma_mm: float | None = GR2_ONLINE_PLACEMENT_SIGMA_MM
 
     def pooled_counts(self) -> dict[float, int]:
@@ -223,7 +223,7 @@ def _report(ex: Experiment, p: Plan, rows: list[dict], runs_by: dict) -> None:
         ex.sections += [
             "### Where each curve is lowest", "",
             "A V fitted to each row of online errors, `e = floor + slope * |placement - at|` "
-            "(least squares, floor and slope >= 0; `hub/experiments/placement_curve.py`): *at* is the "
+            "(least squares, floor and slope >= 0; `experiments/placement_curve.py`): *at* is the "
             "placement at which the online object sat closest to where it was trained, *floor* the "
             "error left there, the part that does not come from the placement; a large rms residual "
             "says the curve is no V, *flat* that no placement is best.", "",

@@ -1,7 +1,7 @@
 """Online manipulation on the twin in one process: the loop's environment over :class:`TwinSynth`.
 
 The fast path for studying the active loop: the same physics (slip, backlash, the rolling
-friction's shear) and the same edge software on every frame as :mod:`hub.twin.synth`, on its
+friction's shear) and the same edge software on every frame as :mod:`inhand.twin.synth`, on its
 simulated clock, without Zenoh, processes or the servo bus. What it leaves out is what the
 over-Zenoh runs add: the gripper driver's motion profile and timing. Use it to compare filters
 and protocols quickly; report online figures from the real path (``inhand-hub demo``,
@@ -15,18 +15,18 @@ from __future__ import annotations
 
 import numpy as np
 
-from hub.twin.synth import TwinSynth
+from inhand.twin.synth import TwinSynth
 
 __all__ = ["SynthEnvironment"]
 
 
 class SynthEnvironment:
-    """:class:`hub.manipulation.loop.Environment` on a :class:`TwinSynth` session.
+    """:class:`inhand.hub.manipulation.loop.Environment` on a :class:`TwinSynth` session.
 
     Grasps afresh (open, grasp: a new placement error) and walks from the grasp to class
     ``start``; or, given ``holding`` (the class where a previous run on this session left the
     object, its :meth:`position`), keeps that grasp and walks from there to ``start`` (the
-    successive runs of :data:`hub.experiments.rig.OnlineGrasp`). :meth:`observe` returns K =
+    successive runs of :data:`inhand.experiments.rig.OnlineGrasp`). :meth:`observe` returns K =
     ``frames`` frames of deflections (K, F) px after the move settled; :meth:`true_location`
     the plant's true pose (label units).
     """

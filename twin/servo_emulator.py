@@ -5,7 +5,7 @@
         emu.external_load = my_physics  # optional: (servo_id, position) -> load fraction
         emu.on_tick = my_world          # optional: ({servo_id: position}) -> None, every tick
 
-What it speaks (both MX-28 firmwares, tables from :mod:`hub.dynamixel.control_table`):
+What it speaks (both MX-28 firmwares, tables from :mod:`inhand.hub.dynamixel.control_table`):
 
 - Protocol 2.0: PING (also broadcast), READ, WRITE, REG_WRITE, ACTION, FACTORY_RESET, REBOOT,
   CLEAR, SYNC_READ, SYNC_WRITE, FAST_SYNC_READ, BULK_READ, BULK_WRITE, FAST_BULK_READ;
@@ -61,7 +61,7 @@ Same process as the host? dynamixel-sdk's stock ``PortHandler.readPort`` polls w
 timeout, which can starve the emulator's threads of the GIL for tens of milliseconds (a
 reply then misses the timeout now and then). ``ServoBus`` waits in ``select`` instead and is
 fine in-process; for the stock SDK run the emulator in its own process:
-``python -m hub.twin.servo_emulator --protocol 2 --ids 1 2`` prints the pty path.
+``python -m inhand.twin.servo_emulator --protocol 2 --ids 1 2`` prints the pty path.
 """
 
 from __future__ import annotations
@@ -83,19 +83,19 @@ from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Literal
 
-from common.config import setting
-from common.logs import OncePerKind
-from hub.dynamixel.control_table import (
+from inhand.common.config import setting
+from inhand.common.logs import OncePerKind
+from inhand.hub.dynamixel.control_table import (
     TICKS_PER_REV,
     baud_from_register,
     baud_register,
     mx28,
 )
-from hub.dynamixel.errors import (
+from inhand.hub.dynamixel.errors import (
     HW_OVERLOAD,
 )
-from hub.twin import dxl_packets as pk
-from hub.twin.servo_model import P2_MODES, EmulatedServo, move
+from inhand.twin import dxl_packets as pk
+from inhand.twin.servo_model import P2_MODES, EmulatedServo, move
 
 log = logging.getLogger(__name__)
 
@@ -892,7 +892,7 @@ class ServoEmulator:
 # ---------------------------------------------------------------------- command line
 def _parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p = argparse.ArgumentParser(
-        prog="python -m hub.twin.servo_emulator",
+        prog="python -m inhand.twin.servo_emulator",
         description="Run an emulated MX-28 bus on a pseudo-terminal; prints its path, runs until "
         "SIGINT/SIGTERM.",
     )

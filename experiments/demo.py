@@ -26,11 +26,11 @@ import sys
 import time
 from pathlib import Path
 
-from common import __version__
-from common.atomic import write_text_atomic
-from common.session import StopFlag
-from hub.collect import CollectError
-from hub.experiment import GR2_ONLINE_PLACEMENT_MM, plans, run_hand
+from inhand.common import __version__
+from inhand.common.atomic import write_text_atomic
+from inhand.common.session import StopFlag
+from inhand.experiments.end_to_end import GR2_ONLINE_PLACEMENT_MM, plans, run_hand
+from inhand.hub.collect import CollectError
 
 log = logging.getLogger(__name__)
 
@@ -154,7 +154,7 @@ def _run_concurrent(args: argparse.Namespace, out: Path, stop: StopFlag) -> tupl
     hands = [p.hand for p in plans(args.quick)]
     children: dict[str, subprocess.Popen[bytes]] = {}
     for hand in hands:
-        cmd = [sys.executable, "-m", "hub.cli"]
+        cmd = [sys.executable, "-m", "inhand.hub.cli"]
         if args.log_level:
             cmd += ["--log-level", args.log_level]
         cmd += ["demo", "--hand", hand, "--out", str(out), "--part", "--serial"]

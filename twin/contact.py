@@ -4,7 +4,7 @@ Geometry first (per hand), then one displacement law for every sensor.
 
 Geometry: :func:`thumb_contact` (M2, TacThumb) and :func:`gr2_contacts` (GR2, two TacTips)
 turn the object's pose, diameter, grip force, friction state and placement into a
-:class:`ContactState` per sensor, in that sensor's skin frame (see :mod:`hub.twin.layouts`):
+:class:`ContactState` per sensor, in that sensor's skin frame (see :mod:`inhand.twin.layouts`):
 
 - M2: the contact centre is at ``x = start_mm + pose + placement`` mm from the thumb's tip
   (the paper's 0 mm is 15 mm from the tip; +pose rolls towards the palm).
@@ -42,7 +42,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from common.config import setting
+from inhand.common.config import setting
 
 __all__ = [
     "ContactParams",

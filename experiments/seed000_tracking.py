@@ -16,15 +16,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hub.dataset import load_feature_sets
-from hub.experiment import _start_class, filter_configs, models_for
-from hub.experiments.paper_values import M2_TRACKING, SEED000, with_source
-from hub.experiments.rig import RIGS, hub_config
-from hub.experiments.runner import Experiment, PlanBase, fmt, ideal_error, pm, run_entry, table
-from hub.manipulation.loop import ManipulationRun, TestSetEnvironment, manipulate
-from hub.manipulation.online import make_targets
-from hub.manipulation.plots import plot_trajectories
-from hub.perception.validate import PAPER_REGIONS, monte_carlo
+from inhand.experiments.end_to_end import _start_class, filter_configs, models_for
+from inhand.experiments.paper_values import M2_TRACKING, SEED000, with_source
+from inhand.experiments.rig import RIGS, hub_config
+from inhand.experiments.runner import Experiment, PlanBase, fmt, ideal_error, pm, run_entry, table
+from inhand.hub.dataset import load_feature_sets
+from inhand.hub.manipulation.loop import ManipulationRun, TestSetEnvironment, manipulate
+from inhand.hub.manipulation.online import make_targets
+from inhand.hub.manipulation.plots import plot_trajectories
+from inhand.hub.perception.validate import PAPER_REGIONS, monte_carlo
 
 NAME = "seed000-tracking"
 HELP = "seed 000 Figs. 9-11: offline vs online tracking, M2, 20/25/30 mm cylinders"

@@ -9,11 +9,11 @@ Sections (every key optional unless marked; ranges checked at load, errors name 
     [plant.gr2]  servo maps, gap/closure/roll geometry, grip wave;      [plant.gr2.slip]
     [sensors.<name>]  kind = "tacthumb" | "tactip", side (gr2: "left"/"right"), pins, dome,
                       drift; [sensors.<name>.optics], [sensors.<name>.contact],
-                      [sensors.<name>.render] (edge.render.RenderParams; the window is
+                      [sensors.<name>.render] (inhand.twin.render.RenderParams; the window is
                       always taken from the optics)
     [world]      publish_hz, poll_hz, history, truth_csv
-    [zenoh]      common.config.ZenohSection
-    [bus]        hub.twin.servo_emulator.EmulatorConfig (protocol, baudrate, timing, faults);
+    [zenoh]      inhand.common.config.ZenohSection
+    [bus]        inhand.twin.servo_emulator.EmulatorConfig (protocol, baudrate, timing, faults);
                  ids and power-on positions are taken from the plant
     [host]       timeout_ms, retries, call_timeout_s: what a driver on this emulated bus must
                  allow (:class:`HostSection`)
@@ -30,13 +30,13 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Literal
 
-from common.config import RigSection, ZenohSection, load, setting
-from edge.render import TACTHUMB_640, TACTIP331_640, TACTIP_640, RenderParams
-from hub.twin.contact import ContactParams
-from hub.twin.layouts import CapGeometry, tacthumb_layout, tactip_layout
-from hub.twin.optics import SensorModel, tacthumb_model, tactip_model
-from hub.twin.plant import Gr2Params, M2Params, gr2_range_deg
-from hub.twin.servo_emulator import EmulatorConfig
+from inhand.common.config import RigSection, ZenohSection, load, setting
+from inhand.twin.contact import ContactParams
+from inhand.twin.layouts import CapGeometry, tacthumb_layout, tactip_layout
+from inhand.twin.optics import SensorModel, tacthumb_model, tactip_model
+from inhand.twin.plant import Gr2Params, M2Params, gr2_range_deg
+from inhand.twin.render import TACTHUMB_640, TACTIP331_640, TACTIP_640, RenderParams
+from inhand.twin.servo_emulator import EmulatorConfig
 
 __all__ = [
     "ObjectSection",
@@ -134,7 +134,7 @@ class HostSection:
     The emulated bus is a process on a shared machine, not servos with their own
     microcontrollers: on a busy machine its replies can come later than the SDK's 34 ms, so a
     driver talking to it waits ``timeout_ms`` per attempt, ``retries`` extra attempts, and
-    ``call_timeout_s`` for its port's owner thread. :meth:`hub.twinrig.TwinRig.gripper_config`
+    ``call_timeout_s`` for its port's owner thread. :meth:`inhand.twin.rig.TwinRig.gripper_config`
     applies these to the hub's gripper config; the shipped gripper configs keep the values real
     hardware needs.
     """
@@ -192,7 +192,7 @@ def _kinds(sensors: dict[str, SensorSection]) -> str:
 
 
 def load_twin_config(path: str | Path) -> TwinConfig:
-    """Read a twin TOML file; raises :class:`common.errors.ConfigError` naming file and key."""
+    """Read a twin TOML file; raises :class:`inhand.common.errors.ConfigError` naming file and key."""
     return load(TwinConfig, path)
 
 

@@ -1,9 +1,9 @@
 """The twin's world: a hand (plant), its object and its sensors, stepped by servo positions.
 
 :class:`World` turns the servos' present positions into the ground truth
-(:class:`common.wire.WorldState`: the object's pose, grip force, placement) and, per sensor,
-the true pin image positions (:class:`common.wire.SensorContact`) that a synthetic camera
-renders (``edge.render.FrameRenderer(params).render(contact.pins)``). Every state is kept in
+(:class:`inhand.common.wire.WorldState`: the object's pose, grip force, placement) and, per sensor,
+the true pin image positions (:class:`inhand.common.wire.SensorContact`) that a synthetic camera
+renders (``inhand.twin.render.FrameRenderer(params).render(contact.pins)``). Every state is kept in
 ``World.truth`` (bounded) and optionally appended to a CSV file, for evaluation.
 
 :class:`WorldPublisher` puts them on Zenoh: ``keys.sim_world(rig)`` and
@@ -31,12 +31,12 @@ from typing import IO, Any
 import numpy as np
 import zenoh
 
-from common import keys
-from common.wire import SensorContact, WorldState, encode
-from edge.render import RenderParams
-from hub.twin.config import TwinConfig, build_sensor
-from hub.twin.optics import SensorModel
-from hub.twin.plant import Gr2Plant, M2Plant, Plant, PlantState
+from inhand.common import keys
+from inhand.common.wire import SensorContact, WorldState, encode
+from inhand.twin.config import TwinConfig, build_sensor
+from inhand.twin.optics import SensorModel
+from inhand.twin.plant import Gr2Plant, M2Plant, Plant, PlantState
+from inhand.twin.render import RenderParams
 
 log = logging.getLogger(__name__)
 

@@ -1,6 +1,6 @@
 """One twin session of an experiment: the rig as separate processes, this process the hub.
 
-:class:`RigSession` brings up :class:`hub.twinrig.TwinRig` (the twin's servo bus and world,
+:class:`RigSession` brings up :class:`inhand.twin.rig.TwinRig` (the twin's servo bus and world,
 one edge agent per sensor), opens the hub's Zenoh session and the real gripper driver on the
 emulated bus, and attaches the sensors. It then collects training/test sets (a new grasp per
 set, as the papers' sets were separate runs) and runs online manipulation, measuring against
@@ -9,7 +9,7 @@ previous run left, the hand first bringing the object back to the start class (s
 "five successive runs of the experiment", :data:`OnlineGrasp`).
 
 Twin configs that differ from the shipped ones (another placement, another seed) are written
-next to the results by :func:`hub.twinrig.write_twin_config`, so every run can be repeated from the files.
+next to the results by :func:`inhand.twin.rig.write_twin_config`, so every run can be repeated from the files.
 """
 
 from __future__ import annotations
@@ -24,17 +24,17 @@ from typing import Literal, TypeVar
 
 import numpy as np
 
-from common.errors import InhandError
-from common.progress import Progress
-from common.session import StopFlag, open_session
-from hub import transient
-from hub.collect import RigContext, attach_sensors, run_collect
-from hub.config import HubConfig, load_hub_config, load_rig_gripper
-from hub.fusion import SensorLostError
-from hub.manipulation.loop import FilterConfig, ManipulationRun, manipulate
-from hub.manipulation.online import RigEnvironment
-from hub.perception.improved import LocationMethod
-from hub.twinrig import REPO, TwinRig
+from inhand.common.errors import InhandError
+from inhand.common.progress import Progress
+from inhand.common.session import StopFlag, open_session
+from inhand.hub import transient
+from inhand.hub.collect import RigContext, attach_sensors, run_collect
+from inhand.hub.config import HubConfig, load_hub_config, load_rig_gripper
+from inhand.hub.fusion import SensorLostError
+from inhand.hub.manipulation.loop import FilterConfig, ManipulationRun, manipulate
+from inhand.hub.manipulation.online import RigEnvironment
+from inhand.hub.perception.improved import LocationMethod
+from inhand.twin.rig import REPO, TwinRig
 
 log = logging.getLogger(__name__)
 
@@ -94,7 +94,7 @@ def hub_config(path: Path, *, frames: int | None = None, moves: int | None = Non
 def attach_hub(rig: TwinRig, cfg: HubConfig, stack: contextlib.ExitStack) -> RigContext:
     """The hub's side of a running ``rig``: its Zenoh session, the real gripper driver on the
     emulated bus and the sensors (and the twin's truth), all closed by ``stack``."""
-    from hub.gripper import make_gripper
+    from inhand.hub.gripper import make_gripper
 
     session = stack.enter_context(open_session(rig.zenoh_config()))
     gripper = stack.enter_context(make_gripper(rig.gripper_config(load_rig_gripper(cfg))))

@@ -14,7 +14,7 @@ the right and its +y (along the cylinder axis) appears up.
   move towards the sphere's centre by ``dn``.
 
 With ``focal_px = 0`` the focal length is chosen so the skin fills the same window a
-:class:`edge.render.RenderParams` with ``window_radius = 0`` draws (the dome's rim on the
+:class:`inhand.twin.render.RenderParams` with ``window_radius = 0`` draws (the dome's rim on the
 window's rim; the pad's pins plus 1.5 pitches within the rectangle), so a renderer and a model
 built from the same image size agree without further settings.
 """
@@ -26,9 +26,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from edge.render import AUTO_WINDOW_FILL, RenderParams
-from hub.twin.contact import ContactParams, ContactState, pin_displacements
-from hub.twin.layouts import Layout, tacthumb_layout, tactip_layout
+from inhand.twin.contact import ContactParams, ContactState, pin_displacements
+from inhand.twin.layouts import Layout, tacthumb_layout, tactip_layout
+from inhand.twin.render import AUTO_WINDOW_FILL, RenderParams
 
 __all__ = [
     "FisheyeCamera",
@@ -87,7 +87,7 @@ class SensorModel:
     ``rest_pins_px()`` -> (N, 2) float32 px without contact; ``pins_px(state)`` -> (N, 2)
     float32 px under a :class:`ContactState` (None: at rest), in the layout's pin order.
     ``window``, ``window_center_px``, ``window_radius_px`` describe the sensor's viewing
-    window in :class:`edge.render.RenderParams` terms; :meth:`render_params` fills them in.
+    window in :class:`inhand.twin.render.RenderParams` terms; :meth:`render_params` fills them in.
     """
 
     def __init__(

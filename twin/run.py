@@ -22,11 +22,17 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
-from common.atomic import write_text_atomic
-from common.session import StopFlag, ZenohOptions, add_zenoh_arguments, make_config, open_session
-from hub.twin.config import TwinConfig, load_twin_config
-from hub.twin.servo_emulator import ServoEmulator
-from hub.twin.world import World, WorldPublisher
+from inhand.common.atomic import write_text_atomic
+from inhand.common.session import (
+    StopFlag,
+    ZenohOptions,
+    add_zenoh_arguments,
+    make_config,
+    open_session,
+)
+from inhand.twin.config import TwinConfig, load_twin_config
+from inhand.twin.servo_emulator import ServoEmulator
+from inhand.twin.world import World, WorldPublisher
 
 log = logging.getLogger(__name__)
 

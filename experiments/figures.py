@@ -1,4 +1,4 @@
-"""The experiments' figures beyond :mod:`hub.manipulation.plots` (same backend: matplotlib, Agg, PNG).
+"""The experiments' figures beyond :mod:`inhand.hub.manipulation.plots` (same backend: matplotlib, Agg, PNG).
 
 - :func:`plot_mean_trajectories` — seed 001 Figs. 9-11: per condition the actual trajectory
   averaged over runs, with the spread between runs as error bars every ``bar_every`` moves.
@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hub.manipulation.loop import ManipulationRun
+from inhand.hub.manipulation.loop import ManipulationRun
 
 
 def _plt():  # type: ignore[no-untyped-def]

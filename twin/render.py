@@ -1,7 +1,7 @@
 """Synthetic TacTip camera frames: bright pins inside a dark window, as a real sensor shows them.
 
 The digital twin's synthetic frame source calls this with the true pin image positions of a
-:class:`common.wire.SensorContact`; the real pin detector then runs on the result. So the
+:class:`inhand.common.wire.SensorContact`; the real pin detector then runs on the result. So the
 frames must look like a real TacTip's (see ``notes/tactile-software.md``): white pin tips
 (~1 mm, here anti-aliased discs with a soft edge, sub-pixel positioned) inside the sensor's
 dark window, optionally a bright surround outside it and LED glints on its rim, lens blur,

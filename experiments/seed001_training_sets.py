@@ -9,7 +9,7 @@ by default a condition's runs (both pipelines') start from one grasp, the paper'
 successive runs" (``online_grasp``). Then the 25, 30 and 35 mm cylinders
 (``deploy/rigs/gr2/hub-<d>mm.toml``: their Table I ranges; ``twin-<d>mm.toml``), 10 sets each,
 the same runs (Fig. 10), their online offset the 20 mm one scaled with the radius
-(:func:`hub.experiment.gr2_online_placement_mm`; docs/twin-calibration.md). Table II: per
+(:func:`inhand.experiments.end_to_end.gr2_online_placement_mm`; docs/twin-calibration.md). Table II: per
 cylinder the error over the full trajectory, its first 30 and last 30 moves, mean ± spread
 over runs.
 """
@@ -19,8 +19,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from hub.dataset import load_feature_sets
-from hub.experiment import (
+from inhand.experiments.end_to_end import (
     GR2_ONLINE_PLACEMENT_MM,
     GR2_ONLINE_PLACEMENT_SIGMA_MM,
     _start_class,
@@ -29,16 +28,16 @@ from hub.experiment import (
     models_for,
     online_twin,
 )
-from hub.experiments.figures import plot_mean_trajectories
-from hub.experiments.paper_values import (
+from inhand.experiments.figures import plot_mean_trajectories
+from inhand.experiments.paper_values import (
     GR2_TABLE_II,
     GR2_TRAINING_SETS,
     SEED001,
     TABLE_II_SOURCE,
     with_source,
 )
-from hub.experiments.rig import RIGS, hub_config
-from hub.experiments.runner import (
+from inhand.experiments.rig import RIGS, hub_config
+from inhand.experiments.runner import (
     Experiment,
     PlanBase,
     fmt,
@@ -50,9 +49,10 @@ from hub.experiments.runner import (
     table,
     training_placement_mm,
 )
-from hub.manipulation.loop import ManipulationRun
-from hub.manipulation.online import make_targets
-from hub.perception.validate import PAPER_REGIONS, monte_carlo
+from inhand.hub.dataset import load_feature_sets
+from inhand.hub.manipulation.loop import ManipulationRun
+from inhand.hub.manipulation.online import make_targets
+from inhand.hub.perception.validate import PAPER_REGIONS, monte_carlo
 
 NAME = "seed001-training-sets"
 DEFAULT_RUNS = 5  # seed 001: "The experiment is performed 5 times for each cylinder"
@@ -78,7 +78,7 @@ class Plan(PlanBase):
     runs: int = DEFAULT_RUNS
     iterations: int = 1000
     # the online runs' twin session holds the object this far from where the training grasps
-    # sat, each grasp within this rms (hub.experiment.GR2_ONLINE_PLACEMENT_SIGMA_MM)
+    # sat, each grasp within this rms (inhand.experiments.end_to_end.GR2_ONLINE_PLACEMENT_SIGMA_MM)
     online_placement_mm: float = GR2_ONLINE_PLACEMENT_MM
     online_placement_sigma_mm: float | None = GR2_ONLINE_PLACEMENT_SIGMA_MM
 

@@ -24,11 +24,11 @@ from pathlib import Path
 
 import zenoh
 
-from common.config import ZenohSection
-from common.errors import InhandError
-from common.session import free_loopback_port, make_config
-from hub.gripper.base import GripperConfig
-from hub.twin.config import load_twin_config
+from inhand.common.config import ZenohSection
+from inhand.common.errors import InhandError
+from inhand.common.session import free_loopback_port, make_config
+from inhand.hub.gripper.base import GripperConfig
+from inhand.twin.config import load_twin_config
 
 log = logging.getLogger(__name__)
 
@@ -115,7 +115,7 @@ class TwinRig:
     def start(self) -> TwinRig:
         port_file = self.logdir / "servo.port"
         port_file.unlink(missing_ok=True)
-        self._spawn("twin", ["hub.cli", "twin", "--config", str(self.twin_config), "--mode", "router",
+        self._spawn("twin", ["inhand.hub.cli", "twin", "--config", str(self.twin_config), "--mode", "router",
                              "--listen", self.endpoint, "--port-file", str(port_file), *self.twin_args])
         t_end = time.monotonic() + self.start_timeout_s
         while not port_file.exists():
@@ -126,7 +126,7 @@ class TwinRig:
             time.sleep(0.05)
         self.port = port_file.read_text().strip()
         for cfg in self.edge_configs:
-            self._spawn(f"edge-{cfg.stem}", ["edge.cli", "run", "--config", str(cfg),
+            self._spawn(f"edge-{cfg.stem}", ["inhand.edge.cli", "run", "--config", str(cfg),
                                              "--mode", "client", "--connect", self.endpoint])
         log.info("twin rig up: servo bus %s, zenoh %s, %d edge agent(s)", self.port, self.endpoint,
                  len(self.edge_configs))

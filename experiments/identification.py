@@ -4,8 +4,8 @@ Both seed papers name simultaneous object identification and localisation as fut
 the M2 with its TacThumb, one model is trained per cylinder (20, 25, 30 mm; training sets over
 Zenoh, a new grasp each). The hub is then handed an unknown cylinder: a twin session with that
 cylinder follows seed 000's stepped trajectory keeping a joint posterior over (object,
-location) — per object the location filter of :mod:`hub.manipulation.filter`, weighted by that
-object's accumulated evidence (:mod:`hub.manipulation.identify`) — and commands the hand from
+location) — per object the location filter of :mod:`inhand.hub.manipulation.filter`, weighted by that
+object's accumulated evidence (:mod:`inhand.hub.manipulation.identify`) — and commands the hand from
 the most probable object's location estimate. Reported per run: the identified object, after
 how many moves the identification became certain (p >= ``threshold`` from then on) and the
 location error.
@@ -27,29 +27,35 @@ from pathlib import Path
 
 import numpy as np
 
-from common.progress import Progress
-from hub.config import HubConfig
-from hub.dataset import load_feature_sets
-from hub.experiment import _start_class, filter_configs
-from hub.experiments.figures import plot_object_posteriors
-from hub.experiments.rig import RIGS, Interrupted, RigSession, hub_config
-from hub.experiments.runner import Experiment, PlanBase, fmt, ideal_error, pm, run_entry, table
-from hub.experiments.seed000_tracking import TWINS
-from hub.manipulation.controller import Controller
-from hub.manipulation.filter import weigh_evidence
-from hub.manipulation.identify import (
+from inhand.common.progress import Progress
+from inhand.experiments.end_to_end import _start_class, filter_configs
+from inhand.experiments.figures import plot_object_posteriors
+from inhand.experiments.rig import RIGS, Interrupted, RigSession, hub_config
+from inhand.experiments.runner import Experiment, PlanBase, fmt, ideal_error, pm, run_entry, table
+from inhand.experiments.seed000_tracking import TWINS
+from inhand.hub.config import HubConfig
+from inhand.hub.dataset import load_feature_sets
+from inhand.hub.manipulation.controller import Controller
+from inhand.hub.manipulation.filter import weigh_evidence
+from inhand.hub.manipulation.identify import (
     certain_at,
     joint_estimate,
     joint_predict,
     joint_update,
     uniform_beliefs,
 )
-from hub.manipulation.loop import Environment, FilterConfig, ManipulationRun, Travel, evidence_for
-from hub.manipulation.online import RigEnvironment, make_targets
-from hub.manipulation.plots import plot_trajectories
-from hub.perception.features import FeatureSet
-from hub.perception.improved import LocationMethod, make_method
-from hub.twinrig import write_twin_config
+from inhand.hub.manipulation.loop import (
+    Environment,
+    FilterConfig,
+    ManipulationRun,
+    Travel,
+    evidence_for,
+)
+from inhand.hub.manipulation.online import RigEnvironment, make_targets
+from inhand.hub.manipulation.plots import plot_trajectories
+from inhand.hub.perception.features import FeatureSet
+from inhand.hub.perception.improved import LocationMethod, make_method
+from inhand.twin.rig import write_twin_config
 
 NAME = "identify"
 DEFAULT_RUNS = 3  # per true cylinder
@@ -114,7 +120,7 @@ def identify_manipulate(env: Environment, model: LocationMethod, n_objects: int,
                         class_values: np.ndarray, cfg: FilterConfig = FilterConfig(), *, units: str = "",
                         on_move: Callable[[int], None] | None = None,
                         should_stop: Callable[[], bool] | None = None) -> IdentifyRun:
-    """The active loop of :func:`hub.manipulation.loop.manipulate` with the joint filter.
+    """The active loop of :func:`inhand.hub.manipulation.loop.manipulate` with the joint filter.
 
     ``model``: from :func:`fit_joint` (O*C classes); ``class_values`` (C,) label units, shared
     by the objects; ``targets`` (T,) label units. Commands follow the most probable object's

@@ -21,14 +21,14 @@ from typing import Any, Literal
 
 import numpy as np
 
-from common import __version__
-from common.session import StopFlag
-from hub.config import HubConfig
-from hub.dataset import Dataset
-from hub.experiments.rig import OnlineGrasp, RigSession
-from hub.manipulation.controller import Controller
-from hub.manipulation.loop import ManipulationRun
-from hub.perception.validate import ValidationResult
+from inhand.common import __version__
+from inhand.common.session import StopFlag
+from inhand.experiments.rig import OnlineGrasp, RigSession
+from inhand.hub.config import HubConfig
+from inhand.hub.dataset import Dataset
+from inhand.hub.manipulation.controller import Controller
+from inhand.hub.manipulation.loop import ManipulationRun
+from inhand.hub.perception.validate import ValidationResult
 
 log = logging.getLogger(__name__)
 
@@ -41,7 +41,7 @@ class PlanBase:
     and the direction the training sets are stepped in."""
 
     methods: tuple[str, ...] = ("paper", "improved")
-    # Training sets step up and down in turn, as the demo's (hub/experiment.py HandPlan): the
+    # Training sets step up and down in turn, as the demo's (experiments/end_to_end.py HandPlan): the
     # hand rolls the object both ways online, and a model trained one way misreads the other.
     direction: Literal["up", "alternate"] = "alternate"
     # A condition's online runs from one grasp, the hand returning the object to the start

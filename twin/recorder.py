@@ -32,8 +32,8 @@ from typing import Any
 import cv2
 import numpy as np
 
-from common.wire import WorldState
-from edge.render import FrameRenderer, RenderedFrame
+from inhand.common.wire import WorldState
+from inhand.twin.render import FrameRenderer, RenderedFrame
 
 log = logging.getLogger(__name__)
 
@@ -219,7 +219,7 @@ def record_sequence(
     overwrite: bool = False,
     meta: Mapping[str, Any] | None = None,
 ) -> Path:
-    """Step ``world`` (a :class:`hub.twin.world.World`) through ``positions`` and record
+    """Step ``world`` (a :class:`inhand.twin.world.World`) through ``positions`` and record
     ``frames_per_position`` rendered frames of every sensor at each; returns the folder.
 
     The renderers use ``world.render`` (the config's render parameters per sensor), seeded

@@ -11,7 +11,7 @@ true pose.
 
 The "paper" pipeline is exactly the seed papers' (histogram likelihood, MAP decision, shifted
 prior with uniform fill, each move's log likelihood averaged over its frames and features). The
-"improved" one uses the best calibrated method of :mod:`hub.perception.improved`, a continuous
+"improved" one uses the best calibrated method of :mod:`inhand.hub.perception.improved`, a continuous
 estimate and a motion-noise prediction step learnt from the training runs' true landing
 positions.
 """
@@ -26,21 +26,26 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
-from common.session import StopFlag
-from hub.collect import RigContext, run_collect
-from hub.config import HubConfig, load_hub_config
-from hub.dataset import load_feature_sets
-from hub.experiments.rig import attach_hub
-from hub.experiments.runner import training_placement_mm
-from hub.manipulation.loop import FilterConfig, ManipulationRun, TestSetEnvironment, manipulate
-from hub.manipulation.online import RigEnvironment, make_targets, motion_kernel
-from hub.manipulation.plots import plot_class_errors, plot_trajectories
-from hub.perception.features import FeatureSet
-from hub.perception.improved import LocationMethod, make_method
-from hub.perception.validate import PAPER_REGIONS, monte_carlo
-from hub.transient import redo
-from hub.twin.config import load_twin_config
-from hub.twinrig import TwinRig, write_twin_config
+from inhand.common.session import StopFlag
+from inhand.experiments.rig import attach_hub
+from inhand.experiments.runner import training_placement_mm
+from inhand.hub.collect import RigContext, run_collect
+from inhand.hub.config import HubConfig, load_hub_config
+from inhand.hub.dataset import load_feature_sets
+from inhand.hub.manipulation.loop import (
+    FilterConfig,
+    ManipulationRun,
+    TestSetEnvironment,
+    manipulate,
+)
+from inhand.hub.manipulation.online import RigEnvironment, make_targets, motion_kernel
+from inhand.hub.manipulation.plots import plot_class_errors, plot_trajectories
+from inhand.hub.perception.features import FeatureSet
+from inhand.hub.perception.improved import LocationMethod, make_method
+from inhand.hub.perception.validate import PAPER_REGIONS, monte_carlo
+from inhand.hub.transient import redo
+from inhand.twin.config import load_twin_config
+from inhand.twin.rig import TwinRig, write_twin_config
 
 log = logging.getLogger(__name__)
 
@@ -188,7 +193,7 @@ def online_twin(twin: str | Path, out: Path, online_placement_mm: float, *, refe
                 placement_sigma_mm: float | None = None) -> Path:
     """The twin config of an online session, written to ``out``: twin config ``twin`` with the
     object ``online_placement_mm`` from ``reference_mm`` (where the training grasps sat, mm
-    along the placement axis, :func:`hub.experiments.runner.training_placement_mm`: seed 001
+    along the placement axis, :func:`inhand.experiments.runner.training_placement_mm`: seed 001
     Table III places "relative to the training data"; None, as for sets without the twin's
     truth: the config's placement), each grasp placed within
     ``placement_sigma_mm`` rms of it (None: the config's), and the next seed (the online

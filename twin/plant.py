@@ -3,7 +3,7 @@
 Units and conventions:
 
 - Servo positions are **encoder ticks 0..4095** (what the emulated MX-28s report and what
-  :class:`common.wire.WorldState` carries). Each servo maps ticks to the OpenHand software's
+  :class:`inhand.common.wire.WorldState` carries). Each servo maps ticks to the OpenHand software's
   normalised position ``a`` in 0..1: ``ticks = 4095 * (lo + a * (hi - lo))``, or from ``hi``
   down for a reversed servo (:class:`ServoMap`). ``a`` increasing = that tendon or finger
   tightening / closing.
@@ -34,7 +34,7 @@ The model (numbers in the parameter classes, all from config):
   operator (backlash), plus a small sinusoidal nonlinearity that vanishes at both ends of the
   20 mm range, plus slip. Grip ``F = hold_force + grip_n_per_step * m`` (> 0: in contact).
 - GR2: fingertip gap ``gap_open - closure_mm * (a_left + a_right)``; grip ``F = grip_n_per_mm *
-  (D - gap) * wave(u)`` (u = position along the range; :func:`hub.twin.contact.grip_wave`);
+  (D - gap) * wave(u)`` (u = position along the range; :func:`inhand.twin.contact.grip_wave`);
   orientation ``theta = roll_mm * d / r`` (rad; rolling), clipped to the cylinder's Table I range
   (beyond it the finger is at its kinematic limit and the object stops turning).
 - Slip: a random walk over travel: each paper step of travel adds ``N(bias, sigma^2)`` (pose
@@ -65,8 +65,8 @@ from typing import Protocol
 
 import numpy as np
 
-from common.config import setting
-from hub.twin.contact import (
+from inhand.common.config import setting
+from inhand.twin.contact import (
     ContactParams,
     ContactState,
     gr2_contacts,

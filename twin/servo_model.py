@@ -1,6 +1,6 @@
 """One emulated MX-28: its control table memory, its mechanical state and its motion.
 
-The servo half of :mod:`hub.twin.servo_emulator` (which speaks the bus protocol around it).
+The servo half of :mod:`inhand.twin.servo_emulator` (which speaks the bus protocol around it).
 Positions in encoder ticks in the servo's internal frame (Protocol 2.0: without the Homing
 Offset), velocities in ticks/s, loads as signed fractions of full torque (+ toward increasing
 position). Motion, one tick at a time: Present Position moves toward Goal Position at the
@@ -15,8 +15,8 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 
-from hub.dynamixel.control_table import NO_LOAD_SPEED_RPM, TICKS_PER_REV, ControlTable
-from hub.dynamixel.errors import (
+from inhand.hub.dynamixel.control_table import NO_LOAD_SPEED_RPM, TICKS_PER_REV, ControlTable
+from inhand.hub.dynamixel.errors import (
     P1_ANGLE,
     P1_CHECKSUM,
     P1_INSTRUCTION,

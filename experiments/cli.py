@@ -18,13 +18,13 @@ import logging
 import shutil
 from pathlib import Path
 
-from common.errors import UsageError
-from common.session import StopFlag
-from hub.collect import CollectError
-from hub.experiment import GR2_ONLINE_PLACEMENT_MM, GR2_ONLINE_PLACEMENT_SIGMA_MM
-from hub.experiments import EXPERIMENTS
-from hub.experiments.rig import Interrupted
-from hub.experiments.runner import Experiment, fmt
+from inhand.common.errors import UsageError
+from inhand.common.session import StopFlag
+from inhand.experiments import EXPERIMENTS
+from inhand.experiments.end_to_end import GR2_ONLINE_PLACEMENT_MM, GR2_ONLINE_PLACEMENT_SIGMA_MM
+from inhand.experiments.rig import Interrupted
+from inhand.experiments.runner import Experiment, fmt
+from inhand.hub.collect import CollectError
 
 log = logging.getLogger(__name__)
 

@@ -4,8 +4,8 @@ The fast path for calibrating the twin and for tests: no Zenoh, no servo bus, bu
 physics and the same real software on every frame::
 
     World.step(servo positions) -> SensorContact.pins (true pin pixels)
-        -> edge.render.FrameRenderer.render -> edge.detect.PinDetector.detect
-        -> edge.track.PinTracker.update -> tracked pins (what an edge agent publishes)
+        -> inhand.twin.render.FrameRenderer.render -> inhand.edge.detect.PinDetector.detect
+        -> inhand.edge.track.PinTracker.update -> tracked pins (what an edge agent publishes)
 
 A run walks the hand as seed 000/001 collect their training sets (Sec. III-B): the hand opens
 (at the very start the rest frames calibrate the reference pins, as an edge agent does when it
@@ -14,7 +14,7 @@ grasp to the most negative orientation), then steps through the location classes
 default, the plant's ``range_positions``) with the plant's slip and backlash, taking K frames
 per class after the move settled (15 for the M2, 10 for the GR2), and releases. Each set is one
 such pass: a fresh grasp (so each set has its own placement error), one file per set in the
-:mod:`hub.dataset` format, with the twin's true pose of every frame. The over-Zenoh ``collect``
+:mod:`inhand.hub.dataset` format, with the twin's true pose of every frame. The over-Zenoh ``collect``
 writes the same format.
 
 The clock is simulated (``SynthPlan.fps``, ``settle_s``): capture times, drift and epochs
@@ -36,16 +36,16 @@ from typing import Any
 
 import numpy as np
 
-from common.config import setting
-from common.errors import UsageError
-from common.progress import Progress
-from edge.detect import DetectParams, PinDetector
-from edge.render import FrameRenderer, RenderParams
-from edge.track import PinTracker, TrackParams, reference_from_frames
-from hub.dataset import Dataset, Sensor, save_dataset
-from hub.twin.config import TwinConfig, load_twin_config
-from hub.twin.plant import gr2_range_deg
-from hub.twin.world import World
+from inhand.common.config import setting
+from inhand.common.errors import UsageError
+from inhand.common.progress import Progress
+from inhand.edge.detect import DetectParams, PinDetector
+from inhand.edge.track import PinTracker, TrackParams, reference_from_frames
+from inhand.hub.dataset import Dataset, Sensor, save_dataset
+from inhand.twin.config import TwinConfig, load_twin_config
+from inhand.twin.plant import gr2_range_deg
+from inhand.twin.render import FrameRenderer, RenderParams
+from inhand.twin.world import World
 
 log = logging.getLogger(__name__)
 
@@ -62,7 +62,7 @@ __all__ = [
 
 #: K frames per location class in the papers: seed 000 Sec. IV-A (15), seed 001 Sec. III-B2 (10).
 FRAMES_PER_CLASS = {"m2": 15, "gr2": 10}
-#: The true-pose fields stored per frame: those of ``hub.truth.WorldTruth`` (what ``collect``
+#: The true-pose fields stored per frame: those of ``inhand.hub.truth.WorldTruth`` (what ``collect``
 #: stores on the twin), then the plant's slip (pose units) and friction state (-1..1).
 POSE_FIELDS = ("pose", "grip_force", "placement_mm", "world_seq", "slip", "friction")
 
@@ -160,7 +160,7 @@ class _Pipeline:
 class TwinSynth:
     """The twin's world with one real camera pipeline per sensor, on a simulated clock.
 
-    ``collect_set(index)`` -> :class:`~hub.dataset.Dataset` of one pass through the range.
+    ``collect_set(index)`` -> :class:`~inhand.hub.dataset.Dataset` of one pass through the range.
     Successive sets continue the same world (plant, slip, drift) and the same edge software
     (reference pins, trackers), as successive training runs of one session do.
     """
