@@ -5,7 +5,7 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test lint types pytest bench clean
+.PHONY: demo test test-fast lint types pytest bench clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -34,6 +34,10 @@ pytest: $(STAMP)
 	$(BIN)/python -m pytest $(PYTEST_ARGS)
 
 test: lint types pytest
+
+# The unit tests only: no processes, Zenoh sessions or ptys (tests marked system or slow).
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest -m "not system and not slow" $(PYTEST_ARGS)
 
 bench: $(STAMP)
 	for b in bench/[a-z]*.py; do n=$$(basename $$b .py); echo "== bench.$$n"; \

@@ -308,7 +308,7 @@ def one_of_each_kind(rig: str, pins: np.ndarray) -> list[wire.Message]:
 class KeySpec:
     """A flooded key: the template its bad messages are made from and what its subscriber
     must accept (:func:`oracle`). ``exclude``: payloads not sent in the common flood because
-    a test of their own covers them (see tests/test_flood.py)."""
+    a test of their own covers them (see tests/hub/test_flood.py)."""
 
     key: str
     template: wire.Message

@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from inhand.experiments.ablations import ABLATIONS  # noqa: F401 - registers the ablation variants
 from inhand.hub.perception.features import FeatureSet
 from inhand.hub.perception.histogram import HistogramModel, bin_index
 from inhand.hub.perception.improved import METHODS, make_method

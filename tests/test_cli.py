@@ -10,6 +10,9 @@ import pytest
 from inhand.edge.cli import COMMANDS as EDGE
 from inhand.hub.cli import COMMANDS as HUB
 
+pytestmark = pytest.mark.system  # processes, Zenoh sessions or a pty: not in make test-fast
+
+
 
 def _run(*args: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run([sys.executable, *args], capture_output=True, text=True, timeout=60)

@@ -8,7 +8,12 @@ import textwrap
 import tomllib
 from pathlib import Path
 
+import pytest
+
 from tests.conftest import REPO
+
+pytestmark = pytest.mark.system  # processes, Zenoh sessions or a pty: not in make test-fast
+
 
 PYPROJECT = tomllib.loads((REPO / "pyproject.toml").read_text())
 
@@ -66,3 +71,15 @@ def test_the_edge_agent_runs_without_the_twin_or_the_hub(tmp_path: Path) -> None
     kind, pulled = out.splitlines()
     assert kind == "OpenCVCamera"
     assert pulled == "[]"
+
+
+def test_the_product_offers_the_papers_method_and_the_improved_one(tmp_path: Path) -> None:
+    out = _run("""
+        from inhand.hub.perception.improved import METHODS
+        print(sorted(METHODS))
+        import inhand.experiments.ablations
+        print(len(METHODS))
+    """, tmp_path)
+    product, with_ablations = out.splitlines()
+    assert product == "['improved', 'paper']"
+    assert int(with_ablations) > 2

@@ -30,7 +30,7 @@ and only the counts need gathering: one byte per class while they are below 256 
 table, :func:`count_table`), 8 times less traffic. The sum of logs over the entries is the log
 of their product, taken over blocks of rows small enough that float64 cannot overflow
 (:func:`sum_log_counts`), so a decision costs 2,500 logs, not 530,000. The result is the
-same sum to about 1e-14 relative (tests/test_histogram.py checks it against the loops of the
+same sum to about 1e-14 relative (tests/hub/test_histogram.py checks it against the loops of the
 papers' description and against the log-table gather).
 """
 

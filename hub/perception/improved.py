@@ -9,9 +9,7 @@ on alone, so its effect is measurable on its own:
     the likelihood's scale, so it works even on the papers' over-confident likelihood);
     ``estimator="local-mean"`` takes the posterior mean over the best class +-2 classes, which
     is only meaningful with a calibrated posterior (d).
-(b) smoothing for few training sets: :class:`SmoothHistogramMethod` convolves each histogram
-    with a Gaussian whose width follows Silverman's rule for that feature (a kernel density
-    estimate on the papers' bins); :class:`GaussianMethod` with ``covariance="diag"`` is a
+(b) smoothing for few training sets: :class:`GaussianMethod` with ``covariance="diag"`` is a
     per-class Gaussian with a variance shared by the classes, and with ``smooth_means`` its
     class means are smoothed over neighbouring classes.
 (c) decorrelated features or a joint model: :class:`GaussianMethod` with ``components=k``
@@ -34,7 +32,10 @@ on alone, so its effect is measurable on its own:
     equal mixture. One mean between the two looks fits neither (a histogram holds both modes
     by itself, and is scored the same either way).
 
-:data:`METHODS` maps names to constructors (an explicit table, filled by nobody's import).
+:data:`METHODS` maps the names a user picks from ("paper", "improved") to constructors; the
+variants that switch one improvement on at a time (and :class:`SmoothHistogramMethod`, a
+kernel density estimate on the papers' bins) are research: :mod:`inhand.experiments.ablations`
+registers them with :func:`register_method`.
 """
 
 from __future__ import annotations
@@ -45,15 +46,13 @@ from functools import partial
 from typing import Any, cast
 
 import numpy as np
-from scipy.signal import fftconvolve, savgol_filter
+from scipy.signal import savgol_filter
 from scipy.special import logsumexp
 
 from inhand.hub.perception.histogram import (
     DEFAULT_BINS,
     DEFAULT_FLOOR,
     HistogramModel,
-    bin_index,
-    histogram_counts,
 )
 from inhand.hub.perception.method import (  # noqa: F401 - the interface is re-exported for its users
     ESTIMATORS,
@@ -97,68 +96,6 @@ class PaperMethod(BaseMethod):
         if self.model is None:
             raise RuntimeError("method is not fitted yet; call fit() first")
         return self.model.frame_log_likelihood(X)
-
-
-class SmoothHistogramMethod(BaseMethod):
-    """The papers' histograms, each smoothed by a Gaussian kernel (a KDE on the same bins).
-
-    The kernel width for feature f is ``bandwidth_scale`` times Silverman's rule,
-    ``0.9 * min(sd, IQR / 1.34) * n ** -0.2``, computed from the within-class residuals of f
-    (pooled over classes) with n the mean number of frames per class; at least half a bin.
-    Kernel mass falling beyond the edge bins is dropped before normalising.
-    """
-
-    name = "smooth"
-
-    def __init__(self, bins: int = DEFAULT_BINS, floor: float = DEFAULT_FLOOR,
-                 bandwidth_scale: float = 1.0, **kw: Any) -> None:
-        super().__init__(**kw)
-        if bandwidth_scale <= 0:
-            raise ValueError("bandwidth_scale must be positive")
-        self.bins = bins
-        self.floor = floor
-        self.bandwidth_scale = bandwidth_scale
-        self.lo = self.hi = np.zeros(0)
-        self.sigma_bins = np.zeros(0)
-        self._flat = np.zeros((0, 0))
-        self._row0 = np.zeros(0, np.int64)
-
-    def _params(self) -> dict[str, Any]:
-        return {"bins": self.bins, "floor": self.floor, "bandwidth_scale": self.bandwidth_scale}
-
-    def _fit(self, X: np.ndarray, y: np.ndarray, n_classes: int, moves: np.ndarray | None = None,
-             modes: np.ndarray | None = None) -> None:
-        b = int(self.bins)
-        lo, hi = X.min(axis=0), X.max(axis=0)
-        counts = histogram_counts(bin_index(X, lo, hi, b), y, n_classes, b).astype(np.float64)
-        means = np.zeros((n_classes, X.shape[1]))
-        np.add.at(means, y, X)
-        means /= np.bincount(y, minlength=n_classes)[:, None]
-        resid = X - means[y]
-        sd = resid.std(axis=0)
-        iqr = np.subtract(*np.percentile(resid, [75, 25], axis=0)) / 1.34
-        spread = np.where(iqr > 0, np.minimum(sd, iqr), sd)
-        n = X.shape[0] / n_classes
-        h = self.bandwidth_scale * 0.9 * spread * n ** -0.2
-        width = np.where(hi > lo, (hi - lo) / b, 1.0)
-        self.sigma_bins = np.maximum(h / width, 0.5)
-        offsets = np.arange(-(b - 1), b, dtype=np.float64)
-        kernel = np.exp(-0.5 * (offsets[None, :] / self.sigma_bins[:, None]) ** 2)
-        smooth = np.clip(fftconvolve(counts, kernel[None], mode="same", axes=-1), 0.0, None)
-        p = smooth / np.maximum(smooth.sum(axis=2, keepdims=True), 1e-300)
-        p = np.maximum(p, self.floor)
-        p /= p.sum(axis=2, keepdims=True)
-        self.lo, self.hi = lo, hi
-        table = np.ascontiguousarray(np.log(p).transpose(1, 2, 0))  # (F, bins, C)
-        self._flat = table.reshape(-1, n_classes)
-        self._row0 = np.arange(X.shape[1], dtype=np.int64) * b
-
-    def _raw_frame_ll(self, X: np.ndarray, directions: np.ndarray | int | None = None) -> np.ndarray:
-        out = np.empty((X.shape[0], self._flat.shape[1]))
-        for start in range(0, X.shape[0], 64):
-            rows = self._row0 + bin_index(X[start:start + 64], self.lo, self.hi, int(self.bins))
-            out[start:start + 64] = self._flat[rows].sum(axis=1)
-        return out
 
 
 def ledoit_wolf_shrinkage(R: np.ndarray) -> float:
@@ -427,6 +364,12 @@ class GaussianMethod(BaseMethod):
 
 # --- the registry -----------------------------------------------------------------------------
 
+# What a user picks from: the papers' method and the improved one. The research side adds its
+# ablation variants with register_method (inhand.experiments.ablations).
+SMOOTH_WINDOWS = (0, 5, 7, 11, 15, 21)
+PCA_COMPONENTS = 40
+LDA_COMPONENTS = 200
+
 
 def _named(name: str, make: Callable[[], BaseMethod]) -> Callable[[], BaseMethod]:
     def build() -> BaseMethod:
@@ -436,44 +379,21 @@ def _named(name: str, make: Callable[[], BaseMethod]) -> Callable[[], BaseMethod
     return build
 
 
-SMOOTH_WINDOWS = (0, 5, 7, 11, 15, 21)
-PCA_COMPONENTS = 40
-LDA_COMPONENTS = 200
-
 METHODS: dict[str, Callable[[], BaseMethod]] = {
     # The papers' method, exactly: histogram likelihood, most likely class.
     "paper": _named("paper", lambda: PaperMethod()),
-    # (a) alone: the same likelihood, a continuous estimate between classes.
-    "paper+interp": _named("paper+interp", lambda: PaperMethod(estimator="parabola")),
-    # (d) alone: the same likelihood, tempered to be calibrated; local posterior mean.
-    "paper+cal": _named("paper+cal", lambda: PaperMethod(estimator="local-mean", calibrate=True)),
-    # (b): smoothed histograms (KDE), then with (a).
-    "smooth": _named("smooth", lambda: SmoothHistogramMethod()),
-    "smooth+interp": _named("smooth+interp", lambda: SmoothHistogramMethod(estimator="parabola")),
-    # (b): per-class Gaussian, shared diagonal variance.
-    "gauss": _named("gauss", lambda: GaussianMethod()),
-    "gauss+interp": _named("gauss+interp", lambda: GaussianMethod(estimator="parabola")),
-    # (c): PCA basis, then per-class Gaussian with shared diagonal variance.
-    "pca-gauss": _named("pca-gauss", lambda: GaussianMethod(components=PCA_COMPONENTS)),
-    "pca-gauss+interp": _named("pca-gauss+interp",
-                               lambda: GaussianMethod(components=PCA_COMPONENTS, estimator="parabola")),
-    # (c): joint model, shared shrunk full covariance in a PCA subspace (LDA-like); with (a), (d).
-    "lda": _named("lda", lambda: GaussianMethod(components=LDA_COMPONENTS, covariance="shrunk")),
-    "lda+interp": _named("lda+interp", lambda: GaussianMethod(
-        components=LDA_COMPONENTS, covariance="shrunk", estimator="parabola")),
-    "lda+cal": _named("lda+cal", lambda: GaussianMethod(
-        components=LDA_COMPONENTS, covariance="shrunk", estimator="parabola", calibrate=True)),
-    # (c) + move-level nuisance: frames of one move are not independent evidence.
-    "move-lda": _named("move-lda", lambda: GaussianMethod(
-        components=LDA_COMPONENTS, covariance="shrunk", move_covariance=True)),
-    # (b) on the joint model: class means smoothed over neighbouring classes (window by CV).
-    "move-lda+smooth": _named("move-lda+smooth", lambda: GaussianMethod(
-        components=LDA_COMPONENTS, covariance="shrunk", move_covariance=True, smooth_means="auto")),
-    # Everything together: (a) + (b) + (c) + (d). The recommended method.
+    # Everything together: (a) + (b) + (c) + (d) + (e). The recommended method.
     "improved": _named("improved", lambda: GaussianMethod(
         components=LDA_COMPONENTS, covariance="shrunk", move_covariance=True, smooth_means="auto",
         estimator="parabola", calibrate=True)),
 }
+
+
+def register_method(name: str, make: Callable[[], BaseMethod]) -> None:
+    """Offer another method under ``name`` (``make`` builds it unfitted); a name is taken once."""
+    if name in METHODS:
+        raise ValueError(f"method {name!r} is already registered")
+    METHODS[name] = _named(name, make)
 
 
 def make_method(name: str, **overrides: Any) -> BaseMethod:
