@@ -53,7 +53,8 @@ def run(hand: str, seed: int, frames: int) -> dict[str, dict[str, float]]:
     sets = [synth.collect_set(i) for i in range(n + 1)]
     train, test = join_feature_sets(sets[:n]), join_feature_sets(sets[n:])
     out = {}
-    for name, method, data in (("paper", "paper", train), ("blind", "improved", dataclasses.replace(train, directions=None)),
+    for name, method, data in (("paper", "paper", train),
+                               ("blind", "improved", dataclasses.replace(train, directions=None)),
                                ("improved", "improved", train)):
         r = validate(make_method(method), data, test, iterations=300, seed=1)
         out[name] = {"e_y": r.mean_decision_error, "vs_truth": r.mean_error}
@@ -85,13 +86,15 @@ def main() -> None:
             r = run(hand, seed, frames)
             dt = time.monotonic() - t0
             rows.append(r)
-            print(f"{hand:5s} {seed:4d} {r['test_direction']!s:>5s}  {r['paper']['e_y']:10.3f} {r['blind']['e_y']:7.3f} "
-                  f"{r['improved']['e_y']:8.3f}   {r['paper']['vs_truth']:11.3f} {r['blind']['vs_truth']:7.3f} "
+            print(f"{hand:5s} {seed:4d} {r['test_direction']!s:>5s}  {r['paper']['e_y']:10.3f} "
+                  f"{r['blind']['e_y']:7.3f} {r['improved']['e_y']:8.3f}   "
+                  f"{r['paper']['vs_truth']:11.3f} {r['blind']['vs_truth']:7.3f} "
                   f"{r['improved']['vs_truth']:8.3f}  {r['true_minus_nominal']['mean']:+12.3f}   {dt:.0f}")
         mean = {k: {m: sum(r[k][m] for r in rows) / len(rows) for m in ("e_y", "vs_truth")}
                 for k in ("paper", "blind", "improved")}
         ratio = mean["improved"]["e_y"] / mean["paper"]["e_y"] if mean["paper"]["e_y"] > 0 else None
-        print(f"{hand:5s} mean        {mean['paper']['e_y']:10.3f} {mean['blind']['e_y']:7.3f} {mean['improved']['e_y']:8.3f}   "
+        print(f"{hand:5s} mean        {mean['paper']['e_y']:10.3f} {mean['blind']['e_y']:7.3f} "
+              f"{mean['improved']['e_y']:8.3f}   "
               f"{mean['paper']['vs_truth']:11.3f} {mean['blind']['vs_truth']:7.3f} {mean['improved']['vs_truth']:8.3f}"
               f"   improved / paper e(y): {'n/a (paper 0)' if ratio is None else f'{ratio:.2f}'}")
         summary[hand] = {"train_sets": TRAIN_SETS[hand], "frames": frames, "seeds": seeds, "runs": rows,

@@ -209,7 +209,8 @@ def main() -> None:
     summary = {
         "clock": "time.perf_counter, one thread (cv2.setNumThreads(1)), best of "
                  f"{args.repeats} interleaved repeats",
-        "scenes": {n: {k: (round(v, 4) if isinstance(v, float) else v) for k, v in r.items() if k not in ("ours", "baseline")}
+        "scenes": {n: {k: (round(v, 4) if isinstance(v, float) else v) for k, v in r.items()
+                       if k not in ("ours", "baseline")}
                    | {"ours": {k: round(v, 4) for k, v in r["ours"].items()},
                       "baseline": {k: round(v, 4) for k, v in r["baseline"].items()}}
                    for n, r in results.items()},

@@ -77,7 +77,8 @@ EDGE_RIG = "floodedge"    # the agent under test (its own rig, so its frames do 
 CAM = "cam"
 RENDER = RenderParams(width=320, height=240, pin_radius=3.0, surround=False, glints=0)
 #: The modules whose log records the flood must not multiply.
-SUBSCRIBER_LOGGERS = ("inhand.hub.fusion", "inhand.hub.monitor", "inhand.hub.truth", "inhand.edge.agent", "inhand.twin.camera")
+SUBSCRIBER_LOGGERS = ("inhand.hub.fusion", "inhand.hub.monitor", "inhand.hub.truth", "inhand.edge.agent",
+                      "inhand.twin.camera")
 
 
 def grid_pins(n_side: int = 6, pitch: float = 36.0) -> np.ndarray:

@@ -222,7 +222,8 @@ def edge_tls_file(pki: Path, sensor: str, out: Path) -> Path:
                      ('"/etc/inhand/tls/edge.pem"', json.dumps(str(pki / f"{stem}.pem"))),
                      ('"/etc/inhand/tls/edge.key"', json.dumps(str(pki / f"{stem}.key"))),
                      ('user: "edge-gr2-left"', f'user: "{stem}"'),
-                     ('"REPLACE-with-edge-gr2-left.password"', json.dumps((pki / f"{stem}.password").read_text().strip()))):
+                     ('"REPLACE-with-edge-gr2-left.password"',
+                      json.dumps((pki / f"{stem}.password").read_text().strip()))):
         if text.count(old) != 1:
             raise SystemExit(f"load: {TLS / 'edge-client.json5'} no longer holds {old!r} once: update bench/load.py")
         text = text.replace(old, new)

@@ -29,13 +29,13 @@ The default takes about 3 minutes here. Prints a table (mean, first and last 30 
 moves whose estimate was more than half a class off; *turning* the share of those misreads
 made less than 2 classes of travel after the hand reversed; *bias* the mean signed target - true,
 its first and last 30 moves' in the JSON, and *wobble* its standard deviation over the run), then
-one JSON object on the last line. ``--turn-classes 0`` scores the moves after a reversal by the new direction's look at once, as before
-the improved model knew the skin's turning state. ``--online-placement=-1.3`` runs online with the
-object that far (mm) along the placement axis from the twin's configured placement; with
-``--online-reference training --online-sigma 0.1`` from where the training grasps sat, each
-online grasp within 0.1 mm rms, as the demo and the seed001-* experiments do since session 9
-(docs/twin-calibration.md, *Online*); several offsets (``--online-placement=-1.5,-1.0``) run in
-turn on each session's training sets.
+one JSON object on the last line. ``--turn-classes 0`` scores the moves after a reversal by the
+new direction's look at once, as before the improved model knew the skin's turning state.
+``--online-placement=-1.3`` runs online with the object that far (mm) along the placement axis
+from the twin's configured placement; with ``--online-reference training --online-sigma 0.1`` from
+where the training grasps sat, each online grasp within 0.1 mm rms, as the demo and the seed001-*
+experiments do since session 9 (docs/twin-calibration.md, *Online*); several offsets
+(``--online-placement=-1.5,-1.0``) run in turn on each session's training sets.
 """
 
 from __future__ import annotations
@@ -248,7 +248,8 @@ def main() -> None:
             print(f"  {d} seed {seed} done ({time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)
     units = "deg" if a.hand == "gr2" else "mm"
     print(f"online error |target - true| ({units}), mean over {len(a.seeds)} seed(s); per seed in brackets")
-    print(f"{'direction':10s} {'sets':>4s} {'offset':>6s} {'pipeline':9s} {'mean':>6s} {'first30':>8s} {'last30':>7s} {'belief':>7s} "
+    print(f"{'direction':10s} {'sets':>4s} {'offset':>6s} {'pipeline':9s} {'mean':>6s} "
+          f"{'first30':>8s} {'last30':>7s} {'belief':>7s} "
           f"{'misread':>8s} {'turning':>8s} {'bias':>6s} {'wobble':>6s}  per seed")
     figures: dict[str, dict[str, dict[str, object]]] = {}
     for d, by_n in results.items():
@@ -273,7 +274,8 @@ def main() -> None:
             key = str(n) if a.online_placement == [0.0] else f"{n}@{offset:+g}mm"
             figures.setdefault(d, {})[key] = row
     print(json.dumps({"hand": a.hand, "twin": a.twin or f"deploy/rigs/{a.hand}/twin.toml",
-                      "hub": a.hub or f"deploy/rigs/{a.hand}/hub.toml", "units": units, "seeds": a.seeds, "frames": a.frames, "moves": a.moves,
+                      "hub": a.hub or f"deploy/rigs/{a.hand}/hub.toml", "units": units, "seeds": a.seeds,
+                      "frames": a.frames, "moves": a.moves,
                       "class_values": a.class_values, "improved_estimator": a.improved_estimator,
                       "improved_kernel": a.improved_kernel, "improved_ll_scale": a.improved_ll_scale,
                       "online_placements_mm": a.online_placement, "grasp": a.grasp,

@@ -63,7 +63,8 @@ def wire_bytes(protocol: int) -> dict[str, int]:
     else:
         sync_read = len(pk.encode_instruction(1, 0xFE, pk.INST_BULK_READ, bytes(1 + 3 * len(IDS))))
     replies = len(IDS) * len(pk.encode_status(protocol, 1, 0, bytes(length)))
-    sync_write = len(pk.encode_instruction(protocol, 0xFE, pk.INST_SYNC_WRITE, bytes(2 * addr + len(IDS) * (1 + goal.size))))
+    sync_write = len(pk.encode_instruction(protocol, 0xFE, pk.INST_SYNC_WRITE,
+                                           bytes(2 * addr + len(IDS) * (1 + goal.size))))
     single = 0
     for reg in (pos, load):
         single += len(pk.encode_instruction(protocol, 1, pk.INST_READ, bytes(2 * addr)))
@@ -199,7 +200,8 @@ def main() -> int:
         for kind in ("sync", "single", "sdk_sync"):
             s = r[kind]
             assert isinstance(s, dict)
-            print(f"  {kind:<9} median {s['median_ms']:6.3f} ms  p90 {s['p90_ms']:6.3f} ms  mean {s['mean_ms']:6.3f} ms")
+            print(f"  {kind:<9} median {s['median_ms']:6.3f} ms  p90 {s['p90_ms']:6.3f} ms  "
+                  f"mean {s['mean_ms']:6.3f} ms")
         wire = r["wire_ms"]
         assert isinstance(wire, dict)
         print(f"  wire time per cycle: sync {wire['sync']:.3f} ms, single {wire['single']:.3f} ms")

@@ -136,7 +136,8 @@ def autotune(
         cands = [dataclasses.replace(p, threshold="otsu")]
         scored = [(run(c), c) for c in cands]
         levels = [float(v) for v in np.unique(np.geomspace(4, 200, 16).round())]
-        fixed = [(run(dataclasses.replace(p, threshold="fixed", level=v)), dataclasses.replace(p, threshold="fixed", level=v))
+        fixed = [(run(dataclasses.replace(p, threshold="fixed", level=v)),
+                  dataclasses.replace(p, threshold="fixed", level=v))
                  for v in levels]
         scored.append(_middle_of_best(fixed))
         for (score, counts, irr), cand in scored:

@@ -5,8 +5,8 @@ GR2 TacTip: each pin "assigned an identity based on its closest pin" in the prev
 within a 20 px radius, else its previous position): a Gaussian blur, one global threshold over
 the whole frame, external contours, centres from each contour's moments, and nearest-neighbour
 matching that is not one-to-one (two pins may take the same blob). Written the plain way a user
-of OpenCV would, not slowed down on purpose (the matching even uses a k-d tree). Do not use it in the agent: :mod:`inhand.edge.detect` and
-:mod:`inhand.edge.track` are the pipeline.
+of OpenCV would, not slowed down on purpose (the matching even uses a k-d tree). Do not use it in
+the agent: :mod:`inhand.edge.detect` and :mod:`inhand.edge.track` are the pipeline.
 """
 
 from __future__ import annotations

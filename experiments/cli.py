@@ -38,8 +38,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default=None, help="output folder (default out/experiments/NAME)")
     parser.add_argument("--online-placement", type=float, default=None, metavar="MM",
                         help="seed001-*: put the online grasps MM along the palm axis from where the "
-                             f"training grasps sat (default {GR2_ONLINE_PLACEMENT_MM:g}: the twin's calibration to seed "
-                             "001's online figures, docs/twin-calibration.md; 0: where the training was); "
+                             f"training grasps sat (default {GR2_ONLINE_PLACEMENT_MM:g}: the twin's calibration "
+                             "to seed 001's online figures, docs/twin-calibration.md; 0: where the training was); "
                              "MM is the 20 mm cylinder's, the larger ones' scaled with the radius")
     parser.add_argument("--online-grasp", choices=("successive", "each"), default=None,
                         help="successive (default): a condition's online runs from one grasp, shared by the "

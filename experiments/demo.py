@@ -69,7 +69,8 @@ def report_markdown(runs: list[dict], timings: dict[str, dict], quick: bool) -> 
         lines.append(
             f"| {r['hand'].upper()} | {r['method']} | {r['training_sets']} | {_fmt(r['passive_mean_error'])} {u} "
             f"| {_fmt(r['offline_mean_error'])} {u} | {_fmt(r['active_mean_error'])} {u} "
-            f"| {_fmt(r['active_first30_error'])} | {_fmt(r['active_last30_error'])} | {ref if r['method'] == 'paper' else ''} |"
+            f"| {_fmt(r['active_first30_error'])} | {_fmt(r['active_last30_error'])} "
+            f"| {ref if r['method'] == 'paper' else ''} |"
         )
     for hand, r in {r["hand"]: r for r in runs}.items():
         offset, sigma = r.get("online_placement_mm") or 0.0, r.get("online_placement_sigma_mm")

@@ -159,7 +159,8 @@ def _configure(plan: HandPlan) -> HubConfig:
         cfg = dataclasses.replace(cfg, collect=dataclasses.replace(cfg.collect, frames_per_class=plan.frames))
     if plan.moves is not None:
         m = cfg.manipulate
-        m = dataclasses.replace(m, hold=plan.moves) if m.trajectory == "stepped" else dataclasses.replace(m, moves=plan.moves)
+        m = (dataclasses.replace(m, hold=plan.moves) if m.trajectory == "stepped"
+             else dataclasses.replace(m, moves=plan.moves))
         cfg = dataclasses.replace(cfg, manipulate=m)
     return cfg
 

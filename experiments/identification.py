@@ -183,7 +183,8 @@ def run(ex: Experiment, p: Plan) -> None:
     trains: list[FeatureSet] = []
     cfgs = {}
     for d, name in zip(p.cylinders, names, strict=True):
-        cfg = hub_config(RIGS / "m2" / "hub.toml", frames=p.frames, moves=p.hold, object_name=name, diameter_mm=d, direction=p.direction)
+        cfg = hub_config(RIGS / "m2" / "hub.toml", frames=p.frames, moves=p.hold, object_name=name, diameter_mm=d,
+                         direction=p.direction)
         cfgs[d] = cfg
         out = ex.out / f"train-{d:g}mm"
         ex.say(f"{name}: {p.train_sets} training set(s) over Zenoh")

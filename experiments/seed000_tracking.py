@@ -6,8 +6,8 @@ For each of the 20, 25 and 30 mm cylinders on the M2 with its TacThumb (twin con
 sets over Zenoh (a new grasp per set), then the hand follows seed 000's stepped trajectory
 online ``runs`` times per pipeline ("paper", "improved"), by default from one grasp per cylinder
 (``online_grasp``). After the session: passive validation (Monte Carlo on the test set) and the
-papers' offline tracking on the test set (Fig. 9). Figures: per cylinder, target vs offline and online actual (Figs. 9-10),
-and the three cylinders' online runs together (Fig. 11).
+papers' offline tracking on the test set (Fig. 9). Figures: per cylinder, target vs offline and
+online actual (Figs. 9-10), and the three cylinders' online runs together (Fig. 11).
 """
 
 from __future__ import annotations
@@ -75,7 +75,8 @@ def run(ex: Experiment, p: Plan) -> None:
     rows = []
     for d in p.cylinders:
         name = f"cylinder-{d:g}mm"
-        cfg = hub_config(RIGS / "m2" / "hub.toml", frames=p.frames, moves=p.hold, object_name=name, diameter_mm=d, direction=p.direction)
+        cfg = hub_config(RIGS / "m2" / "hub.toml", frames=p.frames, moves=p.hold, object_name=name, diameter_mm=d,
+                         direction=p.direction)
         out = ex.out / f"m2-{d:g}mm"
         ex.say(f"{name}: {p.train_sets} training + {p.test_sets} test set(s) over Zenoh, then "
                f"{p.runs} online run(s) per method")
@@ -133,7 +134,8 @@ def run(ex: Experiment, p: Plan) -> None:
         "mean ± spread over runs.", "",
         table(["cylinder", "method", "passive (5-20 mm)", "offline", "offline settled", "online",
                "online settled", "first 30", "last 30", "ideal", "runs"],
-              [[r["object"], r["method"], f"{fmt(r['passive_mean_error'])} ({fmt(r['passive_regions'].get('5-20 mm'))})",
+              [[r["object"], r["method"],
+                f"{fmt(r['passive_mean_error'])} ({fmt(r['passive_regions'].get('5-20 mm'))})",
                 fmt(r["offline_mean_error"]), fmt(r["offline_settled_error"]), pm(r, "active_mean_error", 2),
                 fmt(r["active_settled_error"]), pm(r, "active_first30_error", 2),
                 pm(r, "active_last30_error", 2), fmt(r["active_ideal_error"]), str(r.get("n_runs", 0))] for r in rows]),
@@ -142,6 +144,7 @@ def run(ex: Experiment, p: Plan) -> None:
         "the error of a hand that always knows the true class (the same controller: its lag and the "
         "quantisation to 0.5 mm classes); no perception can do better on this trajectory.",
         "", "## Figures", "",
-        *[f"![{d:g} mm]({ex.figures[f'tracking_{d:g}mm']})\n" for d in p.cylinders if f"tracking_{d:g}mm" in ex.figures],
+        *[f"![{d:g} mm]({ex.figures[f'tracking_{d:g}mm']})\n" for d in p.cylinders
+          if f"tracking_{d:g}mm" in ex.figures],
         f"![Fig. 11]({ex.figures['fig11']})", "",
     ]

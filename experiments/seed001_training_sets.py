@@ -203,8 +203,9 @@ def _report(ex: Experiment, p: Plan, rows: list[dict], runs_by: dict, top: int) 
         table(["training sets", "method", "passive", "online (full)", "paper passive", "paper online",
                "grasp offset (mm)"],
               [[str(r["training_sets"]), r["method"], fmt(r["passive_mean_error"]), pm(r, "active_mean_error"),
-                paper_pm(r, "passive_mean_error_fig7") or paper_pm(r, "passive_mean_error"), paper_pm(r, "active_mean_error_fig9") or paper_pm(
-                    r, "active_mean_error"), fmt(r.get("grasp_offset_mm"))] for r in sets_rows]),
+                paper_pm(r, "passive_mean_error_fig7") or paper_pm(r, "passive_mean_error"),
+                paper_pm(r, "active_mean_error_fig9") or paper_pm(r, "active_mean_error"),
+                fmt(r.get("grasp_offset_mm"))] for r in sets_rows]),
         "", f"![Fig. 9]({f9})", "",
         f"## Table II: cylinders, {top} training sets", "",
         table(["cylinder", "method", "full range", "first 30", "last 30", "paper full", "paper first 30",

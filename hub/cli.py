@@ -12,14 +12,17 @@ COMMANDS = [
     Command("collect", "inhand.hub.collect", "training runs: step through the classes, K frames per sensor each"),
     Command("manipulate", "inhand.hub.manipulation.online", "move the object along a trajectory by touch alone"),
     Command("demo", "inhand.experiments.demo", "the main job: run the largest end-to-end path on the twin"),
-    Command("experiment", "inhand.experiments.cli", "one of the papers' experiments on the twin: results.json, tables, figures"),
-    Command("import-images", "inhand.hub.import_images", "build a dataset from recorded sensor images and a labels CSV"),
+    Command("experiment", "inhand.experiments.cli",
+            "one of the papers' experiments on the twin: results.json, tables, figures"),
+    Command("import-images", "inhand.hub.import_images",
+            "build a dataset from recorded sensor images and a labels CSV"),
     Command("synth", "inhand.twin.synth", "training/test sets from the digital twin, in-process (fast path)"),
     Command("validate", "inhand.hub.validate_cmd", "Monte Carlo validation of location methods, report and figures"),
     Command("export", "inhand.hub.export_cmd", "export dataset files (--mat: MATLAB)"),
     Command("run", "inhand.hub.daemon", "the hub daemon: owns the servos and sensors, runs jobs asked over Zenoh"),
     Command("job", "inhand.hub.client", "ask the hub daemon to collect, validate, manipulate; status, cancel, watch"),
-    Command("gripper", "inhand.hub.gripper.cli", "gripper bring-up: ping, status, calibrate, grasp, step N, home, release"),
+    Command("gripper", "inhand.hub.gripper.cli",
+            "gripper bring-up: ping, status, calibrate, grasp, step N, home, release"),
 ]
 
 

@@ -57,15 +57,14 @@ from inhand.common.session import (
 from inhand.hub.config import HubConfig, load_hub_config, load_rig_gripper
 from inhand.hub.fusion import SensorFusion
 from inhand.hub.gripper.base import Gripper, GripperCommError, GripperFault
+from inhand.hub.job_runner import Rig, run_job
 from inhand.hub.jobs import (
     DataRoot,
     Job,
     JobQueue,
     JobRefused,
-    Rig,
     check_parameters,
     plan_job,
-    run_job,
 )
 from inhand.hub.truth import WorldTruth
 

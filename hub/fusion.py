@@ -185,8 +185,9 @@ class SensorFusion:
         """The first ``k`` frames of each sensor stamped with ``epoch`` (default: the current).
 
         ``on_wait`` is called at least every 0.2 s while waiting (e.g. to feed the gripper's
-        watchdog: the loop is alive, only waiting for its sensors). Raises :class:`SensorLostError` if a sensor's token disappears while waiting and
-        :class:`GatherError` naming the slow sensors and what arrived on timeout.
+        watchdog: the loop is alive, only waiting for its sensors). Raises :class:`SensorLostError`
+        if a sensor's token disappears while waiting and :class:`GatherError` naming the slow
+        sensors and what arrived on timeout.
         """
         if k < 1:
             raise ValueError(f"k must be >= 1, got {k}")

@@ -16,42 +16,28 @@ without a check here:
   ``resume``); ``validate``/``manipulate`` refuse an ``out`` that holds their result file.
 
 :class:`JobQueue` holds at most ``max_waiting`` jobs besides the running one (one job at a
-time), and :func:`run_job` runs one on the rig, reporting progress through a callback.
-Cancellation sets the job's stop flag: a collect stops between classes (complete sets are
-kept), a manipulation before its next move, a validation between its stages.
+time); :mod:`inhand.hub.job_runner` runs them on the rig.
 """
 
 from __future__ import annotations
 
 import collections
 import dataclasses
-import json
 import logging
 import re
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
-
 from inhand.common import wire
-from inhand.common.atomic import write_text_atomic
 from inhand.common.errors import InhandError
-from inhand.common.progress import Progress
 from inhand.common.session import StopFlag
-from inhand.hub.collect import CollectError, RigContext, existing_sets, run_collect, set_path
+from inhand.hub.collect import set_path
 from inhand.hub.config import HubConfig
-from inhand.hub.dataset import Dataset, check_rig, load_feature_sets
-from inhand.hub.fusion import SensorFusion
-from inhand.hub.gripper.base import Gripper, GripperInterrupted
-from inhand.hub.manipulation.loop import manipulate
-from inhand.hub.manipulation.online import RigEnvironment, filter_config, make_targets, run_summary
-from inhand.hub.perception.improved import METHODS, make_method
-from inhand.hub.perception.validate import DEFAULT_ITERATIONS, PAPER_REGIONS, monte_carlo
-from inhand.hub.transient import redo
-from inhand.hub.truth import WorldTruth
+from inhand.hub.perception.improved import METHODS
+from inhand.hub.perception.validate import DEFAULT_ITERATIONS
 
 log = logging.getLogger(__name__)
 
@@ -375,238 +361,3 @@ class JobQueue:
                 self.current.stop.set()
             self._cond.notify_all()
             return dropped
-
-
-# ----------------------------------------------------------------------------- running jobs
-@dataclass
-class Rig:
-    """What jobs act on: the daemon's config, its gripper, sensors, ground truth and data root.
-
-    ``on_belief(posterior (C,), estimate, target)`` (label units) is called after every
-    decision of a manipulation; ``frames`` overrides ``collect.frames_per_class``.
-    """
-
-    cfg: HubConfig
-    gripper: Gripper
-    fusion: SensorFusion
-    truth: WorldTruth | None
-    root: DataRoot
-    on_belief: Callable[[np.ndarray, float, float], None] = lambda p, e, t: None
-    frames: int | None = None
-    reference_timeout_s: float = 10.0
-
-
-class JobFailed(InhandError, RuntimeError):
-    """A job cannot run as asked (its data do not fit the rig, ...); says what and why."""
-
-
-class _JobProgress(Progress):
-    """Progress that counts into a job and reports every step (nothing printed)."""
-
-    def __init__(self, job: Job, notify: Callable[[Job], None]) -> None:
-        super().__init__(max(1, job.total), job.kind, enabled=False)
-        self.job, self.notify, self.base = job, notify, job.done
-
-    def advance(self, n: int = 1, note: str = "") -> None:
-        super().advance(n, note)
-        self.job.done = self.base + self.done
-        self.job.message = note
-        self.notify(self.job)
-
-
-def _frames(rig: Rig, frames: int | None) -> HubConfig:
-    k = frames or rig.frames
-    cfg = rig.cfg
-    if k is not None:
-        cfg = dataclasses.replace(cfg, collect=dataclasses.replace(cfg.collect, frames_per_class=k),
-                                  manipulate=dataclasses.replace(cfg.manipulate, frames=k))
-    return cfg
-
-
-def _context(rig: Rig, cfg: HubConfig) -> RigContext:
-    """A job's view of the rig, with rest pins fetched now (an agent may have recalibrated)."""
-    refs = rig.fusion.fetch_references(timeout=rig.reference_timeout_s)
-    return RigContext(cfg, rig.gripper, rig.fusion, rig.truth,
-                      {s: r.pins.astype(np.float64) for s, r in refs.items()})
-
-
-def _ensure_grasped(ctx: RigContext, stop: Callable[[], bool]) -> None:
-    """Grasp unless the hand holds the object; a grasp cut short by a transient fault is redone
-    from a release (:func:`inhand.hub.transient.redo`)."""
-    g = ctx.gripper
-    if g.state().grasped:
-        return
-    tries = 0
-
-    def grasp() -> None:
-        nonlocal tries
-        tries += 1
-        if tries > 1:
-            g.release()
-        g.grasp()
-
-    _redo(ctx, "grasp", grasp, stop)
-
-
-def _home(ctx: RigContext, stop: Callable[[], bool]) -> None:
-    _redo(ctx, "home", ctx.gripper.home, stop)
-
-
-def _redo(ctx: RigContext, what: str, step: Callable[[], object], stop: Callable[[], bool]) -> None:
-    redo(what, step, gripper=ctx.gripper, retries=ctx.retries, fusion=ctx.fusion,
-         alive_timeout_s=ctx.cfg.collect.online_timeout_s, should_stop=stop)
-
-
-def _write_json(path: Path, data: object) -> None:
-    """Atomically: a crash leaves the old file or none, never half of one."""
-    write_text_atomic(path, json.dumps(data, indent=2) + "\n")
-
-
-def _run_collect(job: Job, spec: CollectSpec, rig: Rig, notify: Callable[[Job], None]) -> None:
-    cfg = _frames(rig, spec.frames)
-    ctx = _context(rig, cfg)
-    n = rig.gripper.state().n_classes
-    spec.out.mkdir(exist_ok=True)
-    done = existing_sets(spec.out, spec.sets) if spec.resume else []
-    todo = [i for i in range(spec.sets) if i not in done]
-    job.total = len(todo) * n
-    job.files = tuple(rig.root.relative(set_path(spec.out, i)) for i in done)
-    job.message = f"{len(todo)} set(s) of {n} classes x {cfg.collect.frames_per_class} frames"
-    notify(job)
-    _ensure_grasped(ctx, job.stop.is_set)
-
-    def written(path: Path) -> None:
-        job.files += (rig.root.relative(path),)
-
-    try:
-        run_collect(ctx, spec.out, spec.sets, resume=spec.resume, stop=job.stop,
-                    progress=_JobProgress(job, notify), on_written=written)
-    except CollectError as exc:
-        raise JobFailed(str(exc)) from None
-    _home(ctx, job.stop.is_set)
-    job.files = tuple(rig.root.relative(set_path(spec.out, i)) for i in range(spec.sets))
-    job.message = f"collected {spec.sets} set(s) in {spec.out.name}"
-    if ctx.retries.count:
-        job.message += f" ({ctx.retries.count} step(s) redone after transient faults)"
-
-
-def _check_rig(cfg: HubConfig, datasets: Sequence[Dataset], paths: Sequence[Path]) -> None:
-    """Sets of another rig (hand, sensors, units) are refused, naming the file."""
-    check_rig(datasets, paths, hand=cfg.rig.hand, sensors=cfg.sensors, units=cfg.object.units)
-
-
-def _run_validate(job: Job, spec: ValidateSpec, rig: Rig, notify: Callable[[Job], None]) -> None:
-    job.total = 3
-    train, train_ds = load_feature_sets(spec.train)
-    test, test_ds = load_feature_sets(spec.test)
-    _check_rig(rig.cfg, train_ds + test_ds, spec.train + spec.test)
-    if train.X.shape[1] != test.X.shape[1]:
-        raise JobFailed(f"train has {train.X.shape[1]} features, test {test.X.shape[1]}: sets of "
-                        "different sensors")
-    job.done, job.message = 1, f"fitting {spec.method} on {len(spec.train)} set(s)"
-    notify(job)
-    method = make_method(spec.method).fit_set(train)
-    if job.stop.is_set():
-        return
-    job.done, job.message = 2, f"Monte Carlo, {spec.iterations} decisions per class"
-    notify(job)
-    result = monte_carlo(method, test, iterations=spec.iterations, frames=spec.frames, seed=0,
-                         regions=PAPER_REGIONS.get(rig.cfg.rig.hand),
-                         extra={"train": [rig.root.relative(p) for p in spec.train],
-                                "test": [rig.root.relative(p) for p in spec.test]})
-    spec.out.mkdir(exist_ok=True)
-    _write_json(spec.out / VALIDATION_FILE, result.to_dict())
-    job.done = 3
-    job.files = (rig.root.relative(spec.out / VALIDATION_FILE),)
-    job.message = f"{spec.method}: mean error {result.mean_error:.3g} {result.units}"
-
-
-def _run_manipulate(job: Job, spec: ManipulateSpec, rig: Rig, notify: Callable[[Job], None]) -> None:
-    cfg = _frames(rig, spec.frames)
-    train, datasets = load_feature_sets(spec.train)
-    _check_rig(rig.cfg, datasets, spec.train)
-    if datasets[0].sensor_names != rig.cfg.sensors:
-        raise JobFailed(f"the training sets are of sensors {list(datasets[0].sensor_names)}, this rig "
-                        f"has {list(rig.cfg.sensors)}")
-    n = rig.gripper.state().n_classes
-    if train.n_classes != n:
-        raise JobFailed(f"the training sets have {train.n_classes} classes, the gripper {n}")
-    ctx = _context(rig, cfg)
-    if 2 * ctx.reference.shape[0] != train.X.shape[1]:
-        raise JobFailed(f"the sensors now have {ctx.reference.shape[0]} pins, the training sets "
-                        f"{train.X.shape[1] // 2}: recollect after recalibrating")
-    job.message = f"fitting {spec.method}"
-    notify(job)
-    method = make_method(spec.method).fit_set(train)
-    targets = make_targets(cfg)
-    if spec.moves is not None:
-        targets = targets[:spec.moves]
-    job.total = int(targets.size)
-    _ensure_grasped(ctx, job.stop.is_set)
-    _home(ctx, job.stop.is_set)
-    env = RigEnvironment(ctx, cfg.manipulate.frames or cfg.collect.frames_per_class,
-                         should_stop=job.stop.is_set)
-
-    def on_move(t: int, posterior: np.ndarray, est: float, target: float) -> None:
-        job.done, job.message = t + 1, f"move {t + 1}/{targets.size}: estimate {est:.2f}, target {target:.2f}"
-        rig.on_belief(posterior, est, target)
-        notify(job)
-
-    run = manipulate(env, method, targets, train.class_values, filter_config(cfg, train), units=train.units,
-                     on_move=on_move, should_stop=job.stop.is_set)
-    spec.out.mkdir(exist_ok=True)
-    result = {"hand": cfg.rig.hand, "object": cfg.object.name, "method": spec.method,
-              "training_sets": len(spec.train), "train": [rig.root.relative(p) for p in spec.train],
-              "job": job.id, **run_summary(run),
-              "sensor_outages": [o.as_dict() for o in env.outages], **ctx.retries.as_dict()}
-    _write_json(spec.out / RESULTS_FILE, result)
-    job.files = (rig.root.relative(spec.out / RESULTS_FILE),)
-    err = result.get("mean_error")
-    job.message = f"{run.targets.size} moves" + (f", mean error {err:.2f} {train.units}"
-                                                 if isinstance(err, float) else "")
-
-
-def run_job(job: Job, rig: Rig, notify: Callable[[Job], None]) -> None:
-    """Run ``job`` to an end state (done, failed, cancelled); never raises for a job's failure.
-
-    On failure the hand is held where it is (a lost sensor, a bus error, bad data), and the
-    message says what happened.
-    """
-    notify(job)
-    t0 = time.monotonic()
-    try:
-        if isinstance(job.spec, CollectSpec):
-            _run_collect(job, job.spec, rig, notify)
-        elif isinstance(job.spec, ValidateSpec):
-            _run_validate(job, job.spec, rig, notify)
-        else:
-            _run_manipulate(job, job.spec, rig, notify)
-    except Exception as exc:
-        text = str(exc) or type(exc).__name__
-        job.error = exc
-        # a signal to the daemon aborts the move before the job's own flag is set
-        if job.stop.is_set() or isinstance(exc, GripperInterrupted):
-            job.state = "cancelled"
-            job.message = f"stopped at step {job.done}/{job.total}: {text}"
-            log.info("%s: %s", job.id, job.message)
-        else:
-            job.state = "failed"
-            held = _hold(rig.gripper) if job.kind != "validate" and "hand is held" not in text else ""
-            job.message = f"{type(exc).__name__}: {text}{held}"
-            log.error("%s failed: %s", job.id, job.message)
-    else:
-        if job.stop.is_set() and job.done < job.total:
-            job.state, job.message = "cancelled", f"stopped at step {job.done}/{job.total}"
-        else:
-            job.state = "done"
-        log.info("%s %s in %.1f s: %s", job.id, job.state, time.monotonic() - t0, job.message)
-    notify(job)
-
-
-def _hold(gripper: Gripper) -> str:
-    try:
-        gripper.hold()
-    except Exception as exc:  # the job's own error is the one to report; this one is logged
-        log.error("could not hold the hand after a failed job: %s", exc)
-        return f"; holding the hand failed too: {exc}"
-    return "; the hand is held"

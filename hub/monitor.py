@@ -210,7 +210,8 @@ class Monitor:
 def format_table(rows: list[dict[str, object]], show_rig: bool = False) -> str:
     """The table printed every interval; ``show_rig`` adds a first column with each row's rig."""
     rig_col = f"{'rig':<12} " if show_rig else ""
-    head = f"{rig_col}{'sensor':<12} {'state':<6} {'rate Hz':>8} {'lat p50':>8} {'lat p99':>8} {'drops':>6} {'bad':>5} {'pins':>5} {'recv':>8}"
+    head = (f"{rig_col}{'sensor':<12} {'state':<6} {'rate Hz':>8} {'lat p50':>8} {'lat p99':>8} {'drops':>6} "
+            f"{'bad':>5} {'pins':>5} {'recv':>8}")
     lines = [head]
 
     def ms(v: object) -> str:

@@ -271,8 +271,8 @@ class TwinSynth:
             hand=self.hand, object=f"cylinder-{self.cfg.object.diameter_mm:g}mm", rig=self.cfg.rig.name,
             frames_per_move=k_frames, true_pose=np.array(pose, np.float64), true_pose_fields=POSE_FIELDS,
             label_field="pose",
-            extra={"source": "twin-synth", "direction": "down" if down else "up", "twin_config": self.source, "set_index": index,
-                   "clock": "simulated", "fps": plan.fps, "settle_s": plan.settle_s,
+            extra={"source": "twin-synth", "direction": "down" if down else "up", "twin_config": self.source,
+                   "set_index": index, "clock": "simulated", "fps": plan.fps, "settle_s": plan.settle_s,
                    "reference": f"per-pin median of {plan.reference_frames} rest frames at the start",
                    "twin": self.settings},
         )

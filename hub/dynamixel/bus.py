@@ -53,26 +53,22 @@ skipped and counted (``stats["stale"]``), and the wait for the right one goes on
 
 from __future__ import annotations
 
-import dataclasses
 import logging
-import os
-import select
-import threading
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from dataclasses import dataclass
-from typing import Any, Literal, TypeVar
+from typing import Any, TypeVar
 
 import dynamixel_sdk as dxl
 import serial  # pyserial, dynamixel-sdk's transport
 
-from inhand.common.config import setting
+from inhand.hub.dynamixel.bus_config import SDK_BAUD_RATES, BusConfig
 from inhand.hub.dynamixel.control_table import ControlTable, Register, mx28
 from inhand.hub.dynamixel.errors import (
     P1_CHECKSUM,
     P1_HARDWARE_BITS,
     P2_ALERT,
     P2_CRC,
+    HardwareStatus,
     ServoCorruptError,
     ServoError,
     ServoHardwareError,
@@ -82,9 +78,10 @@ from inhand.hub.dynamixel.errors import (
     decode_hardware_status,
     decode_p1_error,
     decode_p2_error,
-    describe,
+    explain,
     hardware_bits_from_p1,
 )
+from inhand.hub.dynamixel.port import PortOwner, TimedPortHandler
 
 log = logging.getLogger(__name__)
 
@@ -96,153 +93,11 @@ T = TypeVar("T")
 _STATUS_BYTES = {1: 6, 2: 11}
 #: Stale status packets skipped while waiting for one reply before giving up on it.
 _MAX_STALE = 16
-#: How long (s) readPort looks for bytes again before it waits in select.
-_SPIN_S = 0.0002
 #: Sync-read groups kept for reuse (a driver reads a handful of register blocks).
 _MAX_GROUPS = 16
 
-#: Baud rates dynamixel-sdk 4.1.0's PortHandler accepts (others make setBaudRate fail).
-SDK_BAUD_RATES = (
-    9600, 19200, 38400, 57600, 115200, 230400, 460800, 500000, 576000, 921600,
-    1000000, 1152000, 2000000, 2500000, 3000000, 3500000, 4000000,
-)
-
-
-@dataclass(frozen=True)
-class BusConfig:
-    """How to reach one chain of servos.
-
-    ``timeout_ms``: how long to wait for a status packet beyond its bytes' wire time; the
-    SDK's own value is 34 (2 x its 16 ms latency timer + 2). ``retries``: extra attempts after
-    a communication failure. ``call_timeout_s``: how long a caller waits for its turn on the
-    port. ``raise_on_alert``: raise ``ServoHardwareError`` whenever a servo reports a
-    hardware condition. ``connect_wait_s``: how long a gripper's connect keeps pinging a servo
-    that does not answer before calling it missing (a servo still booting after power-on, an
-    emulator whose thread is starved on a loaded machine).
-    """
-
-    port: str
-    protocol: Literal[1, 2] = 2
-    baudrate: int = setting(1_000_000, lo=9600, hi=4_000_000)
-    retries: int = setting(2, lo=0, hi=10)
-    timeout_ms: float = setting(34.0, lo=1.0, hi=1000.0)
-    call_timeout_s: float = setting(2.0, lo=0.05, hi=60.0)
-    raise_on_alert: bool = True
-    connect_wait_s: float = setting(1.0, lo=0.0, hi=30.0)
-
-    def __post_init__(self) -> None:
-        for f in dataclasses.fields(self):
-            lo, hi = f.metadata.get("lo"), f.metadata.get("hi")
-            value = getattr(self, f.name)
-            if (lo is not None and value < lo) or (hi is not None and value > hi):
-                raise ValueError(f"{f.name} = {value} is out of range {lo}..{hi}")
-        if not self.port:
-            raise ValueError("port is empty: give the serial device, e.g. /dev/ttyUSB0 or the twin's /dev/pts/N")
-        if self.protocol not in (1, 2):
-            raise ValueError(f"protocol is 1 or 2, not {self.protocol!r}")
-        if self.baudrate not in SDK_BAUD_RATES:
-            raise ValueError(f"baudrate {self.baudrate} is not one dynamixel-sdk can set; use one of {SDK_BAUD_RATES}")
-        worst_ms = (self.retries + 1) * self.timeout_ms
-        if self.call_timeout_s * 1000 < 2 * worst_ms:
-            raise ValueError(
-                f"call_timeout_s = {self.call_timeout_s} is too short for {self.retries + 1} attempts of "
-                f"{self.timeout_ms} ms; make it at least {2 * worst_ms / 1000:.2f}"
-            )
-
-
-@dataclass(frozen=True)
-class HardwareStatus:
-    """A servo's hardware condition: ``bits`` in Hardware Error Status form, ``causes`` keywords."""
-
-    servo_id: int
-    bits: int
-    causes: tuple[str, ...]
-
-    @property
-    def ok(self) -> bool:
-        return self.bits == 0
-
-    def __str__(self) -> str:
-        if self.ok:
-            return f"servo {self.servo_id}: no hardware error"
-        return f"servo {self.servo_id}: {_explain(self.causes)}"
-
-
-def _explain(causes: Iterable[str]) -> str:
-    return "; ".join(f"{c}: {describe(c)}" for c in causes)
-
-
-class _TimedPortHandler(dxl.PortHandler):
-    """dynamixel-sdk's PortHandler with the reply timeout from the config, and no busy wait.
-
-    The SDK's receive loop polls ``readPort`` with a zero timeout, spinning a core (and, with
-    an emulator in the same process, the GIL) until the reply arrives; waiting up to 1 ms in
-    ``select`` for the next bytes wakes as soon as they come and spins no more.
-    """
-
-    def __init__(self, port_name: str, timeout_ms: float) -> None:
-        super().__init__(port_name)
-        self._timeout_ms = timeout_ms
-
-    def setPacketTimeout(self, packet_length: int) -> None:  # noqa: N802 - the SDK's names
-        self.packet_start_time = self.getCurrentTime()
-        self.packet_timeout = self.tx_time_per_byte * packet_length + self._timeout_ms
-
-    def readPort(self, length: int) -> bytes:  # noqa: N802
-        # Straight from the descriptor (pyserial opens it non-blocking): pyserial's own read
-        # adds a select and an ioctl per call, and the SDK calls this in its receive loop.
-        fd = getattr(self.ser, "fd", None)  # pyserial's POSIX descriptor; None when closed
-        if fd is None:  # not POSIX, or closed: read as the SDK does
-            return bytes(self.ser.read(length))
-        # A reply is due within a fraction of a millisecond of the last bytes: look again for a
-        # moment (waking from select costs about as long), then wait in select.
-        spin_until = time.perf_counter() + _SPIN_S
-        while True:
-            try:
-                return os.read(fd, length)
-            except BlockingIOError:
-                if time.perf_counter() > spin_until:
-                    break
-            except OSError as exc:
-                raise serial.SerialException(f"reading {self.port_name}: {exc}") from None
-        try:
-            select.select([fd], [], [], 0.001)
-            return os.read(fd, length)
-        except BlockingIOError:
-            return b""
-        except OSError as exc:
-            raise serial.SerialException(f"reading {self.port_name}: {exc}") from None
-
-
-class _Owner:
-    """The port's single user at a time: a caller runs its SDK calls holding this lock.
-
-    The SDK is not thread-safe (``PortHandler.is_using``), so one caller at a time; running
-    the call in the caller's own thread, rather than handing it to a port thread and waiting,
-    saves two thread switches per transaction, a third of a sync cycle's host time. A call
-    waits at most ``timeout`` to start; a call in progress is bounded by its packet timeouts.
-    """
-
-    def __init__(self, name: str) -> None:
-        self.name = name
-        self._lock = threading.RLock()  # re-entrant: a call may make nested calls
-
-    def call(self, fn: Callable[..., T], args: tuple[Any, ...], timeout: float, what: str) -> T:
-        if not self._lock.acquire(timeout=timeout):
-            raise ServoPortError(f"servo bus busy: {what} could not start within {timeout} s "
-                                 "(another caller holds the port)", register=what)
-        try:
-            return fn(*args)
-        finally:
-            self._lock.release()
-
-    def stop(self, timeout: float) -> None:
-        """Wait up to ``timeout`` for a call in progress to end."""
-        if self._lock.acquire(timeout=timeout):
-            self._lock.release()
-        else:
-            log.warning("%s: a call was still in progress at close", self.name)
-
+#: A sync-read block: start address, length, (name, offset, size, decode) per field, and what.
+_Block = tuple[int, int, tuple[tuple[str, int, int, Callable[[int], int]], ...], str]
 
 _COMM_ERRORS: dict[int, type[ServoError]] = {
     dxl.COMM_RX_TIMEOUT: ServoTimeoutError,
@@ -260,13 +115,13 @@ class ServoBus:
         self.config = config
         self.table: ControlTable = mx28(config.protocol)
         self._closed = False
-        self._port: _TimedPortHandler | None = None
+        self._port: TimedPortHandler | None = None
         self._ph: Any = None
         self._stats = {"transactions": 0, "retries": 0, "failures": 0, "stale": 0}
         self._groups: dict[tuple[tuple[int, ...], int, int], Any] = {}
-        self._blocks: dict[tuple[str, ...], tuple[int, int, tuple[tuple[str, int, int, Callable[[int], int]], ...], str]] = {}
+        self._blocks: dict[tuple[str, ...], _Block] = {}
         self._writes: dict[str, tuple[Register, bytes, str]] = {}
-        self._owner = _Owner(f"servo-bus {config.port}")
+        self._owner = PortOwner(f"servo-bus {config.port}")
         try:
             self._call(self._open, what="open")
         except BaseException:
@@ -440,7 +295,7 @@ class ServoBus:
 
     def _open(self) -> None:
         cfg = self.config
-        port = _TimedPortHandler(cfg.port, cfg.timeout_ms)
+        port = TimedPortHandler(cfg.port, cfg.timeout_ms)
         try:
             opened = port.openPort() and port.setBaudRate(cfg.baudrate)
         except (serial.SerialException, OSError) as exc:
@@ -539,14 +394,14 @@ class ServoBus:
             reason = self._reason(dxl.COMM_SUCCESS, err)
             raise ServoHardwareError(
                 f"servo {servo_id} reports a hardware error at {what}: "
-                f"{_explain(causes)} ({reason}){done}",
+                f"{explain(causes)} ({reason}){done}",
                 servo_id=servo_id, register=what, reason=reason, error=err, causes=causes, attempts=attempts,
             )
         if refused:
             causes = self._causes(refused)
             reason = self._reason(dxl.COMM_SUCCESS, refused)
             raise ServoStatusError(
-                f"servo {servo_id} refused {what}: {_explain(causes)} ({reason})",
+                f"servo {servo_id} refused {what}: {explain(causes)} ({reason})",
                 servo_id=servo_id, register=what, reason=reason, error=err, causes=causes, attempts=attempts,
             )
 

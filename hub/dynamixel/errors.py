@@ -15,9 +15,14 @@ Every :class:`ServoError` names the servo ID, the register, the SDK's own reason
 
 from __future__ import annotations
 
+from collections.abc import Iterable
+from dataclasses import dataclass
+
 from inhand.common.errors import InhandError
 
 __all__ = [
+    "HardwareStatus",
+    "explain",
     "HW_ELECTRICAL_SHOCK",
     "HW_ENCODER",
     "HW_INPUT_VOLTAGE",
@@ -232,3 +237,26 @@ class ServoStatusError(ServoError):
 
 class ServoHardwareError(ServoStatusError):
     """The servo reports a hardware condition (overload, overheating, voltage, ...): stop."""
+
+
+@dataclass(frozen=True)
+class HardwareStatus:
+    """A servo's hardware condition: ``bits`` in Hardware Error Status form, ``causes`` keywords."""
+
+    servo_id: int
+    bits: int
+    causes: tuple[str, ...]
+
+    @property
+    def ok(self) -> bool:
+        return self.bits == 0
+
+    def __str__(self) -> str:
+        if self.ok:
+            return f"servo {self.servo_id}: no hardware error"
+        return f"servo {self.servo_id}: {explain(self.causes)}"
+
+
+def explain(causes: Iterable[str]) -> str:
+    """Causes (keywords) with what each means, as one line."""
+    return "; ".join(f"{c}: {describe(c)}" for c in causes)

@@ -16,9 +16,10 @@ from __future__ import annotations
 
 from inhand.hub.gripper.base import Gripper, GripperConfig, load_gripper_config
 from inhand.hub.gripper.calibration import Calibration, load_calibration, save_calibration
-from inhand.hub.gripper.driver import ServoGripper, StopSignal
+from inhand.hub.gripper.driver import ServoGripper
 from inhand.hub.gripper.gr2 import Gr2Gripper
 from inhand.hub.gripper.m2 import M2Gripper
+from inhand.hub.gripper.motion import StopSignal
 
 __all__ = [
     "Calibration",

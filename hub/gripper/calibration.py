@@ -79,7 +79,8 @@ class ServoCalibration:
         if not self.lo < self.hi:
             raise ValueError(f"servo {self.id}: lo ({self.lo}) must be below hi ({self.hi})")
         if not self.min_ticks < self.max_ticks:
-            raise ValueError(f"servo {self.id}: min_ticks ({self.min_ticks}) must be below max_ticks ({self.max_ticks})")
+            raise ValueError(f"servo {self.id}: min_ticks ({self.min_ticks}) must be below max_ticks "
+                             f"({self.max_ticks})")
 
     def to_ticks(self, a: float) -> int:
         """Normalised position -> encoder ticks (not clamped to the hard limits)."""

@@ -24,7 +24,8 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 
-from inhand.hub.gripper.driver import Drive, Plan, Reading, ServoGripper
+from inhand.hub.gripper.driver import ServoGripper
+from inhand.hub.gripper.motion import Drive, Plan, Reading
 
 __all__ = ["Gr2Gripper"]
 

@@ -132,10 +132,11 @@ def weigh_evidence(log_likelihood: np.ndarray, n_values: int, evidence: Evidence
     ``n_values`` = K frames x F features of the move. ``"sum"``: as given (the frames' and
     features' log likelihoods summed: independent evidence). ``"mean"``: divided by
     ``n_values``, their average, as some public re-implementations of the papers' histogram
-    method do (the papers do not print their formula); the decision of the move alone (its argmax) is the same, but one move no longer swamps
-    the shifted prior, so the belief gathers evidence over moves (seed 001: errors fall "as
-    more test data is collected, a consequence of our use of Bayesian update algorithms",
-    which the summed form's near-certain posteriors cannot give). Returns (C,) float64.
+    method do (the papers do not print their formula); the decision of the move alone (its
+    argmax) is the same, but one move no longer swamps the shifted prior, so the belief
+    gathers evidence over moves (seed 001: errors fall "as more test data is collected, a
+    consequence of our use of Bayesian update algorithms", which the summed form's
+    near-certain posteriors cannot give). Returns (C,) float64.
     """
     ll = np.asarray(log_likelihood, dtype=np.float64)
     if evidence == "sum":

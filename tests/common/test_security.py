@@ -65,7 +65,8 @@ class Pki:
 
 @pytest.fixture(scope="module")
 def pki(tmp_path_factory: pytest.TempPathFactory) -> Pki:
-    assert shutil.which("openssl"), "openssl is not installed: apt-get install -y openssl (deploy/make-certs.sh needs it)"
+    assert shutil.which("openssl"), ("openssl is not installed: apt-get install -y openssl "
+                                     "(deploy/make-certs.sh needs it)")
     root = tmp_path_factory.mktemp("tls")
     for name in ("lab", "rogue"):
         done = make_certs(root / name, *DEVICES)
@@ -257,7 +258,8 @@ def test_a_client_with_a_valid_certificate_works_both_ways(
         token = left.liveliness().declare_token(keys.sensor_token(RIG, "left"))
         ref = wire.encode(wire.Reference(rig=RIG, sensor="left", time_ns=1, width=320, height=240,
                                          pins=np.zeros((4, 2), np.float32)))
-        q = left.declare_queryable(keys.reference(RIG, "left"), lambda query: query.reply(keys.reference(RIG, "left"), ref))
+        q = left.declare_queryable(keys.reference(RIG, "left"),
+                                   lambda query: query.reply(keys.reference(RIG, "left"), ref))
         time.sleep(0.3)
         pub = left.declare_publisher(keys.pins(RIG, "left"), congestion_control=BLOCK)
         for i in range(20):
@@ -265,7 +267,8 @@ def test_a_client_with_a_valid_certificate_works_both_ways(
         wait(lambda: sum(k == keys.pins(RIG, "left") for k in seen.received_keys()) == 20, 5.0, "left's 20 frames")
         got = [wire.decode(p, wire.PinFrame) for k, p in seen.samples if k == keys.pins(RIG, "left")]
         assert [f.seq for f in got] == list(range(20))
-        hub.put(keys.hub_epoch(RIG), wire.encode(wire.Epoch(rig=RIG, epoch=5, time_ns=time.time_ns())), congestion_control=BLOCK)
+        hub.put(keys.hub_epoch(RIG), wire.encode(wire.Epoch(rig=RIG, epoch=5, time_ns=time.time_ns())),
+                congestion_control=BLOCK)
         wait(lambda: len(epochs) == 1, 5.0, "the epoch at the edge")
         assert epochs[0].epoch == 5
         replies = list(hub.get(keys.reference(RIG, "left"), timeout=3.0))
@@ -333,9 +336,11 @@ def test_an_edge_may_publish_only_under_its_own_sensor_and_never_hub_keys(
         spy: list[tuple[str, bytes]] = []  # (its own puts reach these locally: only others' count)
         for key in (keys.pins(RIG, "right"), keys.hub_state(RIG), f"inhand/{RIG}/**"):
             left.declare_subscriber(key, lambda s: spy.append((str(s.key_expr), s.payload.to_bytes())))
-        fake_ref = left.declare_queryable(keys.reference(RIG, "right"), lambda q: q.reply(keys.reference(RIG, "right"), b"fake"))
+        fake_ref = left.declare_queryable(keys.reference(RIG, "right"),
+                                          lambda q: q.reply(keys.reference(RIG, "right"), b"fake"))
         # a reply to a query it may receive, but under right's key
-        own_health = left.declare_queryable(keys.health(RIG, "left"), lambda q: q.reply(keys.health(RIG, "right"), b"fake"))
+        own_health = left.declare_queryable(keys.health(RIG, "left"),
+                                            lambda q: q.reply(keys.health(RIG, "right"), b"fake"))
         impostors = [left.liveliness().declare_token(k) for k in (keys.sensor_token(RIG, "right"),
                                                                   keys.sensor_token(RIG, "ghost"), keys.hub_token(RIG))]
         time.sleep(0.3)
@@ -349,7 +354,8 @@ def test_an_edge_may_publish_only_under_its_own_sensor_and_never_hub_keys(
             left.delete(keys.pins(RIG, "right"), congestion_control=BLOCK)
         own.put(b"marker")  # same link, same priority: everything before it has been routed
         right.put(keys.pins(RIG, "right"), frame("right", 99), congestion_control=BLOCK)
-        hub.put(keys.pins(RIG, "right"), frame("right", 98), congestion_control=BLOCK)  # the hub's own: routed to subscribers it allows
+        # the hub's own: routed to subscribers it allows
+        hub.put(keys.pins(RIG, "right"), frame("right", 98), congestion_control=BLOCK)
         hub.put(keys.hub_state(RIG), b"state", congestion_control=BLOCK)
         seen.wait_for(keys.pins(RIG, "left"), b"marker")
         seen.wait_for(keys.pins(RIG, "right"), frame("right", 99))
@@ -466,12 +472,14 @@ def test_every_edge_policy_of_the_shipped_acl_is_confined_to_its_own_sensor() ->
         rig, sensor = subject.removeprefix("edge ").split("/")
         assert {k: v for k, v in subjects[subject].items() if v is not None} == {
             "id": subject, "cert_common_names": [f"edge:{rig}:{sensor}"], "usernames": [f"edge-{rig}-{sensor}"]}
-        allowed_in = {f"inhand/{rig}/sensor/{sensor}/**", f"inhand/{rig}/hub/epoch", f"inhand/{rig}/sim/contact/{sensor}"}
+        allowed_in = {f"inhand/{rig}/sensor/{sensor}/**", f"inhand/{rig}/hub/epoch",
+                      f"inhand/{rig}/sim/contact/{sensor}"}
         for rule in (rules[r] for r in policy["rules"]):
             if "ingress" in rule["flows"]:
                 assert rule["flows"] == ["ingress"] and set(rule["key_exprs"]) <= allowed_in, (subject, rule)
                 if "declare_subscriber" in rule["messages"]:
-                    assert rule["messages"] == ["declare_subscriber"] and f"inhand/{rig}/sensor/{sensor}/**" not in rule["key_exprs"]
+                    assert (rule["messages"] == ["declare_subscriber"]
+                            and f"inhand/{rig}/sensor/{sensor}/**" not in rule["key_exprs"])
             else:
                 assert set(rule["messages"]) <= {"put", "query", "declare_subscriber"}, (subject, rule)
                 if rule["messages"] != ["declare_subscriber"]:

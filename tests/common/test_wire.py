@@ -194,7 +194,8 @@ def test_mutated_valid_messages_only_raise_wire_error(i: int, flips, cut: int) -
 
 @settings(max_examples=200, deadline=None)
 @given(st.recursive(
-    st.none() | st.booleans() | st.integers(-(2**63), 2**64 - 1) | st.floats() | st.text(max_size=20) | st.binary(max_size=40),
+    (st.none() | st.booleans() | st.integers(-(2**63), 2**64 - 1) | st.floats() | st.text(max_size=20)
+     | st.binary(max_size=40)),
     lambda children: st.lists(children, max_size=4) | st.dictionaries(st.text(max_size=8), children, max_size=4),
     max_leaves=20,
 ))

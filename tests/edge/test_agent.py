@@ -353,7 +353,8 @@ class FlakyCamera(FrameSource):
         self._open = False
 
 
-def run_agent_in_thread(source: FrameSource, edge: zenoh.Session, **over: Any) -> tuple[EdgeAgent, threading.Event, threading.Thread]:
+def run_agent_in_thread(source: FrameSource, edge: zenoh.Session,
+                        **over: Any) -> tuple[EdgeAgent, threading.Event, threading.Thread]:
     settings: dict[str, Any] = dict(
         rig=RIG, sensor=SENSOR, frame_timeout_s=0.4, max_frame_age_s=0.2, health_period_s=0.0,
         reconnect=ReconnectSection(backoff_min_s=0.05, backoff_max_s=0.2),

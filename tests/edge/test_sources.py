@@ -195,7 +195,8 @@ def test_image_folder_source_replays_in_natural_order_at_the_rate(folder: Path) 
     assert span >= 3.5 / fps  # 4 periods: the replay never runs ahead of its rate
 
 
-def test_image_folder_source_loops_and_reports_bad_folders(folder: Path, tmp_path_factory: pytest.TempPathFactory) -> None:
+def test_image_folder_source_loops_and_reports_bad_folders(folder: Path,
+                                                           tmp_path_factory: pytest.TempPathFactory) -> None:
     with ImageFolderSource(ImagesSection(folder=str(folder), fps=0.0, loop=True)) as src:
         assert [level(src.read().image) for _ in range(7)] == [1, 2, 3, 10, 11, 1, 2]
     with pytest.raises(SourceError, match="not found"):

@@ -317,7 +317,8 @@ def test_gr2_sets_given_to_the_m2_hub_manipulate_are_refused_naming_the_file(tmp
 @pytest.mark.parametrize("kind", ["validate", "manipulate"])
 def test_gr2_sets_given_to_the_m2_daemon_jobs_fail_naming_the_file(tmp_path: Path, kind: str) -> None:
     from inhand.common import wire
-    from inhand.hub.jobs import DataRoot, Job, Rig, plan_job, run_job
+    from inhand.hub.job_runner import Rig, run_job
+    from inhand.hub.jobs import DataRoot, Job, plan_job
 
     cfg = load_hub_config(M2 / "hub.toml")
     root = DataRoot(tmp_path / "data")

@@ -63,7 +63,8 @@ def test_up_steps_every_set_from_the_first_class(tmp_path: Path, monkeypatch: py
         assert np.array_equal(ds.classes, np.repeat(np.arange(4), 2))
 
 
-def test_alternate_steps_every_second_set_down_in_capture_order(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_alternate_steps_every_second_set_down_in_capture_order(tmp_path: Path,
+                                                                monkeypatch: pytest.MonkeyPatch) -> None:
     gripper, sets = _run("alternate", 3, tmp_path, monkeypatch)
     assert gripper.visits == [0, 0, 1, 2, 3, -1] + [3, 3, 2, 1, 0, -1] + [0, 0, 1, 2, 3, -1]
     assert [ds.extra["direction"] for ds, _ in sets] == ["up", "down", "up"]

@@ -196,7 +196,8 @@ def test_a_dataset_written_to_a_full_disk_says_so_names_the_file_and_leaves_noth
     assert st.f_bfree * st.f_frsize == st.f_blocks * st.f_frsize  # the space is given back
 
 
-def test_a_full_disk_in_the_lowest_write_is_reported_the_same_way(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_a_full_disk_in_the_lowest_write_is_reported_the_same_way(tmp_path: Path,
+                                                                  monkeypatch: pytest.MonkeyPatch) -> None:
     """Where no file system can be mounted: ENOSPC raised by the file's own write (what
     np.savez calls), simulated; the same error, and nothing left."""
     real_fdopen = os.fdopen

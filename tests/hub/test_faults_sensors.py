@@ -167,7 +167,8 @@ def manip(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Manip]:
                 text = (M2 / "edge-thumb.toml").read_text()
                 assert 'reference_file = ""' in text
                 edge_toml = tmp / "edge-thumb.toml"
-                edge_toml.write_text(text.replace('reference_file = ""', f'reference_file = "{tmp / "thumb-ref.json"}"'))
+                edge_toml.write_text(text.replace('reference_file = ""',
+                                                  f'reference_file = "{tmp / "thumb-ref.json"}"'))
                 rng = np.random.default_rng(8)
                 n_feat = 2 * ctx.reference.shape[0]
                 classes = np.repeat(np.arange(40), 4)

@@ -179,7 +179,8 @@ def test_reconnect_resumes_a_held_grasp():
 # ---------------------------------------------------------------------------- calibration
 @both
 def test_calibrate_finds_limits_and_grasp_and_round_trips(protocol, tmp_path):
-    lo_reg, hi_reg = ("CW Angle Limit", "CCW Angle Limit") if protocol == 1 else ("Min Position Limit", "Max Position Limit")
+    lo_reg, hi_reg = (("CW Angle Limit", "CCW Angle Limit") if protocol == 1
+                      else ("Min Position Limit", "Max Position Limit"))
     with twin_rig("m2", protocol) as rig:
         rig.emu.write_register(2, hi_reg, 2000)  # the agonist's own limit is tighter than the config's
         with M2Gripper(rig.config) as g:
@@ -189,7 +190,8 @@ def test_calibrate_finds_limits_and_grasp_and_round_trips(protocol, tmp_path):
             assert (cal.servos["antagonist"].min_ticks, cal.servos["antagonist"].max_ticks) == (205, 2457)
             assert set(cal.grasp) == {"antagonist", "agonist"}
             assert cal.grasp == g.start_pose() and g.state().class_position == 0.0
-            assert rig.emu.received("Goal Position", 2) and max(v for _, v in rig.emu.received("Goal Position", 2)) <= 2000
+            assert (rig.emu.received("Goal Position", 2)
+                    and max(v for _, v in rig.emu.received("Goal Position", 2)) <= 2000)
         path = save_calibration(cal, tmp_path / "sub" / "m2.calibration.toml")
         assert [p.name for p in path.parent.iterdir()] == ["m2.calibration.toml"]  # no temporary left
         assert load_calibration(path) == cal

@@ -84,7 +84,8 @@ def _narrowed(g, hand):  # type: ignore[no-untyped-def]
         inc = cal.classes.increment
         left, right = s["left"], s["right"]
         servos = {**s,
-                  "left": dataclasses.replace(left, max_ticks=left.to_ticks(start["left"] + cal.classes.range_lo + 30 * inc)),
+                  "left": dataclasses.replace(left, max_ticks=left.to_ticks(start["left"] + cal.classes.range_lo
+                                                                            + 30 * inc)),
                   "right": dataclasses.replace(right, min_ticks=right.to_ticks(start["right"] + 0.12))}
     return cal.with_servos(servos).with_grasp(start)
 

@@ -115,7 +115,7 @@ def hub(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Daemon]:
     port = free_loopback_port()
     records: list[logging.LogRecord] = []
     handler = _Recorder(records)
-    loggers = [logging.getLogger(n) for n in ("inhand.hub.daemon", "inhand.hub.jobs")]
+    loggers = [logging.getLogger(n) for n in ("inhand.hub.daemon", "inhand.hub.jobs", "inhand.hub.job_runner")]
     levels = [lg.level for lg in loggers]
     for lg in loggers:
         lg.addHandler(handler)
