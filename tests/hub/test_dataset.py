@@ -140,8 +140,7 @@ CRASH = textwrap.dedent("""
     import os, sys
     import numpy as np
     sys.path.insert(0, {repo!r})
-    sys.path.insert(0, {tests!r})
-    from test_dataset import make_dataset
+    from tests.hub.test_dataset import make_dataset
     from inhand.hub.dataset import save_dataset
     ds = make_dataset(np.random.default_rng(7), frames_per_move=50)
     def crash(fd):
@@ -158,7 +157,7 @@ def test_a_crash_mid_write_never_leaves_a_complete_looking_file(tmp_path, rng, e
     if existing:
         old = make_dataset(rng)
         save_dataset(old, target)
-    code = CRASH.format(repo=str(REPO), tests=str(REPO / "tests"), target=str(target))
+    code = CRASH.format(repo=str(REPO), target=str(target))
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, timeout=60)
     assert proc.returncode == 3, proc.stderr.decode()
     leftovers = [p for p in tmp_path.iterdir() if p.name != "set.npz"]
