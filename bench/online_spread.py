@@ -1,7 +1,8 @@
 """Run-to-run spread of the online error within one twin session, against each grasp's placement.
 
 Seed 001's five online runs of a condition agree to +-0.2-0.6 deg; on the twin two runs of one
-condition can differ by 5 deg (docs/experiments.md, session 7). This measures why: one twin
+condition can differ by 5 deg (docs/notebook/2026-12-22-history-from-the-user-docs.md). This measures
+why: one twin
 session (``inhand.twin.synth.TwinSynth``, in process, simulated clock) collects ``--sets``
 training sets (a new grasp each, stepped up and down in turn), both pipelines are fitted on
 them, then ``--runs`` online runs follow the GR2 sinusoid, each from a new grasp with the
@@ -60,7 +61,7 @@ def main() -> None:
                     help="mm along the placement axis from the training placement (default -1.2)")
     ap.add_argument("--online-reference", choices=("nominal", "training"), default="nominal",
                     help="what --online-placement is measured from: the twin's configured placement "
-                         "(default) or the training grasps' mean placement (the experiments, since session 9)")
+                         "(default) or the training grasps' mean placement (as the experiments do)")
     ap.add_argument("--online-sigma", type=float, default=None, metavar="MM",
                     help="rms placement error of each online grasp (mm; default: the twin's own; the "
                          "experiments' jig: 0.1)")

@@ -14,7 +14,7 @@ measured against the twin's truth.
 - improved: ``inhand.experiments.end_to_end.models_for`` / ``filter_configs`` (the improved model, the motion
   kernel learnt from the training runs' truth, the local continuous estimate);
 - paper-sum (only when asked for): the papers' pipeline with the move's log likelihood summed
-  instead (independent evidence), as this project's baseline was until session 7. The decision
+  instead (independent evidence), an ablation. The decision
   of a move is the same; the posterior is near-certain after every move, so the shifted prior
   hardly counts.
 
@@ -34,7 +34,7 @@ new direction's look at once, as before the improved model knew the skin's turni
 ``--online-placement=-1.3`` runs online with the object that far (mm) along the placement axis
 from the twin's configured placement; with ``--online-reference training --online-sigma 0.1`` from
 where the training grasps sat, each online grasp within 0.1 mm rms, as the demo and the seed001-*
-experiments do since session 9 (docs/twin-calibration.md, *Online*); several offsets
+experiments do (docs/twin-calibration.md, *Online*); several offsets
 (``--online-placement=-1.5,-1.0``) run in turn on each session's training sets.
 """
 
@@ -203,7 +203,7 @@ def main() -> None:
                     help="multiply the improved pipeline's move log likelihoods by this (ablation)")
     ap.add_argument("--turn-classes", type=int, default=None,
                     help="both pipelines' [manipulate] turn_classes (default: the rig's hub.toml; 0: the "
-                         "new direction's look at once after a reversal, as before session 5)")
+                         "new direction's look at once after a reversal)")
     ap.add_argument("--online-placement", type=floats, default=[0.0], metavar="MM[,MM...]",
                     help="comma-separated offsets (mm, along the placement axis; GR2: + away from the "
                          "palm) of the online grasps from the training placement, each run on the same "
@@ -214,7 +214,7 @@ def main() -> None:
     ap.add_argument("--online-reference", choices=("nominal", "training"), default="nominal",
                     help="what --online-placement is measured from: the twin's configured placement "
                          "(default), or where the session's training grasps sat on average, as the "
-                         "experiments place their online grasps since session 9")
+                         "experiments place their online grasps")
     ap.add_argument("--online-sigma", type=float, default=None, metavar="MM",
                     help="rms placement error of each online grasp (mm; default: the twin's own, as its "
                          "training grasps'; the experiments' jig: 0.1)")

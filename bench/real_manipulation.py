@@ -13,11 +13,11 @@ its own random shear, the nuisance of these data).
 
 Pipelines: *paper* (histogram model, MAP, shifted prior with uniform fill, the move's log
 likelihood averaged over its features: the papers' form, ``inhand.hub.manipulation.filter.weigh_evidence``),
-*paper-sum* (the same with the log likelihood summed instead, as this project's papers'
-pipeline did until session 7: an ablation) and *improved* (the registry's improved model and the
-local continuous estimate; no motion kernel, since the virtual hand lands exactly where it
-is told). Errors are |target - true class value| per move, in the label's units; the grid
-floor (a perfect estimate, whole-class moves) is about a quarter of a class.
+*paper-sum* (the same with the log likelihood summed instead: an ablation) and *improved* (the
+registry's improved model and the local continuous estimate; no motion kernel, since the
+virtual hand lands exactly where it is told). Errors are |target - true class value| per move,
+in the label's units; the grid floor (a perfect estimate, whole-class moves) is about a quarter
+of a class.
 
     .venv/bin/python -m bench.real_manipulation [--label pose_6] [--splits 3] [--runs 5]
         [--plot FILE.png]

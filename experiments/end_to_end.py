@@ -87,11 +87,10 @@ class HandPlan:
 #: training sets, so its online runs differed from its training in a way that persisted over
 #: the runs; its Table III shows that a placement offset along the palm axis gives exactly such
 #: steady errors. This value is the twin's calibration to seed 001's online figures with the
-#: papers' pipeline (docs/twin-calibration.md, *Online*: -1.3 since session 9, the online
-#: grasps placed within GR2_ONLINE_PLACEMENT_SIGMA_MM of it; -1.2 in sessions 7-8, each online
-#: grasp scattered as the training grasps; -1.1 with each move's log likelihood summed), as the
-#: noise knobs are to its passive ones; 0 runs online where the training was. It is the 20 mm
-#: cylinder's (the demo's, seed 001 Fig. 9); :func:`gr2_online_placement_mm` scales it to others.
+#: papers' pipeline (docs/twin-calibration.md, *Online*: the online grasps placed within
+#: GR2_ONLINE_PLACEMENT_SIGMA_MM of it), as the noise knobs are to its passive ones; 0 runs
+#: online where the training was. It is the 20 mm cylinder's (the demo's, seed 001 Fig. 9);
+#: :func:`gr2_online_placement_mm` scales it to others.
 GR2_ONLINE_PLACEMENT_MM = -1.3
 
 #: How closely (rms, mm) the GR2's online grasps are placed at their offset from where the

@@ -16,7 +16,9 @@ from pathlib import Path
 
 from inhand.hub.gripper.base import GripperConfig, load_gripper_config
 from inhand.twin.config import load_twin_config
-from inhand.twin.plant import Gr2Plant, M2Plant, SlipParams
+from inhand.twin.gr2_plant import Gr2Plant
+from inhand.twin.m2_plant import M2Plant
+from inhand.twin.plant import SlipParams
 from inhand.twin.servo_emulator import EmulatorConfig, ServoEmulator
 
 REPO = Path(__file__).resolve().parents[1]

@@ -32,9 +32,10 @@ from typing import Literal
 
 from inhand.common.config import RigSection, ZenohSection, load, setting
 from inhand.twin.contact import ContactParams
+from inhand.twin.gr2_plant import Gr2Params, gr2_range_deg
 from inhand.twin.layouts import CapGeometry, tacthumb_layout, tactip_layout
+from inhand.twin.m2_plant import M2Params
 from inhand.twin.optics import SensorModel, tacthumb_model, tactip_model
-from inhand.twin.plant import Gr2Params, M2Params, gr2_range_deg
 from inhand.twin.render import TACTHUMB_640, TACTIP331_640, TACTIP_640, RenderParams
 from inhand.twin.servo_emulator import EmulatorConfig
 

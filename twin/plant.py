@@ -1,5 +1,8 @@
 """The simulated hands: servo encoder positions -> object pose, grip force and contacts.
 
+What both hands share is here (:class:`PlantBase`); each hand's plant is its own module,
+:mod:`inhand.twin.m2_plant` and :mod:`inhand.twin.gr2_plant`.
+
 Units and conventions:
 
 - Servo positions are **encoder ticks 0..4095** (what the emulated MX-28s report and what
@@ -60,7 +63,7 @@ import logging
 import math
 import threading
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
@@ -69,37 +72,14 @@ from inhand.common.config import setting
 from inhand.twin.contact import (
     ContactParams,
     ContactState,
-    gr2_contacts,
-    grip_wave,
     no_contact,
-    thumb_contact,
 )
 
 log = logging.getLogger(__name__)
 
 TICKS_MAX = 4095
 
-#: Seed 001, Table I: orientation range (deg) per cylinder diameter (mm).
-GR2_RANGES_DEG: dict[float, tuple[float, float]] = {
-    20.0: (-34.4, 32.3),
-    25.0: (-26.9, 26.0),
-    30.0: (-23.9, 22.4),
-    35.0: (-21.8, 20.6),
-}
-
-__all__ = [
-    "GR2_RANGES_DEG",
-    "TICKS_MAX",
-    "Gr2Params",
-    "Gr2Plant",
-    "M2Params",
-    "M2Plant",
-    "Plant",
-    "PlantState",
-    "ServoMap",
-    "SlipParams",
-    "gr2_range_deg",
-]
+__all__ = ["TICKS_MAX", "Plant", "PlantBase", "PlantState", "ServoMap", "SlipParams"]
 
 
 # ----------------------------------------------------------------------------- parameters
@@ -146,88 +126,6 @@ class SlipParams:
     placement_sigma_mm: float = setting(0.0, lo=0.0, hi=10.0)  # per grasp, mm
     force_rms: float = setting(0.0, lo=0.0, hi=0.5)  # relative grip force deviation
     force_corr_steps: float = setting(1.0, lo=0.01, hi=1000.0)  # its correlation, paper steps
-
-
-@dataclass(frozen=True)
-class M2Params:
-    """The Yale OpenHand M2 with a TacThumb (see the module docstring for the model)."""
-
-    antagonist: ServoMap = field(default_factory=lambda: ServoMap(id=1, lo=0.05, hi=0.6))
-    agonist: ServoMap = field(default_factory=lambda: ServoMap(id=2, lo=0.05, hi=0.6))
-    # The paper's 0.05/0.025 per step cannot make 40 steps inside one servo range (40 x 0.05
-    # = 2.0); the ratio is kept and the size scaled to fit. Must equal the driver's steps.
-    step_antagonist: float = setting(0.01, lo=1e-4, hi=0.5)
-    step_agonist: float = setting(0.005, lo=1e-4, hi=0.5)
-    grasp_antagonist: float = setting(0.7, lo=0.0, hi=1.0)  # normalised, at pose 0
-    grasp_agonist: float = setting(0.3, lo=0.0, hi=1.0)
-    mm_per_step: float = setting(0.5, lo=0.01, hi=10.0)
-    range_mm: float = setting(20.0, lo=1.0, hi=100.0)
-    nonlinearity_mm: float = setting(0.3, lo=0.0, hi=5.0)
-    backlash_steps: float = setting(0.2, lo=0.0, hi=10.0)
-    pose_limits_mm: tuple[float, float] = (-10.0, 30.0)
-    hold_force_n: float = setting(3.0, lo=0.0, hi=100.0)
-    grip_n_per_step: float = setting(1.0, lo=0.01, hi=100.0)
-    grip_variation: float = setting(0.05, lo=0.0, hi=0.9)  # relative, over the range
-    full_load_n: float = setting(15.0, lo=0.1, hi=1000.0)
-    friction_travel: float = setting(1.0, lo=0.01, hi=100.0)  # mm
-    start_mm: float = setting(15.0, lo=0.0, hi=100.0)  # grasp position from the thumb's tip
-    slip: SlipParams = field(default_factory=lambda: SlipParams(0.03, 0.0, 0.05, 0.1))
-
-    def __post_init__(self) -> None:
-        if self.nonlinearity_mm * math.pi >= self.range_mm:
-            raise ValueError(
-                f"nonlinearity_mm {self.nonlinearity_mm} makes the pose non-monotonic; "
-                f"keep it below range_mm / pi = {self.range_mm / math.pi:.2f}"
-            )
-        if self.antagonist.id == self.agonist.id:
-            raise ValueError(f"antagonist and agonist share servo id {self.agonist.id}")
-        lo, hi = self.pose_limits_mm
-        if not lo < 0.0 < hi:
-            raise ValueError(f"pose_limits_mm {self.pose_limits_mm} must contain 0 (the grasp)")
-
-
-@dataclass(frozen=True)
-class Gr2Params:
-    """The Yale OpenHand GR2 with two TacTips (see the module docstring for the model)."""
-
-    left: ServoMap = field(default_factory=lambda: ServoMap(id=1, lo=0.05, hi=0.7))
-    right: ServoMap = field(default_factory=lambda: ServoMap(id=2, lo=0.05, hi=0.7, reversed=True))
-    gap_open_mm: float = setting(60.0, lo=1.0, hi=500.0)
-    closure_mm: float = setting(30.0, lo=0.1, hi=500.0)  # per finger per normalised unit
-    roll_mm: float = setting(40.0, lo=0.1, hi=500.0)  # tangential tip travel per unit of d
-    grip_n_per_mm: float = setting(2.0, lo=0.01, hi=100.0)
-    hold_force_n: float = setting(3.0, lo=0.0, hi=100.0)
-    wave_amplitude: float = setting(0.25, lo=0.0, hi=0.9)
-    wave_cycles: float = setting(1.0, lo=0.0, hi=10.0)
-    wave_peak: float = setting(0.6, lo=0.0, hi=1.0)
-    placement_force_gain: float = setting(0.03, lo=-1.0, hi=1.0)  # relative force per mm
-    nonlinearity: float = setting(0.03, lo=0.0, hi=0.2)
-    backlash: float = setting(0.001, lo=0.0, hi=0.1)  # normalised d
-    full_load_n: float = setting(15.0, lo=0.1, hi=1000.0)
-    friction_travel: float = setting(2.0, lo=0.01, hi=100.0)  # deg
-    slip: SlipParams = field(default_factory=lambda: SlipParams(0.1, 0.0, 0.05, 0.3))
-
-    def __post_init__(self) -> None:
-        if self.left.id == self.right.id:
-            raise ValueError(f"left and right fingers share servo id {self.left.id}")
-
-
-def gr2_range_deg(diameter_mm: float) -> tuple[float, float]:
-    """Orientation range (deg) of a cylinder in the GR2: Table I, interpolated in between.
-
-    The fingertips' travel is what limits the range, so the rolled arc ``r * theta`` is what
-    is interpolated (linearly in diameter, clamped at the table's ends) and divided by r.
-    """
-    ds = sorted(GR2_RANGES_DEG)
-    if diameter_mm in GR2_RANGES_DEG:
-        return GR2_RANGES_DEG[diameter_mm]
-    if not 10.0 <= diameter_mm <= 50.0:
-        raise ValueError(f"a {diameter_mm} mm cylinder does not fit the GR2 model (10..50 mm)")
-    arcs = np.array([[d / 2 * lo, d / 2 * hi] for d in ds for lo, hi in [GR2_RANGES_DEG[d]]])
-    lo_arc = float(np.interp(diameter_mm, ds, arcs[:, 0]))
-    hi_arc = float(np.interp(diameter_mm, ds, arcs[:, 1]))
-    r = diameter_mm / 2
-    return lo_arc / r, hi_arc / r
 
 
 # ----------------------------------------------------------------------------- state
@@ -277,7 +175,7 @@ def _play(prev: float, target: float, width: float) -> float:
     return min(max(prev, target - half), target + half)
 
 
-class _PlantBase(abc.ABC):
+class PlantBase(abc.ABC):
     """Shared bookkeeping: positions, slip random walk, friction, contact onset, thread safety."""
 
     hand = ""
@@ -493,216 +391,3 @@ class _PlantBase(abc.ABC):
     @abc.abstractmethod
     def _servo_map(self, servo_id: int) -> ServoMap:
         ...
-
-
-# ----------------------------------------------------------------------------- M2
-class M2Plant(_PlantBase):
-    """The M2: antagonist/agonist tendons -> position along the TacThumb (mm)."""
-
-    hand = "m2"
-    units = "mm"
-
-    def __init__(self, params: M2Params | None = None, diameter_mm: float = 25.0,
-                 placement_mm: float = 0.0, sensors: Mapping[str, ContactParams] | None = None,
-                 seed: int = 0) -> None:
-        self.p = params or M2Params()
-        super().__init__(diameter_mm, placement_mm, self.p.slip, self.p.friction_travel, seed)
-        self.servo_ids = (self.p.antagonist.id, self.p.agonist.id)
-        self.sensors = dict(sensors) if sensors is not None else {"thumb": ContactParams()}
-        if len(self.sensors) != 1:
-            raise ValueError(f"the M2 has one tactile sensor (the TacThumb), got {sorted(self.sensors)}")
-
-    def _steps(self, pos: Mapping[int, float]) -> tuple[float, float]:
-        p = self.p
-        d_ant = (p.antagonist.to_norm(pos[p.antagonist.id]) - p.grasp_antagonist) / p.step_antagonist
-        d_ago = (p.agonist.to_norm(pos[p.agonist.id]) - p.grasp_agonist) / p.step_agonist
-        return (d_ago - d_ant) / 2.0, (d_ago + d_ant) / 2.0  # roll, squeeze
-
-    def _coordinate(self, pos: Mapping[int, float]) -> float:
-        return self._steps(pos)[0]
-
-    def _backlash(self) -> float:
-        return self.p.backlash_steps
-
-    def _nominal_pose(self, coord: float) -> float:
-        p = self.p
-        y = p.mm_per_step * coord
-        return y + p.nonlinearity_mm * math.sin(math.pi * y / p.range_mm)
-
-    def _clip_pose(self, pose: float) -> float:
-        lo, hi = self.p.pose_limits_mm
-        return min(max(pose, lo), hi)
-
-    def _progress(self, pose: float) -> float:
-        return min(max(pose / self.p.range_mm, 0.0), 1.0)
-
-    def _force(self, pos: Mapping[int, float], coord: float) -> float:
-        p = self.p
-        squeeze = self._steps(pos)[1]
-        f = p.hold_force_n + p.grip_n_per_step * squeeze
-        if f <= 0.0:
-            return 0.0
-        u = self._progress(self._nominal_pose(coord))
-        return f * (1.0 + p.grip_variation * (u - 0.5))
-
-    def _contacts(self, pose: float, force: float, friction: float) -> dict[str, ContactState]:
-        (name, params), = self.sensors.items()
-        return {name: thumb_contact(pose, self.diameter_mm, force, friction, self.placement_now,
-                                    params, self.p.start_mm)}
-
-    def _servo_map(self, servo_id: int) -> ServoMap:
-        for m in (self.p.antagonist, self.p.agonist):
-            if m.id == servo_id:
-                return m
-        raise ValueError(f"m2 plant has no servo id {servo_id}")
-
-    def _load(self, servo_id: int, pos: Mapping[int, float]) -> float:
-        # Both tendons carry the grip's tension; it resists each one's tightening.
-        f = self._force(pos, self._coordinate(pos))
-        m = self._servo_map(servo_id)
-        return math.copysign(f / self.p.full_load_n, m.ticks_per_unit)
-
-    def grasp_positions(self) -> dict[int, int]:
-        """Servo ticks at pose 0 with the holding force (the start of a training run)."""
-        p = self.p
-        return {p.antagonist.id: p.antagonist.to_ticks(p.grasp_antagonist),
-                p.agonist.id: p.agonist.to_ticks(p.grasp_agonist)}
-
-    def open_positions(self) -> dict[int, int]:
-        """Servo ticks with the finger open (no contact): agonist released by 10 steps."""
-        p = self.p
-        return {p.antagonist.id: p.antagonist.to_ticks(p.grasp_antagonist),
-                p.agonist.id: p.agonist.to_ticks(max(0.0, p.grasp_agonist - 10 * p.step_agonist))}
-
-    def step_positions(self, steps: float) -> dict[int, int]:
-        """Servo ticks ``steps`` paper steps down (towards the palm) from the grasp."""
-        p = self.p
-        return {p.antagonist.id: p.antagonist.to_ticks(p.grasp_antagonist - steps * p.step_antagonist),
-                p.agonist.id: p.agonist.to_ticks(p.grasp_agonist + steps * p.step_agonist)}
-
-    def range_positions(self, count: int = 40) -> list[dict[int, int]]:
-        """The training run: ``count`` positions one paper step apart from the grasp down."""
-        return [self.step_positions(k) for k in range(count)]
-
-
-# ----------------------------------------------------------------------------- GR2
-class Gr2Plant(_PlantBase):
-    """The GR2: two finger servos -> the cylinder's orientation (deg) and grip force."""
-
-    hand = "gr2"
-    units = "deg"
-
-    def __init__(self, params: Gr2Params | None = None, diameter_mm: float = 20.0,
-                 placement_mm: float = 0.0, sensors: Mapping[str, ContactParams] | None = None,
-                 sides: Mapping[str, str] | None = None, skin_radius_mm: float = 20.0,
-                 seed: int = 0) -> None:
-        self.p = params or Gr2Params()
-        super().__init__(diameter_mm, placement_mm, self.p.slip, self.p.friction_travel, seed)
-        self.servo_ids = (self.p.left.id, self.p.right.id)
-        self.range_deg = gr2_range_deg(diameter_mm)
-        self.sensors = dict(sensors) if sensors is not None else {
-            "left": ContactParams(), "right": ContactParams()}
-        self.sides = dict(sides) if sides is not None else {n: n for n in self.sensors}
-        if sorted(self.sides.values()) != ["left", "right"] or set(self.sides) != set(self.sensors):
-            raise ValueError(f"the GR2 needs one sensor on each side, got sides {self.sides}")
-        self.skin_radius_mm = skin_radius_mm
-        r = self.diameter_mm / 2.0
-        lo, hi = self.range_deg
-        # Motor-space ends of the range, in d = (a_left - a_right) / 2 (rolling: theta = roll d / r).
-        self.d_range = (math.radians(lo) * r / self.p.roll_mm, math.radians(hi) * r / self.p.roll_mm)
-        self._step = (self.d_range[1] - self.d_range[0]) / 39.0  # 40 locations, 39 increments
-        self.grasp_sum = (self.p.gap_open_mm - self.diameter_mm
-                          + self.p.hold_force_n / self.p.grip_n_per_mm) / self.p.closure_mm
-        for d in self.d_range:
-            for a in ((self.grasp_sum / 2 + d), (self.grasp_sum / 2 - d)):
-                if not 0.0 <= a <= 1.0:
-                    raise ValueError(
-                        f"gr2 plant: a {diameter_mm} mm cylinder needs finger positions outside "
-                        f"0..1 ({a:.2f}); adjust gap_open_mm / closure_mm / roll_mm")
-
-    def _norm(self, pos: Mapping[int, float]) -> tuple[float, float]:
-        return self.p.left.to_norm(pos[self.p.left.id]), self.p.right.to_norm(pos[self.p.right.id])
-
-    def _coordinate(self, pos: Mapping[int, float]) -> float:
-        a_l, a_r = self._norm(pos)
-        return (a_l - a_r) / 2.0
-
-    def _backlash(self) -> float:
-        return self.p.backlash
-
-    def _u(self, d: float) -> float:
-        lo, hi = self.d_range
-        return (d - lo) / (hi - lo)
-
-    def _nominal_pose(self, coord: float) -> float:
-        lo, hi = self.range_deg
-        u = min(max(self._u(coord), 0.0), 1.0)
-        u0 = -lo / (hi - lo)
-        theta = lo + (hi - lo) * u
-        return theta + self.p.nonlinearity * (hi - lo) * 4.0 * u * (1.0 - u) * (u - u0)
-
-    def _clip_pose(self, pose: float) -> float:
-        lo, hi = self.range_deg
-        return min(max(pose, lo), hi)
-
-    def _progress(self, pose: float) -> float:
-        lo, hi = self.range_deg
-        return min(max((pose - lo) / (hi - lo), 0.0), 1.0)
-
-    def _overlap(self, pos: Mapping[int, float]) -> float:
-        a_l, a_r = self._norm(pos)
-        gap = self.p.gap_open_mm - self.p.closure_mm * (a_l + a_r)
-        return self.diameter_mm - gap
-
-    def _force(self, pos: Mapping[int, float], coord: float) -> float:
-        overlap = self._overlap(pos)
-        if overlap <= 0.0:
-            return 0.0
-        p = self.p
-        u = min(max(self._u(coord), 0.0), 1.0)
-        wave = grip_wave(u, p.wave_amplitude, p.wave_cycles, p.wave_peak)
-        return p.grip_n_per_mm * overlap * wave * (1.0 + p.placement_force_gain * self.placement_now)
-
-    def _contacts(self, pose: float, force: float, friction: float) -> dict[str, ContactState]:
-        return {
-            name: gr2_contacts(pose, self.diameter_mm, force, friction, self.placement_now,
-                               params, self.skin_radius_mm)[self.sides[name]]
-            for name, params in self.sensors.items()
-        }
-
-    def _servo_map(self, servo_id: int) -> ServoMap:
-        for m in (self.p.left, self.p.right):
-            if m.id == servo_id:
-                return m
-        raise ValueError(f"gr2 plant has no servo id {servo_id}")
-
-    def _load(self, servo_id: int, pos: Mapping[int, float]) -> float:
-        # Load is the finger's torque: force times a lever arm that varies as the wave does,
-        # so a torque-limited finger stops where overlap * grip_n_per_mm = limit * full_load.
-        overlap = self._overlap(pos)
-        if overlap <= 0.0:
-            return 0.0
-        f = self.p.grip_n_per_mm * overlap
-        return math.copysign(f / self.p.full_load_n, self._servo_map(servo_id).ticks_per_unit)
-
-    def positions_at(self, d: float, total: float | None = None) -> dict[int, int]:
-        """Servo ticks for motor-space coordinate ``d`` at closure sum ``total`` (default: the
-        grasp's, i.e. holding force at the centre)."""
-        s = self.grasp_sum if total is None else total
-        return {self.p.left.id: self.p.left.to_ticks(s / 2 + d),
-                self.p.right.id: self.p.right.to_ticks(s / 2 - d)}
-
-    def grasp_positions(self) -> dict[int, int]:
-        """Servo ticks of the central grasp (orientation 0) with the holding force."""
-        return self.positions_at(0.0)
-
-    def open_positions(self) -> dict[int, int]:
-        """Servo ticks with both fingers open (no contact)."""
-        return {self.p.left.id: self.p.left.to_ticks(0.0), self.p.right.id: self.p.right.to_ticks(0.0)}
-
-    def range_positions(self, count: int = 40) -> list[dict[int, int]]:
-        """The training run: ``count`` equal increments in motor space from the most negative
-        orientation to the most positive (Table I), both fingers position-controlled."""
-        lo, hi = self.d_range
-        return [self.positions_at(lo + (hi - lo) * k / (count - 1)) for k in range(count)]
-

@@ -43,7 +43,7 @@ from inhand.edge.detect import DetectParams, PinDetector
 from inhand.edge.track import PinTracker, TrackParams, reference_from_frames
 from inhand.hub.dataset import Dataset, Sensor, save_dataset
 from inhand.twin.config import TwinConfig, load_twin_config
-from inhand.twin.plant import gr2_range_deg
+from inhand.twin.gr2_plant import gr2_range_deg
 from inhand.twin.render import FrameRenderer, RenderParams
 from inhand.twin.world import World
 

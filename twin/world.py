@@ -34,8 +34,10 @@ import zenoh
 from inhand.common import keys
 from inhand.common.wire import SensorContact, WorldState, encode
 from inhand.twin.config import TwinConfig, build_sensor
+from inhand.twin.gr2_plant import Gr2Plant
+from inhand.twin.m2_plant import M2Plant
 from inhand.twin.optics import SensorModel
-from inhand.twin.plant import Gr2Plant, M2Plant, Plant, PlantState
+from inhand.twin.plant import Plant, PlantState
 from inhand.twin.render import RenderParams
 
 log = logging.getLogger(__name__)

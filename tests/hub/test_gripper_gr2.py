@@ -9,7 +9,8 @@ import pytest
 from inhand.hub.gripper import Gr2Gripper
 from inhand.hub.gripper.calibration import Calibration
 from inhand.twin.config import load_twin_config
-from inhand.twin.plant import GR2_RANGES_DEG, ServoMap, gr2_range_deg
+from inhand.twin.gr2_plant import GR2_RANGES_DEG, gr2_range_deg
+from inhand.twin.plant import ServoMap
 from tests.gripper_rig import REPO, TORQUE, gripper_config, twin_rig
 
 pytestmark = pytest.mark.system  # processes, Zenoh sessions or a pty: not in make test-fast

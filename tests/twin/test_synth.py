@@ -13,7 +13,9 @@ from inhand.common.errors import UsageError
 from inhand.edge.track import canonical_order
 from inhand.hub.dataset import load_dataset
 from inhand.twin.config import load_twin_config
-from inhand.twin.plant import Gr2Params, Gr2Plant, M2Params, M2Plant, SlipParams
+from inhand.twin.gr2_plant import Gr2Params, Gr2Plant
+from inhand.twin.m2_plant import M2Params, M2Plant
+from inhand.twin.plant import SlipParams
 from inhand.twin.synth import (
     SynthPlan,
     TwinSynth,

@@ -8,16 +8,9 @@ import numpy as np
 import pytest
 
 from inhand.twin.contact import grip_wave
-from inhand.twin.plant import (
-    GR2_RANGES_DEG,
-    Gr2Params,
-    Gr2Plant,
-    M2Params,
-    M2Plant,
-    ServoMap,
-    SlipParams,
-    gr2_range_deg,
-)
+from inhand.twin.gr2_plant import GR2_RANGES_DEG, Gr2Params, Gr2Plant, gr2_range_deg
+from inhand.twin.m2_plant import M2Params, M2Plant
+from inhand.twin.plant import ServoMap, SlipParams
 
 NO_SLIP = SlipParams(sigma=0.0, bias=0.0, recovery=0.0, regrasp_sigma=0.0)
 
