@@ -126,6 +126,11 @@ class SlipParams:
     placement_sigma_mm: float = setting(0.0, lo=0.0, hi=10.0)  # per grasp, mm
     force_rms: float = setting(0.0, lo=0.0, hi=0.5)  # relative grip force deviation
     force_corr_steps: float = setting(1.0, lo=0.01, hi=1000.0)  # its correlation, paper steps
+    # The object's placement wandering while it rolls: an Ornstein-Uhlenbeck process of this rms
+    # (mm) and correlation (paper steps of travel) about the grasp's placement, reset at each
+    # grasp; off by default.
+    placement_walk_mm: float = setting(0.0, lo=0.0, hi=5.0)
+    placement_walk_steps: float = setting(3.0, lo=0.01, hi=1000.0)
 
 
 # ----------------------------------------------------------------------------- state
@@ -191,11 +196,10 @@ class PlantBase(abc.ABC):
         # per grasp, mm; public like placement_mm so that a session can place its grasps more
         # tightly (an online session's jig) than its slip parameters' training grasps
         self.placement_sigma_mm = float(slip.placement_sigma_mm)
-        # a probe, off unless a session sets it (bench/online_synth.py --online-walk): the
-        # object's placement wanders while it rolls, an Ornstein-Uhlenbeck process of this rms
-        # (mm) and correlation (steps of travel) about the grasp's placement, reset at each grasp
-        self.placement_walk_mm = 0.0
-        self.placement_walk_steps = 3.0
+        # the placement's walk while the object rolls (SlipParams); public too, so that a session
+        # can turn it on for its online runs only
+        self.placement_walk_mm = float(slip.placement_walk_mm)
+        self.placement_walk_steps = float(slip.placement_walk_steps)
         self._slip_params = slip
         self._friction_travel = friction_travel
         self._rng = np.random.default_rng(seed)

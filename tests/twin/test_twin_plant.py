@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -94,14 +95,15 @@ def test_regrasp_draws_a_new_placement_error() -> None:
 
 
 def test_placement_walk_is_off_by_default_and_wanders_as_set_when_on() -> None:
-    """The probe behind bench/online_synth.py --online-walk: an OU process about the grasp's
-    placement while the object rolls (rms, correlation in steps of travel), reset at a grasp."""
+    """``[plant.<hand>.slip] placement_walk_mm`` (bench/online_synth.py --online-walk sets it on a
+    running plant): an OU process about the grasp's placement while the object rolls (rms,
+    correlation in steps of travel), reset at a grasp."""
     plant = _m2(backlash_steps=0.0)
     plant.update(plant.grasp_positions())
     rolled = [plant.update(plant.step_positions(k % 30)).placement_mm for k in range(60)]
     assert set(rolled) == {0.0}  # off: the placement stays the grasp's
-    plant = M2Plant(M2Params(slip=NO_SLIP, backlash_steps=0.0), placement_mm=1.0, seed=4)
-    plant.placement_walk_mm, plant.placement_walk_steps = 0.3, 2.0
+    walking = dataclasses.replace(NO_SLIP, placement_walk_mm=0.3, placement_walk_steps=2.0)
+    plant = M2Plant(M2Params(slip=walking, backlash_steps=0.0), placement_mm=1.0, seed=4)
     walk = []
     for _ in range(40):  # grasps, each rolled 20 steps down and back
         plant.update(plant.open_positions())
