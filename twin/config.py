@@ -37,7 +37,7 @@ from inhand.twin.layouts import CapGeometry, tacthumb_layout, tactip_layout
 from inhand.twin.m2_plant import M2Params
 from inhand.twin.optics import SensorModel, tacthumb_model, tactip_model
 from inhand.twin.render import TACTHUMB_640, TACTIP331_640, TACTIP_640, RenderParams
-from inhand.twin.servo_emulator import EmulatorConfig
+from inhand.twin.servo_bus_config import EmulatorConfig
 
 __all__ = [
     "ObjectSection",
