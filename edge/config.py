@@ -35,6 +35,7 @@ config file's folder, so a config and its reference can be moved together.
 from __future__ import annotations
 
 import dataclasses
+import importlib
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -59,6 +60,8 @@ __all__ = [
 ]
 
 SOURCE_KINDS = ("opencv", "picamera", "video", "images", "synthetic")
+#: The module of the twin's camera, the ``synthetic`` source.
+SYNTHETIC_CAMERA = "inhand.twin.camera"
 
 
 @dataclass(frozen=True)
@@ -240,8 +243,8 @@ def load_edge_config(path: str | Path) -> EdgeConfig:
     """Read an edge TOML file; raises :class:`inhand.common.errors.ConfigError` naming file and key."""
     cfg = load(EdgeConfig, path)
     if cfg.source.kind == "synthetic" or cfg.source.synthetic:
-        # Only a twin's edge config names the synthetic camera; a Pi's never imports the twin.
-        from inhand.twin.camera import SyntheticSection
-
-        from_dict(SyntheticSection, cfg.source.synthetic, source=str(path), prefix="source.synthetic.")
+        # Only a twin's edge config names the synthetic camera, a plug-in that checks its own
+        # table (named by string: the twin is not a dependency of a sensor's Pi).
+        section = importlib.import_module(SYNTHETIC_CAMERA).SyntheticSection
+        from_dict(section, cfg.source.synthetic, source=str(path), prefix="source.synthetic.")
     return resolve_paths(cfg, Path(path).resolve().parent)

@@ -12,7 +12,7 @@ from collections.abc import Callable
 
 import zenoh
 
-from inhand.edge.config import SourceSection
+from inhand.edge.config import SYNTHETIC_CAMERA, SourceSection
 from inhand.edge.sources.base import (
     EndOfStream,
     Frame,
@@ -57,5 +57,5 @@ def make_source(
     if cfg.kind == "synthetic":
         if session is None:
             raise SourceError("the synthetic source needs the agent's zenoh session")
-        return _cls("inhand.twin.camera", "SyntheticCamera")(cfg.synthetic, session, rig, sensor, name)
+        return _cls(SYNTHETIC_CAMERA, "SyntheticCamera")(cfg.synthetic, session, rig, sensor, name)
     raise SourceError(f"unknown source kind {cfg.kind!r}")
