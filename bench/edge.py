@@ -12,7 +12,7 @@ built before the timed frames and reported apart as ``ours_setup_ms``.
 
 - ours: ``inhand.edge.detect.PinDetector`` (defaults) + ``inhand.edge.track.PinTracker`` against the
   reference taken by ``reference_from_frames`` on 5 rest frames;
-- baseline: ``inhand.edge.baseline`` (Gaussian blur, one global threshold, contours, moment
+- baseline: ``inhand.experiments.baseline_detector`` (Gaussian blur, one global threshold, contours, moment
   centres, nearest-neighbour matching to the previous frame within 20 px, not one-to-one);
   its threshold is the best on the first rest frame, chosen against the ground truth (as
   generous to it as can be), and its reference is its own detection of that frame. Timed
@@ -42,9 +42,9 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 from scipy.spatial import cKDTree
 
-from inhand.edge.baseline import BaselineDetector, BaselineParams, BaselineTracker
 from inhand.edge.detect import PinDetector
 from inhand.edge.track import PinTracker, reference_from_frames
+from inhand.experiments.baseline_detector import BaselineDetector, BaselineParams, BaselineTracker
 from inhand.twin.contact import ContactState
 from inhand.twin.layouts import tactip_layout
 from inhand.twin.optics import tactip_model

@@ -183,9 +183,10 @@ def models_for(train: FeatureSet) -> dict[str, LocationMethod]:
     return {"paper": fit("paper", train), "improved": fit(IMPROVED_METHOD, train)}
 
 
-def _start_class(cfg: HubConfig, n: int) -> int:
-    # seed 000 starts at the grasp (class 0) and first goes to the centre; the GR2 grasps
-    # the object in the centre of its range.
+def start_class(cfg: HubConfig, n: int) -> int:
+    """The class of ``n`` where a grasp puts the object, for runs that do not read it from the
+    hand: seed 000 starts at the grasp (class 0) and first goes to the centre; the GR2 grasps
+    the object in the centre of its range."""
     return 0 if cfg.rig.hand == "m2" else n // 2
 
 
@@ -264,7 +265,7 @@ def run_hand(plan: HandPlan, out: Path, stop: StopFlag | None = None) -> dict[st
             # runs; the experiments' default): the same placement, so the two compare paired
             _redo_grasp(ctx, "online grasp", stop, release=True)
             for name in ("paper", "improved"):
-                start = _start_class(cfg, n)
+                start = start_class(cfg, n)
                 redo(f"{name}: to the start class {start}", lambda start=start: ctx.gripper.move_to_class(start),  # type: ignore[misc]
                      gripper=ctx.gripper, retries=ctx.retries, fusion=ctx.fusion,
                      alive_timeout_s=cfg.collect.online_timeout_s, should_stop=stop.is_set if stop else None)
@@ -281,7 +282,7 @@ def run_hand(plan: HandPlan, out: Path, stop: StopFlag | None = None) -> dict[st
                                  regions=PAPER_REGIONS.get(plan.hand)) for name, m in models.items()}
     offline = {}
     for name in ("paper", "improved"):
-        env_off = TestSetEnvironment(test, start=_start_class(cfg, test.n_classes), seed=2)
+        env_off = TestSetEnvironment(test, start=start_class(cfg, test.n_classes), seed=2)
         offline[name] = manipulate(env_off, models[name], targets, test.class_values, filters[name],
                                    units=cfg.object.units)
     timings["validate_s"] = time.monotonic() - t

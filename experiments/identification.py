@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from inhand.common.progress import Progress
-from inhand.experiments.end_to_end import _start_class, filter_configs
+from inhand.experiments.end_to_end import filter_configs, start_class
 from inhand.experiments.figures import plot_object_posteriors
 from inhand.experiments.rig import RIGS, Interrupted, RigSession, hub_config
 from inhand.experiments.runner import Experiment, PlanBase, fmt, ideal_error, pm, run_entry, table
@@ -207,7 +207,7 @@ def run(ex: Experiment, p: Plan) -> None:
                                                                   values, filters[m], cfg, f"{name} {m} run {r + 1}",
                                                                   names, p.threshold, p.regrasp(r == 0 and i == 0)))
     c0 = cfgs[p.cylinders[0]]
-    ideal = ideal_error(make_targets(c0), values, _start_class(c0, values.size), c0.manipulate.max_step)
+    ideal = ideal_error(make_targets(c0), values, start_class(c0, values.size), c0.manipulate.max_step)
     _rows(ex, p, names, results, ideal)
 
 
@@ -225,7 +225,7 @@ def _online(ex: Experiment, rs: RigSession, model: LocationMethod, n_obj: int, t
                                    on_move=lambda t: progress.advance(),
                                    should_stop=rs.stop.is_set if rs.stop is not None else None)
 
-    res = rs.attempt_run(label, _start_class(cfg, values.size), regrasp, one)
+    res = rs.attempt_run(label, start_class(cfg, values.size), regrasp, one)
     if res.location.targets.size < len(targets):
         raise Interrupted(f"interrupted after {res.location.targets.size} of {len(targets)} moves")
     t = certain_at(res.object_probs, threshold)

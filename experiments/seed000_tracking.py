@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from inhand.experiments.end_to_end import _start_class, filter_configs, models_for
+from inhand.experiments.end_to_end import filter_configs, models_for, start_class
 from inhand.experiments.paper_values import M2_TRACKING, SEED000, with_source
 from inhand.experiments.rig import RIGS, hub_config
 from inhand.experiments.runner import Experiment, PlanBase, fmt, ideal_error, pm, run_entry, table
@@ -94,7 +94,7 @@ def run(ex: Experiment, p: Plan) -> None:
                 for r in range(p.runs):
                     for i, m in enumerate(p.methods):
                         online[m].append(rs.online(models[m], filters[m], targets, train.class_values,
-                                                   _start_class(cfg, train.n_classes), f"{name} {m} run {r + 1}",
+                                                   start_class(cfg, train.n_classes), f"{name} {m} run {r + 1}",
                                                    regrasp=p.regrasp(r == 0 and i == 0)))
                         ex.say(f"{name} {m} run {r + 1}: online {online[m][-1].summary()['mean_error']:.2f} mm")
         test, _ = load_feature_sets(test_files)
@@ -102,14 +102,14 @@ def run(ex: Experiment, p: Plan) -> None:
         with ex.timed("validate_s"):
             for m in p.methods:
                 passive = monte_carlo(models[m], test, iterations=p.iterations, seed=1, regions=PAPER_REGIONS["m2"])
-                env = TestSetEnvironment(test, start=_start_class(cfg, test.n_classes), seed=2)
+                env = TestSetEnvironment(test, start=start_class(cfg, test.n_classes), seed=2)
                 offline[m] = manipulate(env, models[m], targets, test.class_values, filters[m], units="mm")
                 paper = with_source(M2_TRACKING.get(d), SEED000) if m == "paper" else {}
                 row = run_entry(hand="m2", obj=name, method=m, training_sets=p.train_sets, units="mm",
                                 passive=passive, online=online[m], paper=paper, diameter_mm=d,
                                 test_sets=p.test_sets, frames_per_class=cfg.collect.frames_per_class,
                                 active_ideal_error=ideal_error(targets, test.class_values,
-                                                               _start_class(cfg, test.n_classes),
+                                                               start_class(cfg, test.n_classes),
                                                                cfg.manipulate.max_step),
                                 offline_mean_error=offline[m].summary()["mean_error"],
                                 offline_settled_error=settled_error(offline[m]),

@@ -25,9 +25,9 @@ from pathlib import Path
 from inhand.experiments.end_to_end import (
     GR2_ONLINE_PLACEMENT_MM,
     GR2_ONLINE_PLACEMENT_SIGMA_MM,
-    _start_class,
     filter_configs,
     models_for,
+    start_class,
 )
 from inhand.experiments.figures import plot_errors_by, plot_mean_trajectories
 from inhand.experiments.paper_values import GR2_TABLE_III, TABLE_III_SOURCE, with_source
@@ -152,7 +152,7 @@ def run(ex: Experiment, p: Plan) -> None:
                         for i, m in enumerate(p.methods):
                             # one condition per placement: its regimes and pipelines share the grasp
                             run_ = rs.online(models[m], filters[m], targets, train.class_values,
-                                             _start_class(cfg, train.n_classes), f"{pl:+g} mm {reg} {m} run {r + 1}",
+                                             start_class(cfg, train.n_classes), f"{pl:+g} mm {reg} {m} run {r + 1}",
                                              regrasp=p.regrasp(r == 0 and j == 0 and i == 0))
                             runs_by.setdefault((pl, reg, m), []).append(run_)
                             ex.say(f"placement {pl:+g} mm, {reg}, {m}, run {r + 1}: "
@@ -175,7 +175,7 @@ def run(ex: Experiment, p: Plan) -> None:
                                     condition={"placement_mm": pl, "training": reg},
                                     frames_per_class=cfg.collect.frames_per_class, test_sets=p.test_sets,
                                     active_ideal_error=ideal_error(targets, test.class_values,
-                                                                   _start_class(cfg, test.n_classes),
+                                                                   start_class(cfg, test.n_classes),
                                                                    cfg.manipulate.max_step))
                     row["grasp_offset_mm"] = grasp_offset_mm(row)
                     ex.runs.append(row)

@@ -22,11 +22,11 @@ from pathlib import Path
 from inhand.experiments.end_to_end import (
     GR2_ONLINE_PLACEMENT_MM,
     GR2_ONLINE_PLACEMENT_SIGMA_MM,
-    _start_class,
     filter_configs,
     gr2_online_placement_mm,
     models_for,
     online_twin,
+    start_class,
 )
 from inhand.experiments.figures import plot_mean_trajectories
 from inhand.experiments.paper_values import (
@@ -156,7 +156,7 @@ def run(ex: Experiment, p: Plan) -> None:
                     for i, m in enumerate(p.methods):
                         key = (d, n_sets, m)
                         run_ = rs.online(models[m], filters[m], targets, train.class_values,
-                                         _start_class(cfg, train.n_classes),
+                                         start_class(cfg, train.n_classes),
                                          f"{name} {n_sets} set(s) {m} run {r + 1}",
                                          regrasp=p.regrasp(r == 0 and i == 0))
                         runs_by.setdefault(key, []).append(run_)
@@ -176,7 +176,7 @@ def run(ex: Experiment, p: Plan) -> None:
                                     online_placement_sigma_mm=p.online_placement_sigma_mm,
                                     training_placement_mm=trained_at[n_sets],
                                     active_ideal_error=ideal_error(targets, test.class_values,
-                                                                   _start_class(cfg, test.n_classes),
+                                                                   start_class(cfg, test.n_classes),
                                                                    cfg.manipulate.max_step))
                     row["grasp_offset_mm"] = grasp_offset_mm(row)
                     ex.runs.append(row)

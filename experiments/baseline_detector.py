@@ -1,4 +1,4 @@
-"""The seed papers' pin pipeline, kept only as the baseline that ``bench/edge.py`` compares with.
+"""The seed papers' pin pipeline, kept only as the baseline that ``bench.edge`` compares with.
 
 What the papers describe (TacThumb: "filtered and thresholded in OpenCV ... contour detection";
 GR2 TacTip: each pin "assigned an identity based on its closest pin" in the previous frame
