@@ -24,9 +24,10 @@ from pathlib import Path
 
 from inhand.common.logs import setup_logging
 from inhand.common.session import open_session
-from inhand.hub.collect import attach_sensors, run_collect
+from inhand.hub.collect import run_collect
 from inhand.hub.config import load_hub_config, load_rig_gripper
 from inhand.hub.gripper import make_gripper
+from inhand.hub.rig import attach_sensors
 from inhand.twin.rig import TwinRig
 
 REPO = Path(__file__).resolve().parents[1]

@@ -42,7 +42,7 @@ import zenoh
 
 from inhand.common import keys, wire
 from inhand.common.session import open_session
-from inhand.hub.collect import RigContext, attach_sensors, collect_set, observe
+from inhand.hub.collect import collect_set, observe
 from inhand.hub.config import HubConfig, load_hub_config, load_rig_gripper
 from inhand.hub.dynamixel.bus import ServoBus
 from inhand.hub.gripper.gr2 import Gr2Gripper
@@ -50,6 +50,7 @@ from inhand.hub.gripper.m2 import M2Gripper
 from inhand.hub.manipulation.loop import FilterConfig, manipulate
 from inhand.hub.manipulation.online import RigEnvironment
 from inhand.hub.perception.improved import make_method
+from inhand.hub.rig import Rig, attach_sensors
 from inhand.twin.rig import TwinRig
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -108,7 +109,7 @@ class TimedEnv(RigEnvironment):
     """RigEnvironment that notes when each observation returned and which epoch it used; no
     ground truth read (the hub on hardware has none; it would add a 20 ms wait)."""
 
-    def __init__(self, ctx: RigContext, frames: int) -> None:
+    def __init__(self, ctx: Rig, frames: int) -> None:
         super().__init__(ctx, frames)
         self.observed: list[tuple[int, int]] = []  # (epoch, monotonic ns)
 

@@ -21,7 +21,7 @@ from pathlib import Path
 from inhand.common.logs import setup_logging
 from inhand.common.session import open_session
 from inhand.experiments.end_to_end import fit
-from inhand.hub.collect import attach_sensors, run_collect
+from inhand.hub.collect import run_collect
 from inhand.hub.config import load_hub_config, load_rig_gripper
 from inhand.hub.dataset import load_feature_sets
 from inhand.hub.gripper import make_gripper
@@ -31,6 +31,7 @@ from inhand.hub.manipulation.online import (
     make_targets,
     motion_kernel,
 )
+from inhand.hub.rig import attach_sensors
 from inhand.twin.rig import TwinRig
 
 REPO = Path(__file__).resolve().parents[1]

@@ -44,12 +44,13 @@ import numpy as np
 from inhand.common import wire
 from inhand.common.progress import Progress
 from inhand.common.session import open_session
-from inhand.hub.collect import RigContext, attach_sensors, run_collect
+from inhand.hub.collect import run_collect
 from inhand.hub.config import HubConfig, load_hub_config, load_rig_gripper
 from inhand.hub.dataset import load_feature_sets
 from inhand.hub.manipulation.loop import FilterConfig, manipulate
 from inhand.hub.manipulation.online import RigEnvironment, make_targets
 from inhand.hub.perception.improved import make_method
+from inhand.hub.rig import Rig, attach_sensors
 from inhand.twin.config import load_twin_config
 from inhand.twin.rig import TwinRig
 
@@ -204,7 +205,7 @@ class CountingEnv(RigEnvironment):
     """The real rig environment, counting what each move did: an observation (one epoch, K
     frames of every sensor), a command to the gripper, a score against the twin's truth."""
 
-    def __init__(self, ctx: RigContext, frames: int) -> None:
+    def __init__(self, ctx: Rig, frames: int) -> None:
         super().__init__(ctx, frames)
         self.observed = 0
         self.commanded = 0

@@ -29,7 +29,7 @@ from typing import Literal
 from inhand.common.session import StopFlag
 from inhand.experiments.rig import attach_hub
 from inhand.experiments.runner import training_placement_mm
-from inhand.hub.collect import RigContext, run_collect
+from inhand.hub.collect import run_collect
 from inhand.hub.config import HubConfig, load_hub_config
 from inhand.hub.dataset import load_feature_sets
 from inhand.hub.manipulation.loop import (
@@ -43,6 +43,7 @@ from inhand.hub.manipulation.plots import plot_class_errors, plot_trajectories
 from inhand.hub.perception.features import FeatureSet
 from inhand.hub.perception.improved import LocationMethod, make_method
 from inhand.hub.perception.validate import PAPER_REGIONS, monte_carlo
+from inhand.hub.rig import Rig
 from inhand.hub.transient import redo
 from inhand.twin.config import load_twin_config
 from inhand.twin.rig import TwinRig, write_twin_config
@@ -206,7 +207,7 @@ def online_twin(twin: str | Path, out: Path, online_placement_mm: float, *, refe
                              placement_sigma_mm=placement_sigma_mm)
 
 
-def _redo_grasp(ctx: RigContext, what: str, stop: StopFlag | None, *, release: bool) -> None:
+def _redo_grasp(ctx: Rig, what: str, stop: StopFlag | None, *, release: bool) -> None:
     """Grasp (after releasing, with ``release``), redone from a release after a transient fault."""
     g = ctx.gripper
     tries = 0

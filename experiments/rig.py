@@ -26,14 +26,15 @@ import numpy as np
 
 from inhand.common.errors import InhandError
 from inhand.common.progress import Progress
-from inhand.common.session import StopFlag, open_session
+from inhand.common.session import StopFlag
 from inhand.hub import transient
-from inhand.hub.collect import RigContext, attach_sensors, run_collect
+from inhand.hub.collect import run_collect
 from inhand.hub.config import HubConfig, load_hub_config, load_rig_gripper
 from inhand.hub.fusion import SensorLostError
 from inhand.hub.manipulation.loop import FilterConfig, ManipulationRun, manipulate
 from inhand.hub.manipulation.online import RigEnvironment
 from inhand.hub.perception.improved import LocationMethod
+from inhand.hub.rig import Rig, open_rig
 from inhand.twin.rig import REPO, TwinRig
 
 log = logging.getLogger(__name__)
@@ -91,18 +92,12 @@ def hub_config(path: Path, *, frames: int | None = None, moves: int | None = Non
     return cfg
 
 
-def attach_hub(rig: TwinRig, cfg: HubConfig, stack: contextlib.ExitStack) -> RigContext:
+def attach_hub(rig: TwinRig, cfg: HubConfig, stack: contextlib.ExitStack) -> Rig:
     """The hub's side of a running ``rig``: its Zenoh session, the real gripper driver on the
-    emulated bus and the sensors (and the twin's truth), all closed by ``stack``."""
-    from inhand.hub.gripper import make_gripper
-
-    session = stack.enter_context(open_session(rig.zenoh_config()))
-    gripper = stack.enter_context(make_gripper(rig.gripper_config(load_rig_gripper(cfg))))
-    ctx = attach_sensors(cfg, session, gripper)
-    stack.callback(ctx.fusion.close)
-    if ctx.truth is not None:
-        stack.callback(ctx.truth.close)
-    return ctx
+    emulated bus and the sensors (and the twin's truth), all closed by ``stack``. The twin's
+    hand is the config's: a calibration saved for a real hand is not its."""
+    gcfg = rig.gripper_config(load_rig_gripper(cfg))
+    return stack.enter_context(open_rig(cfg, rig.zenoh_config(), gcfg, calibration=None))
 
 
 class RigSession:
@@ -116,7 +111,7 @@ class RigSession:
         self.stop = stop
         self._stack = contextlib.ExitStack()
         self.rig: TwinRig | None = None
-        self.ctx: RigContext | None = None
+        self.ctx: Rig | None = None
         self.retries = 0  # sets or runs redone after a transient failure
         self.on_retry = on_retry
 
@@ -141,7 +136,7 @@ class RigSession:
         if exc is None and rig is not None and rig.procs:
             rig.check()
 
-    def _context(self) -> RigContext:
+    def _context(self) -> Rig:
         if self.ctx is None:
             raise RuntimeError("RigSession used outside its with-block")
         return self.ctx

@@ -18,7 +18,6 @@ import argparse
 import logging
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
 
@@ -31,21 +30,18 @@ from inhand.common.session import (
     ZenohOptions,
     add_zenoh_arguments,
     make_config,
-    open_session,
 )
-from inhand.hub.config import HubConfig, load_hub_config, load_rig_gripper
+from inhand.hub.config import load_hub_config, load_rig_gripper
 from inhand.hub.dataset import (
     Dataset,
     DatasetError,
     DiskFullError,
-    Sensor,
     load_dataset,
     remove_partials,
     save_dataset,
 )
-from inhand.hub.fusion import SensorFusion
-from inhand.hub.gripper.base import Gripper
-from inhand.hub.transient import Retries, redo
+from inhand.hub.rig import Rig, open_rig
+from inhand.hub.transient import redo
 from inhand.hub.truth import WorldTruth
 
 log = logging.getLogger(__name__)
@@ -55,41 +51,7 @@ class CollectError(InhandError):
     """A training run cannot go on (disk full, sensors gone, interrupted); says what to do."""
 
 
-@dataclass
-class RigContext:
-    """What a hub job works with: the rig's config, gripper, sensors and (twin) ground truth."""
-
-    cfg: HubConfig
-    gripper: Gripper
-    fusion: SensorFusion
-    truth: WorldTruth | None
-    references: dict[str, np.ndarray]  # sensor -> (N, 2) px rest pins
-    retries: Retries = field(default_factory=Retries)  # steps redone after transient faults
-
-    @property
-    def reference(self) -> np.ndarray:
-        """(P, 2) px rest pins of all sensors in feature order."""
-        return np.concatenate([self.references[s] for s in self.cfg.sensors])
-
-    @property
-    def sensor_specs(self) -> tuple[Sensor, ...]:
-        return tuple(Sensor(s, int(self.references[s].shape[0])) for s in self.cfg.sensors)
-
-
-def attach_sensors(cfg: HubConfig, session, gripper: Gripper) -> RigContext:  # type: ignore[no-untyped-def]
-    """Subscribe to the rig's sensors, wait until they are up, fetch their reference pins."""
-    fusion = SensorFusion(session, cfg.rig.name, cfg.sensors)
-    try:
-        fusion.wait_alive(cfg.collect.online_timeout_s)
-        refs = fusion.fetch_references(timeout=cfg.collect.online_timeout_s)
-    except BaseException:
-        fusion.close()
-        raise
-    truth = WorldTruth(session, cfg.rig.name) if cfg.collect.ground_truth else None
-    return RigContext(cfg, gripper, fusion, truth, {s: r.pins.astype(np.float64) for s, r in refs.items()})
-
-
-def observe(ctx: RigContext, k: int, move: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+def observe(ctx: Rig, k: int, move: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
     """After a settled move: announce a new epoch and gather ``k`` frames of every sensor.
 
     Returns pins (k, P, 2) px in feature order, seen (k, P), capture_ns (k, Q), epoch.
@@ -120,7 +82,7 @@ def set_descends(direction: str, index: int) -> bool:
     return direction == "alternate" and index % 2 == 1
 
 
-def collect_set(ctx: RigContext, *, progress: Progress | None = None,
+def collect_set(ctx: Rig, *, progress: Progress | None = None,
                 stop: _Stop | None = None, descending: bool = False) -> Dataset:
     """One pass through all classes, from class 0 up (``descending``: from the last class
     down); returns the set (not yet saved)."""
@@ -199,7 +161,7 @@ def existing_sets(out: Path, n: int) -> list[int]:
     return done
 
 
-def run_collect(ctx: RigContext, out: Path, sets: int, *, resume: bool = False,
+def run_collect(ctx: Rig, out: Path, sets: int, *, resume: bool = False,
                 stop: _Stop | None = None, progress: Progress | None = None,
                 on_written: Callable[[Path], None] | None = None) -> list[Path]:
     """Collect ``sets`` training sets into ``out``; returns the files (all of them, old and new).
@@ -248,23 +210,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from inhand.hub.gripper import make_gripper
-
     if not 1 <= args.sets <= 100:
         raise CollectError(f"--sets must be 1..100, got {args.sets}")
     cfg = load_hub_config(args.config)
     gcfg = load_rig_gripper(cfg).with_overrides(port=args.port, protocol=args.protocol)
     conf = make_config(cfg.zenoh, ZenohOptions.from_args(args))
-    with StopFlag() as stop, open_session(conf) as session, make_gripper(gcfg) as gripper:
-        ctx = attach_sensors(cfg, session, gripper)
-        try:
-            gripper.grasp()
-            files = run_collect(ctx, Path(args.out), args.sets, resume=args.resume, stop=stop)
-            gripper.home()
-        finally:
-            ctx.fusion.close()
-            if ctx.truth is not None:
-                ctx.truth.close()
+    with StopFlag() as stop, open_rig(cfg, conf, gcfg) as ctx:
+        ctx.gripper.grasp()
+        files = run_collect(ctx, Path(args.out), args.sets, resume=args.resume, stop=stop)
+        ctx.gripper.home()
     redone = f" ({ctx.retries.count} step(s) redone after transient faults, see the log)" if ctx.retries.count else ""
     print(f"collected {len(files)} set(s) in {args.out}{redone}")
     return 0

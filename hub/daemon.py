@@ -57,7 +57,7 @@ from inhand.common.session import (
 from inhand.hub.config import HubConfig, load_hub_config, load_rig_gripper
 from inhand.hub.fusion import SensorFusion
 from inhand.hub.gripper.base import Gripper, GripperCommError, GripperFault
-from inhand.hub.job_runner import Rig, run_job
+from inhand.hub.job_runner import JobSite, run_job
 from inhand.hub.jobs import (
     DataRoot,
     Job,
@@ -66,6 +66,7 @@ from inhand.hub.jobs import (
     check_parameters,
     plan_job,
 )
+from inhand.hub.rig import Rig, saved_calibration
 from inhand.hub.truth import WorldTruth
 
 log = logging.getLogger(__name__)
@@ -243,8 +244,8 @@ class HubDaemon:
             if job is None:
                 continue
             assert self.fusion is not None
-            rig = Rig(self.cfg, self.gripper, self.fusion, self.truth, self.root,
-                      on_belief=self._on_belief, frames=self.frames)
+            rig = JobSite(Rig(self.cfg, self.gripper, self.fusion, self.truth, {}), self.root,
+                          on_belief=self._on_belief, frames=self.frames)
             with self._lock:
                 self._belief = (np.zeros(0, np.float32), None, None)
             try:
@@ -406,7 +407,8 @@ def main(args: argparse.Namespace) -> int:
     except OSError as exc:
         raise UsageError(f"--data-root {where}: cannot use it: {exc.strerror or exc}") from None
     conf = make_config(cfg.zenoh, ZenohOptions.from_args(args))
-    with StopFlag() as stop, open_session(conf) as session, make_gripper(gcfg, stop=stop) as gripper:
+    with StopFlag() as stop, open_session(conf) as session, \
+            make_gripper(gcfg, saved_calibration(gcfg), stop=stop) as gripper:
         daemon = HubDaemon(cfg, session, gripper, root, state_hz=args.state_hz,
                            max_waiting=args.max_queue, frames=args.frames_per_class,
                            feed_period_s=gcfg.safety.watchdog_s / 4)

@@ -21,10 +21,9 @@ import numpy as np
 from inhand.common.atomic import write_text_atomic
 from inhand.common.errors import InhandError
 from inhand.common.progress import Progress
-from inhand.hub.collect import CollectError, RigContext, existing_sets, run_collect, set_path
+from inhand.hub.collect import CollectError, existing_sets, run_collect, set_path
 from inhand.hub.config import HubConfig
 from inhand.hub.dataset import Dataset, check_rig, load_feature_sets
-from inhand.hub.fusion import SensorFusion
 from inhand.hub.gripper.base import Gripper, GripperInterrupted
 from inhand.hub.jobs import (
     RESULTS_FILE,
@@ -39,24 +38,22 @@ from inhand.hub.manipulation.loop import manipulate
 from inhand.hub.manipulation.online import RigEnvironment, filter_config, make_targets, run_summary
 from inhand.hub.perception.improved import make_method
 from inhand.hub.perception.validate import PAPER_REGIONS, monte_carlo
+from inhand.hub.rig import Rig
 from inhand.hub.transient import redo
-from inhand.hub.truth import WorldTruth
 
 log = logging.getLogger(__name__)
 
 
 @dataclass
-class Rig:
-    """What jobs act on: the daemon's config, its gripper, sensors, ground truth and data root.
+class JobSite:
+    """What the daemon's jobs act on: its rig, without reference pins (each job fetches them when
+    it starts: an agent may have recalibrated), its data root, and the job options.
 
     ``on_belief(posterior (C,), estimate, target)`` (label units) is called after every
     decision of a manipulation; ``frames`` overrides ``collect.frames_per_class``.
     """
 
-    cfg: HubConfig
-    gripper: Gripper
-    fusion: SensorFusion
-    truth: WorldTruth | None
+    rig: Rig
     root: DataRoot
     on_belief: Callable[[np.ndarray, float, float], None] = lambda p, e, t: None
     frames: int | None = None
@@ -81,23 +78,23 @@ class _JobProgress(Progress):
         self.notify(self.job)
 
 
-def _frames(rig: Rig, frames: int | None) -> HubConfig:
-    k = frames or rig.frames
-    cfg = rig.cfg
+def _frames(site: JobSite, frames: int | None) -> HubConfig:
+    k = frames or site.frames
+    cfg = site.rig.cfg
     if k is not None:
         cfg = dataclasses.replace(cfg, collect=dataclasses.replace(cfg.collect, frames_per_class=k),
                                   manipulate=dataclasses.replace(cfg.manipulate, frames=k))
     return cfg
 
 
-def _context(rig: Rig, cfg: HubConfig) -> RigContext:
+def _context(site: JobSite, cfg: HubConfig) -> Rig:
     """A job's view of the rig, with rest pins fetched now (an agent may have recalibrated)."""
-    refs = rig.fusion.fetch_references(timeout=rig.reference_timeout_s)
-    return RigContext(cfg, rig.gripper, rig.fusion, rig.truth,
+    refs = site.rig.fusion.fetch_references(timeout=site.reference_timeout_s)
+    return Rig(cfg, site.rig.gripper, site.rig.fusion, site.rig.truth,
                       {s: r.pins.astype(np.float64) for s, r in refs.items()})
 
 
-def _ensure_grasped(ctx: RigContext, stop: Callable[[], bool]) -> None:
+def _ensure_grasped(ctx: Rig, stop: Callable[[], bool]) -> None:
     """Grasp unless the hand holds the object; a grasp cut short by a transient fault is redone
     from a release (:func:`inhand.hub.transient.redo`)."""
     g = ctx.gripper
@@ -115,11 +112,11 @@ def _ensure_grasped(ctx: RigContext, stop: Callable[[], bool]) -> None:
     _redo(ctx, "grasp", grasp, stop)
 
 
-def _home(ctx: RigContext, stop: Callable[[], bool]) -> None:
+def _home(ctx: Rig, stop: Callable[[], bool]) -> None:
     _redo(ctx, "home", ctx.gripper.home, stop)
 
 
-def _redo(ctx: RigContext, what: str, step: Callable[[], object], stop: Callable[[], bool]) -> None:
+def _redo(ctx: Rig, what: str, step: Callable[[], object], stop: Callable[[], bool]) -> None:
     redo(what, step, gripper=ctx.gripper, retries=ctx.retries, fusion=ctx.fusion,
          alive_timeout_s=ctx.cfg.collect.online_timeout_s, should_stop=stop)
 
@@ -129,21 +126,21 @@ def _write_json(path: Path, data: object) -> None:
     write_text_atomic(path, json.dumps(data, indent=2) + "\n")
 
 
-def _run_collect(job: Job, spec: CollectSpec, rig: Rig, notify: Callable[[Job], None]) -> None:
-    cfg = _frames(rig, spec.frames)
-    ctx = _context(rig, cfg)
-    n = rig.gripper.state().n_classes
+def _run_collect(job: Job, spec: CollectSpec, site: JobSite, notify: Callable[[Job], None]) -> None:
+    cfg = _frames(site, spec.frames)
+    ctx = _context(site, cfg)
+    n = site.rig.gripper.state().n_classes
     spec.out.mkdir(exist_ok=True)
     done = existing_sets(spec.out, spec.sets) if spec.resume else []
     todo = [i for i in range(spec.sets) if i not in done]
     job.total = len(todo) * n
-    job.files = tuple(rig.root.relative(set_path(spec.out, i)) for i in done)
+    job.files = tuple(site.root.relative(set_path(spec.out, i)) for i in done)
     job.message = f"{len(todo)} set(s) of {n} classes x {cfg.collect.frames_per_class} frames"
     notify(job)
     _ensure_grasped(ctx, job.stop.is_set)
 
     def written(path: Path) -> None:
-        job.files += (rig.root.relative(path),)
+        job.files += (site.root.relative(path),)
 
     try:
         run_collect(ctx, spec.out, spec.sets, resume=spec.resume, stop=job.stop,
@@ -151,7 +148,7 @@ def _run_collect(job: Job, spec: CollectSpec, rig: Rig, notify: Callable[[Job], 
     except CollectError as exc:
         raise JobFailed(str(exc)) from None
     _home(ctx, job.stop.is_set)
-    job.files = tuple(rig.root.relative(set_path(spec.out, i)) for i in range(spec.sets))
+    job.files = tuple(site.root.relative(set_path(spec.out, i)) for i in range(spec.sets))
     job.message = f"collected {spec.sets} set(s) in {spec.out.name}"
     if ctx.retries.count:
         job.message += f" ({ctx.retries.count} step(s) redone after transient faults)"
@@ -162,11 +159,11 @@ def _check_rig(cfg: HubConfig, datasets: Sequence[Dataset], paths: Sequence[Path
     check_rig(datasets, paths, hand=cfg.rig.hand, sensors=cfg.sensors, units=cfg.object.units)
 
 
-def _run_validate(job: Job, spec: ValidateSpec, rig: Rig, notify: Callable[[Job], None]) -> None:
+def _run_validate(job: Job, spec: ValidateSpec, site: JobSite, notify: Callable[[Job], None]) -> None:
     job.total = 3
     train, train_ds = load_feature_sets(spec.train)
     test, test_ds = load_feature_sets(spec.test)
-    _check_rig(rig.cfg, train_ds + test_ds, spec.train + spec.test)
+    _check_rig(site.rig.cfg, train_ds + test_ds, spec.train + spec.test)
     if train.X.shape[1] != test.X.shape[1]:
         raise JobFailed(f"train has {train.X.shape[1]} features, test {test.X.shape[1]}: sets of "
                         "different sensors")
@@ -178,27 +175,27 @@ def _run_validate(job: Job, spec: ValidateSpec, rig: Rig, notify: Callable[[Job]
     job.done, job.message = 2, f"Monte Carlo, {spec.iterations} decisions per class"
     notify(job)
     result = monte_carlo(method, test, iterations=spec.iterations, frames=spec.frames, seed=0,
-                         regions=PAPER_REGIONS.get(rig.cfg.rig.hand),
-                         extra={"train": [rig.root.relative(p) for p in spec.train],
-                                "test": [rig.root.relative(p) for p in spec.test]})
+                         regions=PAPER_REGIONS.get(site.rig.cfg.rig.hand),
+                         extra={"train": [site.root.relative(p) for p in spec.train],
+                                "test": [site.root.relative(p) for p in spec.test]})
     spec.out.mkdir(exist_ok=True)
     _write_json(spec.out / VALIDATION_FILE, result.to_dict())
     job.done = 3
-    job.files = (rig.root.relative(spec.out / VALIDATION_FILE),)
+    job.files = (site.root.relative(spec.out / VALIDATION_FILE),)
     job.message = f"{spec.method}: mean error {result.mean_error:.3g} {result.units}"
 
 
-def _run_manipulate(job: Job, spec: ManipulateSpec, rig: Rig, notify: Callable[[Job], None]) -> None:
-    cfg = _frames(rig, spec.frames)
+def _run_manipulate(job: Job, spec: ManipulateSpec, site: JobSite, notify: Callable[[Job], None]) -> None:
+    cfg = _frames(site, spec.frames)
     train, datasets = load_feature_sets(spec.train)
-    _check_rig(rig.cfg, datasets, spec.train)
-    if datasets[0].sensor_names != rig.cfg.sensors:
+    _check_rig(site.rig.cfg, datasets, spec.train)
+    if datasets[0].sensor_names != site.rig.cfg.sensors:
         raise JobFailed(f"the training sets are of sensors {list(datasets[0].sensor_names)}, this rig "
-                        f"has {list(rig.cfg.sensors)}")
-    n = rig.gripper.state().n_classes
+                        f"has {list(site.rig.cfg.sensors)}")
+    n = site.rig.gripper.state().n_classes
     if train.n_classes != n:
         raise JobFailed(f"the training sets have {train.n_classes} classes, the gripper {n}")
-    ctx = _context(rig, cfg)
+    ctx = _context(site, cfg)
     if 2 * ctx.reference.shape[0] != train.X.shape[1]:
         raise JobFailed(f"the sensors now have {ctx.reference.shape[0]} pins, the training sets "
                         f"{train.X.shape[1] // 2}: recollect after recalibrating")
@@ -216,24 +213,24 @@ def _run_manipulate(job: Job, spec: ManipulateSpec, rig: Rig, notify: Callable[[
 
     def on_move(t: int, posterior: np.ndarray, est: float, target: float) -> None:
         job.done, job.message = t + 1, f"move {t + 1}/{targets.size}: estimate {est:.2f}, target {target:.2f}"
-        rig.on_belief(posterior, est, target)
+        site.on_belief(posterior, est, target)
         notify(job)
 
     run = manipulate(env, method, targets, train.class_values, filter_config(cfg, train), units=train.units,
                      on_move=on_move, should_stop=job.stop.is_set)
     spec.out.mkdir(exist_ok=True)
     result = {"hand": cfg.rig.hand, "object": cfg.object.name, "method": spec.method,
-              "training_sets": len(spec.train), "train": [rig.root.relative(p) for p in spec.train],
+              "training_sets": len(spec.train), "train": [site.root.relative(p) for p in spec.train],
               "job": job.id, **run_summary(run),
               "sensor_outages": [o.as_dict() for o in env.outages], **ctx.retries.as_dict()}
     _write_json(spec.out / RESULTS_FILE, result)
-    job.files = (rig.root.relative(spec.out / RESULTS_FILE),)
+    job.files = (site.root.relative(spec.out / RESULTS_FILE),)
     err = result.get("mean_error")
     job.message = f"{run.targets.size} moves" + (f", mean error {err:.2f} {train.units}"
                                                  if isinstance(err, float) else "")
 
 
-def run_job(job: Job, rig: Rig, notify: Callable[[Job], None]) -> None:
+def run_job(job: Job, site: JobSite, notify: Callable[[Job], None]) -> None:
     """Run ``job`` to an end state (done, failed, cancelled); never raises for a job's failure.
 
     On failure the hand is held where it is (a lost sensor, a bus error, bad data), and the
@@ -243,11 +240,11 @@ def run_job(job: Job, rig: Rig, notify: Callable[[Job], None]) -> None:
     t0 = time.monotonic()
     try:
         if isinstance(job.spec, CollectSpec):
-            _run_collect(job, job.spec, rig, notify)
+            _run_collect(job, job.spec, site, notify)
         elif isinstance(job.spec, ValidateSpec):
-            _run_validate(job, job.spec, rig, notify)
+            _run_validate(job, job.spec, site, notify)
         else:
-            _run_manipulate(job, job.spec, rig, notify)
+            _run_manipulate(job, job.spec, site, notify)
     except Exception as exc:
         text = str(exc) or type(exc).__name__
         job.error = exc
@@ -258,7 +255,7 @@ def run_job(job: Job, rig: Rig, notify: Callable[[Job], None]) -> None:
             log.info("%s: %s", job.id, job.message)
         else:
             job.state = "failed"
-            held = _hold(rig.gripper) if job.kind != "validate" and "hand is held" not in text else ""
+            held = _hold(site.rig.gripper) if job.kind != "validate" and "hand is held" not in text else ""
             job.message = f"{type(exc).__name__}: {text}{held}"
             log.error("%s failed: %s", job.id, job.message)
     else:

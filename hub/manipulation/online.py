@@ -24,9 +24,8 @@ from inhand.common.session import (
     ZenohOptions,
     add_zenoh_arguments,
     make_config,
-    open_session,
 )
-from inhand.hub.collect import RigContext, attach_sensors, observe
+from inhand.hub.collect import observe
 from inhand.hub.config import HubConfig, load_hub_config, load_rig_gripper
 from inhand.hub.dataset import check_rig, load_feature_sets
 from inhand.hub.fusion import GatherError, SensorLostError
@@ -35,6 +34,7 @@ from inhand.hub.manipulation.loop import FilterConfig, ManipulationRun, manipula
 from inhand.hub.manipulation.trajectories import from_csv, sinusoid, stepped
 from inhand.hub.perception.features import FeatureSet
 from inhand.hub.perception.improved import LocationMethod, make_method
+from inhand.hub.rig import Rig, open_rig
 from inhand.hub.transient import redo
 
 log = logging.getLogger(__name__)
@@ -68,7 +68,7 @@ class RigEnvironment:
     outage is recorded in :attr:`outages`. ``should_stop()`` ends such a wait early.
     """
 
-    def __init__(self, ctx: RigContext, frames: int, *,
+    def __init__(self, ctx: Rig, frames: int, *,
                  should_stop: Callable[[], bool] | None = None) -> None:
         self.ctx = ctx
         self.frames = frames
@@ -245,8 +245,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from inhand.hub.gripper import make_gripper
-
     cfg = load_hub_config(args.config)
     method_name = args.method or cfg.perception.method
     method, train = train_method(method_name, args.train, cfg)
@@ -255,19 +253,12 @@ def main(args: argparse.Namespace) -> int:
     conf = make_config(cfg.zenoh, ZenohOptions.from_args(args))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    with StopFlag() as stop, open_session(conf) as session, make_gripper(gcfg) as gripper:
-        ctx = attach_sensors(cfg, session, gripper)
-        try:
-            gripper.grasp()
-            env = RigEnvironment(ctx, cfg.manipulate.frames or cfg.collect.frames_per_class,
-                                 should_stop=stop.is_set)
-            run = manipulate(env, method, targets, train.class_values, filter_config(cfg, train),
-                             units=train.units,
+    with StopFlag() as stop, open_rig(cfg, conf, gcfg) as ctx:
+        ctx.gripper.grasp()
+        env = RigEnvironment(ctx, cfg.manipulate.frames or cfg.collect.frames_per_class,
                              should_stop=stop.is_set)
-        finally:
-            ctx.fusion.close()
-            if ctx.truth is not None:
-                ctx.truth.close()
+        run = manipulate(env, method, targets, train.class_values, filter_config(cfg, train),
+                         units=train.units, should_stop=stop.is_set)
     result = {"hand": cfg.rig.hand, "object": cfg.object.name, "method": method_name,
               "training_sets": len(args.train), **run_summary(run),
               "sensor_outages": [o.as_dict() for o in env.outages], **ctx.retries.as_dict()}

@@ -317,8 +317,9 @@ def test_gr2_sets_given_to_the_m2_hub_manipulate_are_refused_naming_the_file(tmp
 @pytest.mark.parametrize("kind", ["validate", "manipulate"])
 def test_gr2_sets_given_to_the_m2_daemon_jobs_fail_naming_the_file(tmp_path: Path, kind: str) -> None:
     from inhand.common import wire
-    from inhand.hub.job_runner import Rig, run_job
+    from inhand.hub.job_runner import JobSite, run_job
     from inhand.hub.jobs import DataRoot, Job, plan_job
+    from inhand.hub.rig import Rig
 
     cfg = load_hub_config(M2 / "hub.toml")
     root = DataRoot(tmp_path / "data")
@@ -330,7 +331,7 @@ def test_gr2_sets_given_to_the_m2_daemon_jobs_fail_naming_the_file(tmp_path: Pat
     req = wire.JobRequest(rig="m2", kind=kind, client="test", **kw)  # type: ignore[arg-type]
     job = Job("j1", kind, plan_job(req, root, cfg, "j1"))
     # validate never touches the hand; manipulate must refuse the sets before it does
-    run_job(job, Rig(cfg, gripper=None, fusion=None, truth=None, root=root),  # type: ignore[arg-type]
+    run_job(job, JobSite(Rig(cfg, gripper=None, fusion=None, truth=None, references={}), root=root),  # type: ignore[arg-type]
             lambda _j: None)
     assert job.state == "failed"
     assert f"{root.path / 'gr2-sets' / 'set_01.npz'}: a dataset of another rig" in job.message, job.message

@@ -12,6 +12,7 @@ import pytest
 import inhand.hub.collect as collect
 from inhand.common.config import ConfigError
 from inhand.hub.config import load_hub_config
+from inhand.hub.rig import Rig
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -50,7 +51,7 @@ def _run(direction: str, sets: int, tmp_path: Path, monkeypatch: pytest.MonkeyPa
 
     monkeypatch.setattr(collect, "observe", fake_observe)
     ref = {"left": np.zeros((127, 2)), "right": np.zeros((127, 2))}
-    ctx = collect.RigContext(cfg, gripper, None, None, ref)  # type: ignore[arg-type]
+    ctx = Rig(cfg, gripper, None, None, ref)  # type: ignore[arg-type]
     files = collect.run_collect(ctx, tmp_path, sets, progress=collect.Progress(sets * 4, "t", enabled=False))
     return gripper, [(collect.load_dataset(f), moves) for f in files]
 
@@ -102,7 +103,7 @@ def test_a_settle_longer_than_the_watchdog_does_not_make_it_hold_the_hand() -> N
                               capture_ns={s: np.zeros(k, np.int64) for s in cfg.sensors})
         fusion = SimpleNamespace(publish_epoch=lambda move=0.0: 7, gather=lambda k, timeout, on_wait: got)
         gripper = SimpleNamespace(feed=dog.feed)
-        ctx = collect.RigContext(cfg, gripper, fusion, None, {})  # type: ignore[arg-type]
+        ctx = Rig(cfg, gripper, fusion, None, {})  # type: ignore[arg-type]
         dog.feed()  # armed, as after a move
         pins, _seen, _cap, epoch = collect.observe(ctx, k)
         assert epoch == 7 and pins.shape == (k, n * len(cfg.sensors), 2)

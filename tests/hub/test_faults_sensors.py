@@ -33,7 +33,6 @@ import pytest
 from inhand.common.config import ZenohSection
 from inhand.common.session import make_config, open_session
 from inhand.edge.calibrate import write_reference_file
-from inhand.hub.collect import RigContext, attach_sensors
 from inhand.hub.config import HubConfig, load_hub_config, load_rig_gripper
 from inhand.hub.fusion import SensorFusion, SensorLostError
 from inhand.hub.gripper import make_gripper
@@ -41,6 +40,7 @@ from inhand.hub.gripper.driver import ServoGripper
 from inhand.hub.manipulation.loop import FilterConfig, manipulate
 from inhand.hub.manipulation.online import RigEnvironment
 from inhand.hub.perception.improved import LocationMethod, make_method
+from inhand.hub.rig import Rig, attach_sensors
 from inhand.twin.rig import TwinRig
 from tests.conftest import free_loopback_port
 
@@ -123,7 +123,7 @@ class Manip:
 
     rig: TwinRig
     cfg: HubConfig
-    ctx: RigContext
+    ctx: Rig
     gripper: ServoGripper
     method: LocationMethod
     edge_toml: Path  # the agent's config with the rest pins taken at the start, as on a rig
@@ -209,7 +209,7 @@ class RecordingEnvironment(RigEnvironment):
         super().move(steps)
 
 
-def with_policy(m: Manip, policy: Literal["abort", "resume"], timeout_s: float = 30.0) -> RigContext:
+def with_policy(m: Manip, policy: Literal["abort", "resume"], timeout_s: float = 30.0) -> Rig:
     cfg = dataclasses.replace(m.cfg, manipulate=dataclasses.replace(
         m.cfg.manipulate, on_sensor_lost=policy, sensor_return_timeout_s=timeout_s))
     return dataclasses.replace(m.ctx, cfg=cfg, references=dict(m.ctx.references))
@@ -220,7 +220,7 @@ def targets(n: int) -> np.ndarray:
     return np.array([9.0, 9.5, 10.0, 10.5, 10.0, 9.5, 9.0, 9.5, 10.0, 10.5][:n])
 
 
-def run_with_kill(m: Manip, ctx: RigContext, kill_before_move: int, moves: int, *,
+def run_with_kill(m: Manip, ctx: Rig, kill_before_move: int, moves: int, *,
                   restart_after_s: float | None):  # type: ignore[no-untyped-def]
     """Manipulate; SIGKILL the agent just before move ``kill_before_move``; start a new agent
     ``restart_after_s`` after the hub noticed (None: never). Returns env, run or error, and times."""

@@ -14,13 +14,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from inhand.hub.collect import RigContext, run_collect
+from inhand.hub.collect import run_collect
 from inhand.hub.config import load_hub_config
 from inhand.hub.dataset import PARTIAL_SUFFIX, load_dataset
 from inhand.hub.fusion import Gathered, GatherError
 from inhand.hub.gripper import make_gripper
 from inhand.hub.gripper.base import GripperCommError
 from inhand.hub.manipulation.online import RigEnvironment
+from inhand.hub.rig import Rig
 from inhand.hub.transient import Retries, redo
 from tests.gripper_rig import REPO, twin_rig
 
@@ -54,11 +55,11 @@ class StandInSensors:
         return None
 
 
-def _context(gripper, sensors: StandInSensors) -> RigContext:  # type: ignore[no-untyped-def]
+def _context(gripper, sensors: StandInSensors) -> Rig:  # type: ignore[no-untyped-def]
     cfg = load_hub_config(REPO / "deploy" / "rigs" / "m2" / "hub.toml")
     cfg = dataclasses.replace(cfg, collect=dataclasses.replace(cfg.collect, frames_per_class=1, settle_s=0.0,
                                                                ground_truth=False))
-    return RigContext(cfg, gripper, sensors, None, {"thumb": np.full((PINS, 2), 100.0)})  # type: ignore[arg-type]
+    return Rig(cfg, gripper, sensors, None, {"thumb": np.full((PINS, 2), 100.0)})  # type: ignore[arg-type]
 
 
 def silence_for(emu, servo_id: int, seconds: float | None):  # type: ignore[no-untyped-def]
