@@ -9,8 +9,8 @@ from inhand.common.cli import Command, run
 COMMANDS = [
     Command("monitor", "inhand.hub.monitor", "per-sensor rate, latency, drops and bad messages"),
     Command("twin", "inhand.twin.run", "run the digital twin: emulated servo bus + simulated world"),
-    Command("collect", "inhand.hub.collect", "training runs: step through the classes, K frames per sensor each"),
-    Command("manipulate", "inhand.hub.manipulation.online", "move the object along a trajectory by touch alone"),
+    Command("collect", "inhand.hub.collect_cmd", "training runs: step through the classes, K frames per sensor each"),
+    Command("manipulate", "inhand.hub.manipulate_cmd", "move the object along a trajectory by touch alone"),
     Command("demo", "inhand.experiments.demo", "the main job: run the largest end-to-end path on the twin"),
     Command("experiment", "inhand.experiments.cli",
             "one of the papers' experiments on the twin: results.json, tables, figures"),

@@ -1,20 +1,16 @@
-"""Training runs: ``inhand-hub collect --config HUB.toml --sets N --out DIR``.
+"""Training runs: step through the location classes, K frames per sensor at each, N times.
 
-Grasps the object, goes to one end of the range, and steps through the location classes,
-taking K frames per sensor at each after the move settled (the epoch protocol of
-:mod:`inhand.hub.fusion`), N times. Each set is written as one dataset file
-(``set_01.npz`` ...; :mod:`inhand.hub.dataset`), atomically: a crash never leaves a file that looks
-complete. ``--resume`` keeps every set already on disk that verifies and collects the rest.
-On the twin the world's true pose of every frame is stored too.
-
-Example (on the twin, see ``inhand-hub twin``)::
-
-    inhand-hub collect --config deploy/rigs/m2/hub.toml --port /dev/pts/5 --sets 2 --out out/m2
+Goes to one end of the range and steps through the location classes, taking K frames per sensor
+at each after the move settled (the epoch protocol of :mod:`inhand.hub.fusion`), N times. Each
+set is written as one dataset file (``set_01.npz`` ...; :mod:`inhand.hub.dataset`), atomically:
+a crash never leaves a file that looks complete; a resumed run keeps every set already on disk
+that verifies and collects the rest. On the twin the world's true pose of every frame is stored
+too. The command line is :mod:`inhand.hub.collect_cmd`; the task over a rig
+:func:`inhand.hub.tasks.collect_task`.
 """
 
 from __future__ import annotations
 
-import argparse
 import logging
 import time
 from collections.abc import Callable
@@ -25,13 +21,6 @@ import numpy as np
 
 from inhand.common.errors import InhandError
 from inhand.common.progress import Progress
-from inhand.common.session import (
-    StopFlag,
-    ZenohOptions,
-    add_zenoh_arguments,
-    make_config,
-)
-from inhand.hub.config import load_hub_config, load_rig_gripper
 from inhand.hub.dataset import (
     Dataset,
     DatasetError,
@@ -40,7 +29,7 @@ from inhand.hub.dataset import (
     remove_partials,
     save_dataset,
 )
-from inhand.hub.rig import Rig, open_rig
+from inhand.hub.rig import Rig
 from inhand.hub.transient import redo
 from inhand.hub.truth import WorldTruth
 
@@ -161,6 +150,14 @@ def existing_sets(out: Path, n: int) -> list[int]:
     return done
 
 
+def check_out(out: Path, sets: int, *, resume: bool = False) -> None:
+    """:class:`CollectError` if ``out`` holds a set this run would write and it does not resume."""
+    if not resume:
+        clash = [set_path(out, i) for i in range(sets) if set_path(out, i).exists()]
+        if clash:
+            raise CollectError(f"{clash[0]} exists: use --resume to keep it or another --out")
+
+
 def run_collect(ctx: Rig, out: Path, sets: int, *, resume: bool = False,
                 stop: _Stop | None = None, progress: Progress | None = None,
                 on_written: Callable[[Path], None] | None = None) -> list[Path]:
@@ -169,12 +166,9 @@ def run_collect(ctx: Rig, out: Path, sets: int, *, resume: bool = False,
     ``progress`` (default: a line on stderr) advances once per class; ``on_written(path)`` is
     called after each set is safely on disk.
     """
+    check_out(out, sets, resume=resume)
     out.mkdir(parents=True, exist_ok=True)
     done = existing_sets(out, sets) if resume else []
-    if not resume:
-        clash = [set_path(out, i) for i in range(sets) if set_path(out, i).exists()]
-        if clash:
-            raise CollectError(f"{clash[0]} exists: use --resume to keep it or another --out")
     todo = [i for i in range(sets) if i not in done]
     for i in todo:
         remove_partials(set_path(out, i))  # what a killed run was writing: never a complete set
@@ -197,28 +191,3 @@ def run_collect(ctx: Rig, out: Path, sets: int, *, resume: bool = False,
         if on_written is not None:
             on_written(path)
     return [set_path(out, i) for i in range(sets)]
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--config", required=True, help="hub TOML file, e.g. deploy/rigs/m2/hub.toml")
-    parser.add_argument("--sets", type=int, default=1, help="training sets to collect (1..10 in the papers)")
-    parser.add_argument("--out", required=True, help="folder for set_NN.npz files")
-    parser.add_argument("--resume", action="store_true", help="keep complete sets already in --out")
-    parser.add_argument("--port", help="servo port (overrides the gripper file), e.g. the twin's /dev/pts/N")
-    parser.add_argument("--protocol", type=int, choices=(1, 2), help="Dynamixel protocol override")
-    add_zenoh_arguments(parser)
-
-
-def main(args: argparse.Namespace) -> int:
-    if not 1 <= args.sets <= 100:
-        raise CollectError(f"--sets must be 1..100, got {args.sets}")
-    cfg = load_hub_config(args.config)
-    gcfg = load_rig_gripper(cfg).with_overrides(port=args.port, protocol=args.protocol)
-    conf = make_config(cfg.zenoh, ZenohOptions.from_args(args))
-    with StopFlag() as stop, open_rig(cfg, conf, gcfg) as ctx:
-        ctx.gripper.grasp()
-        files = run_collect(ctx, Path(args.out), args.sets, resume=args.resume, stop=stop)
-        ctx.gripper.home()
-    redone = f" ({ctx.retries.count} step(s) redone after transient faults, see the log)" if ctx.retries.count else ""
-    print(f"collected {len(files)} set(s) in {args.out}{redone}")
-    return 0

@@ -21,7 +21,7 @@ import numpy as np
 from inhand.common.atomic import write_text_atomic
 from inhand.common.errors import InhandError
 from inhand.common.progress import Progress
-from inhand.hub.collect import CollectError, existing_sets, run_collect, set_path
+from inhand.hub.collect import CollectError, existing_sets, set_path
 from inhand.hub.config import HubConfig
 from inhand.hub.dataset import Dataset, check_rig, load_feature_sets
 from inhand.hub.gripper.base import Gripper, GripperInterrupted
@@ -34,12 +34,11 @@ from inhand.hub.jobs import (
     ManipulateSpec,
     ValidateSpec,
 )
-from inhand.hub.manipulation.loop import manipulate
-from inhand.hub.manipulation.online import RigEnvironment, filter_config, make_targets, run_summary
+from inhand.hub.manipulation.online import make_targets
 from inhand.hub.perception.improved import make_method
 from inhand.hub.perception.validate import PAPER_REGIONS, monte_carlo
 from inhand.hub.rig import Rig
-from inhand.hub.transient import redo
+from inhand.hub.tasks import TaskError, collect_task, manipulate_task
 
 log = logging.getLogger(__name__)
 
@@ -94,33 +93,6 @@ def _context(site: JobSite, cfg: HubConfig) -> Rig:
                       {s: r.pins.astype(np.float64) for s, r in refs.items()})
 
 
-def _ensure_grasped(ctx: Rig, stop: Callable[[], bool]) -> None:
-    """Grasp unless the hand holds the object; a grasp cut short by a transient fault is redone
-    from a release (:func:`inhand.hub.transient.redo`)."""
-    g = ctx.gripper
-    if g.state().grasped:
-        return
-    tries = 0
-
-    def grasp() -> None:
-        nonlocal tries
-        tries += 1
-        if tries > 1:
-            g.release()
-        g.grasp()
-
-    _redo(ctx, "grasp", grasp, stop)
-
-
-def _home(ctx: Rig, stop: Callable[[], bool]) -> None:
-    _redo(ctx, "home", ctx.gripper.home, stop)
-
-
-def _redo(ctx: Rig, what: str, step: Callable[[], object], stop: Callable[[], bool]) -> None:
-    redo(what, step, gripper=ctx.gripper, retries=ctx.retries, fusion=ctx.fusion,
-         alive_timeout_s=ctx.cfg.collect.online_timeout_s, should_stop=stop)
-
-
 def _write_json(path: Path, data: object) -> None:
     """Atomically: a crash leaves the old file or none, never half of one."""
     write_text_atomic(path, json.dumps(data, indent=2) + "\n")
@@ -137,17 +109,15 @@ def _run_collect(job: Job, spec: CollectSpec, site: JobSite, notify: Callable[[J
     job.files = tuple(site.root.relative(set_path(spec.out, i)) for i in done)
     job.message = f"{len(todo)} set(s) of {n} classes x {cfg.collect.frames_per_class} frames"
     notify(job)
-    _ensure_grasped(ctx, job.stop.is_set)
 
     def written(path: Path) -> None:
         job.files += (site.root.relative(path),)
 
     try:
-        run_collect(ctx, spec.out, spec.sets, resume=spec.resume, stop=job.stop,
-                    progress=_JobProgress(job, notify), on_written=written)
+        collect_task(ctx, spec.out, spec.sets, resume=spec.resume, stop=job.stop,
+                     progress=_JobProgress(job, notify), on_written=written)
     except CollectError as exc:
         raise JobFailed(str(exc)) from None
-    _home(ctx, job.stop.is_set)
     job.files = tuple(site.root.relative(set_path(spec.out, i)) for i in range(spec.sets))
     job.message = f"collected {spec.sets} set(s) in {spec.out.name}"
     if ctx.retries.count:
@@ -187,47 +157,31 @@ def _run_validate(job: Job, spec: ValidateSpec, site: JobSite, notify: Callable[
 
 def _run_manipulate(job: Job, spec: ManipulateSpec, site: JobSite, notify: Callable[[Job], None]) -> None:
     cfg = _frames(site, spec.frames)
-    train, datasets = load_feature_sets(spec.train)
-    _check_rig(site.rig.cfg, datasets, spec.train)
-    if datasets[0].sensor_names != site.rig.cfg.sensors:
-        raise JobFailed(f"the training sets are of sensors {list(datasets[0].sensor_names)}, this rig "
-                        f"has {list(site.rig.cfg.sensors)}")
-    n = site.rig.gripper.state().n_classes
-    if train.n_classes != n:
-        raise JobFailed(f"the training sets have {train.n_classes} classes, the gripper {n}")
     ctx = _context(site, cfg)
-    if 2 * ctx.reference.shape[0] != train.X.shape[1]:
-        raise JobFailed(f"the sensors now have {ctx.reference.shape[0]} pins, the training sets "
-                        f"{train.X.shape[1] // 2}: recollect after recalibrating")
-    job.message = f"fitting {spec.method}"
-    notify(job)
-    method = make_method(spec.method).fit_set(train)
     targets = make_targets(cfg)
     if spec.moves is not None:
         targets = targets[:spec.moves]
     job.total = int(targets.size)
-    _ensure_grasped(ctx, job.stop.is_set)
-    _home(ctx, job.stop.is_set)
-    env = RigEnvironment(ctx, cfg.manipulate.frames or cfg.collect.frames_per_class,
-                         should_stop=job.stop.is_set)
+    job.message = f"fitting {spec.method}"
+    notify(job)
 
     def on_move(t: int, posterior: np.ndarray, est: float, target: float) -> None:
         job.done, job.message = t + 1, f"move {t + 1}/{targets.size}: estimate {est:.2f}, target {target:.2f}"
         site.on_belief(posterior, est, target)
         notify(job)
 
-    run = manipulate(env, method, targets, train.class_values, filter_config(cfg, train), units=train.units,
-                     on_move=on_move, should_stop=job.stop.is_set)
+    try:
+        result = manipulate_task(ctx, spec.method, spec.train, targets, stop=job.stop.is_set,
+                                 names=[site.root.relative(p) for p in spec.train], on_move=on_move)
+    except TaskError as exc:
+        raise JobFailed(str(exc)) from None
+    result["job"] = job.id
     spec.out.mkdir(exist_ok=True)
-    result = {"hand": cfg.rig.hand, "object": cfg.object.name, "method": spec.method,
-              "training_sets": len(spec.train), "train": [site.root.relative(p) for p in spec.train],
-              "job": job.id, **run_summary(run),
-              "sensor_outages": [o.as_dict() for o in env.outages], **ctx.retries.as_dict()}
     _write_json(spec.out / RESULTS_FILE, result)
     job.files = (site.root.relative(spec.out / RESULTS_FILE),)
     err = result.get("mean_error")
-    job.message = f"{run.targets.size} moves" + (f", mean error {err:.2f} {train.units}"
-                                                 if isinstance(err, float) else "")
+    job.message = f"{result['moves']} moves" + (f", mean error {err:.2f} {result['units']}"
+                                                if isinstance(err, float) else "")
 
 
 def run_job(job: Job, site: JobSite, notify: Callable[[Job], None]) -> None:

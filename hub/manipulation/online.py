@@ -1,40 +1,32 @@
 """Online manipulation on a rig: the real gripper, the real sensors, the loop of :mod:`.loop`.
 
-``inhand-hub manipulate --config HUB.toml --train SETS... --out DIR`` trains the configured
-method on the given training sets, grasps, and follows the configured trajectory by touch
-alone. On the twin, the error is measured against the world's true pose; on hardware only the
-belief is recorded (there is no ground truth without an external tracker).
+:class:`RigEnvironment` is the loop's environment on a rig; the task that trains a method and
+follows a trajectory with it is :func:`inhand.hub.tasks.manipulate_task`, its command line
+:mod:`inhand.hub.manipulate_cmd`. On the twin, the error is measured against the world's true
+pose; on hardware only the belief is recorded (there is no ground truth without an external
+tracker).
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 from typing import TypeVar
 
 import numpy as np
 
-from inhand.common.session import (
-    StopFlag,
-    ZenohOptions,
-    add_zenoh_arguments,
-    make_config,
-)
 from inhand.hub.collect import observe
-from inhand.hub.config import HubConfig, load_hub_config, load_rig_gripper
+from inhand.hub.config import HubConfig
 from inhand.hub.dataset import check_rig, load_feature_sets
 from inhand.hub.fusion import GatherError, SensorLostError
 from inhand.hub.manipulation.filter import learn_motion_kernel
-from inhand.hub.manipulation.loop import FilterConfig, ManipulationRun, manipulate
+from inhand.hub.manipulation.loop import FilterConfig, ManipulationRun
 from inhand.hub.manipulation.trajectories import from_csv, sinusoid, stepped
 from inhand.hub.perception.features import FeatureSet
 from inhand.hub.perception.improved import LocationMethod, make_method
-from inhand.hub.rig import Rig, open_rig
+from inhand.hub.rig import Rig
 from inhand.hub.transient import redo
 
 log = logging.getLogger(__name__)
@@ -210,6 +202,13 @@ def train_method(name: str, train_files: list[str],
     fs, datasets = load_feature_sets(train_files)
     if cfg is not None:
         check_rig(datasets, train_files, hand=cfg.rig.hand, sensors=cfg.sensors, units=cfg.object.units)
+    warn_one_way(fs)
+    method = make_method(name).fit_set(fs)
+    return method, fs
+
+
+def warn_one_way(fs: FeatureSet) -> None:
+    """Warn when every training set was stepped the same way through the classes."""
     ways = np.unique(fs.directions[fs.directions != 0])
     if ways.size == 1:
         # docs/manipulation.md: trained one way, the improved model misreads 40 % of the moves
@@ -218,8 +217,6 @@ def train_method(name: str, train_files: list[str],
                     "anything the model learnt (rolling friction shears the skin along the motion); "
                     "collect training sets with [collect] direction = \"alternate\" for manipulation",
                     "up" if ways[0] > 0 else "down")
-    method = make_method(name).fit_set(fs)
-    return method, fs
 
 
 def run_summary(run: ManipulationRun) -> dict[str, object]:
@@ -231,42 +228,3 @@ def run_summary(run: ManipulationRun) -> dict[str, object]:
     out["estimates"] = [round(float(v), 4) for v in run.estimates]
     out["commands"] = [int(v) for v in run.commands]
     return out
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--config", required=True, help="hub TOML file")
-    parser.add_argument("--train", nargs="+", required=True, help="training set files (set_NN.npz)")
-    parser.add_argument("--method", default=None, help="location method (default: the config's)")
-    parser.add_argument("--trajectory-csv", help="targets from a CSV column 'target' instead")
-    parser.add_argument("--out", required=True, help="folder for results.json")
-    parser.add_argument("--port", help="servo port override (the twin's /dev/pts/N)")
-    parser.add_argument("--protocol", type=int, choices=(1, 2))
-    add_zenoh_arguments(parser)
-
-
-def main(args: argparse.Namespace) -> int:
-    cfg = load_hub_config(args.config)
-    method_name = args.method or cfg.perception.method
-    method, train = train_method(method_name, args.train, cfg)
-    targets = make_targets(cfg, args.trajectory_csv)
-    gcfg = load_rig_gripper(cfg).with_overrides(port=args.port, protocol=args.protocol)
-    conf = make_config(cfg.zenoh, ZenohOptions.from_args(args))
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    with StopFlag() as stop, open_rig(cfg, conf, gcfg) as ctx:
-        ctx.gripper.grasp()
-        env = RigEnvironment(ctx, cfg.manipulate.frames or cfg.collect.frames_per_class,
-                             should_stop=stop.is_set)
-        run = manipulate(env, method, targets, train.class_values, filter_config(cfg, train),
-                         units=train.units, should_stop=stop.is_set)
-    result = {"hand": cfg.rig.hand, "object": cfg.object.name, "method": method_name,
-              "training_sets": len(args.train), **run_summary(run),
-              "sensor_outages": [o.as_dict() for o in env.outages], **ctx.retries.as_dict()}
-    (out / "results.json").write_text(json.dumps(result, indent=2))
-    msg = f"{run.targets.size} moves"
-    if ctx.retries.count:
-        msg += f" ({ctx.retries.count} redone after transient faults, see the log)"
-    if "mean_error" in result:
-        msg += f", mean error {result['mean_error']:.2f} {train.units}"
-    print(f"manipulate: {msg}; wrote {out / 'results.json'}")
-    return 0

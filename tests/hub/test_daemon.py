@@ -252,6 +252,31 @@ def test_validate_and_manipulate_jobs_use_the_data_root_and_publish_the_belief(h
     assert abs(float(belief.posterior.sum()) - 1.0) < 1e-3
 
 
+def test_the_command_line_and_the_daemon_manipulate_alike(hub: Hub, tmp_path: Path) -> None:
+    """One task behind both front ends: the same training set and moves through ``inhand-hub
+    manipulate`` and through a daemon job give the same results.json fields and figures."""
+    daemon = json.loads((hub.root / "manip-a" / "results.json").read_text())  # the job above
+    assert hub.stop_daemon() == 0, hub.tail()  # one owner of the servo port at a time
+    try:
+        cli = subprocess.run(
+            [sys.executable, "-m", "inhand.hub.cli", "manipulate", "--config", str(hub.hub_toml),
+             "--train", str(hub.root / "train-a" / "set_01.npz"), "--method", "paper", "--moves", "3",
+             "--out", str(tmp_path), "--port", hub.rig.port, "--connect", hub.rig.endpoint, "--mode", "client"],
+            cwd=REPO, capture_output=True, text=True, timeout=120,
+            env={"PATH": "/usr/bin:/bin", "ZENOH_CONFIG": "", "PYTHONUNBUFFERED": "1"})
+        assert cli.returncode == 0, cli.stdout + cli.stderr
+    finally:
+        hub.start_daemon()
+    alone = json.loads((tmp_path / "results.json").read_text())
+    assert set(daemon) - {"job"} == set(alone)
+    for key in ("hand", "object", "method", "training_sets", "units", "moves", "targets", "sensor_outages"):
+        assert alone[key] == daemon[key], key
+    assert alone["train"] == [str(hub.root / "train-a" / "set_01.npz")] and daemon["train"] == ["train-a/set_01.npz"]
+    assert len(alone["estimates"]) == len(daemon["estimates"]) == 3
+    # the same pipeline on the same hand and object: the errors agree to within a class (0.5 mm)
+    assert abs(alone["mean_error"] - daemon["mean_error"]) < 0.5
+
+
 def test_sigterm_during_a_job_stops_the_move_and_exits_0(hub: Hub) -> None:
     (c,) = hub.ask(kind="collect", out="interrupted", sets=1, frames=6)
     assert c.state == "queued", c.message
