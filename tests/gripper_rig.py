@@ -19,27 +19,44 @@ from inhand.twin.config import load_twin_config
 from inhand.twin.gr2_plant import Gr2Plant
 from inhand.twin.m2_plant import M2Plant
 from inhand.twin.plant import SlipParams
+from inhand.twin.servo_chain import ServoChain
 from inhand.twin.servo_emulator import EmulatorConfig, ServoEmulator
 
 REPO = Path(__file__).resolve().parents[1]
 TORQUE = {1: ("Torque Limit", 1023), 2: ("Goal PWM", 885)}
 
 
-class RecordingEmulator(ServoEmulator):
-    """A ServoEmulator that records ``(servo id, register name, value)`` of every write received."""
+class RecordingChain(ServoChain):
+    """A servo chain that records ``(servo id, register name, value)`` of every write received."""
 
     def __init__(self, *args: object, **kwargs: object) -> None:
         super().__init__(*args, **kwargs)  # type: ignore[arg-type]
         self.writes: list[tuple[int, str, int]] = []
-        self._rec_lock = threading.Lock()
+        self.lock = threading.Lock()
 
     # every write instruction (WRITE, REG_WRITE, ACTION, SYNC_WRITE, BULK_WRITE) is checked here
     def _check_write(self, s, addr, data):  # type: ignore[no-untyped-def]
-        with self._rec_lock:
+        with self.lock:
             for r in self.table.overlapping(addr, len(data)):
                 if r.address >= addr and r.end <= addr + len(data):
                     self.writes.append((s.id, r.name, r.from_bytes(data[r.address - addr:r.end - addr])))
         return super()._check_write(s, addr, data)
+
+
+class RecordingEmulator(ServoEmulator):
+    """A ServoEmulator whose chain records every write received (:class:`RecordingChain`)."""
+
+    chain_type = RecordingChain
+
+    @property
+    def writes(self) -> list[tuple[int, str, int]]:
+        assert isinstance(self.chain, RecordingChain)
+        return self.chain.writes
+
+    @property
+    def _rec_lock(self) -> threading.Lock:
+        assert isinstance(self.chain, RecordingChain)
+        return self.chain.lock
 
     def received(self, name: str, servo_id: int | None = None) -> list[tuple[int, int]]:
         """``[(id, value)]`` of every write of register ``name`` received so far."""

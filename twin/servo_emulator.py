@@ -134,6 +134,8 @@ class ServoEmulator:
     emulator's methods but must be quick: the bus does not answer while they run.
     """
 
+    chain_type: type[ServoChain] = ServoChain
+
     def __init__(
         self,
         config: EmulatorConfig | None = None,
@@ -165,7 +167,8 @@ class ServoEmulator:
             "dropped_tx": 0, "lag_skips": 0, "callback_errors": 0,
         }
         self._parser = pk.make_parser(cfg.protocol)
-        self._chain = ServoChain(self.table, self._servos, self._stats, cfg.reboot_s)
+        # what the servos do with an instruction; a subclass may give another chain_type
+        self.chain = self.chain_type(self.table, self._servos, self._stats, cfg.reboot_s)
         self._ticks = 0
         self._clock0 = time.monotonic()
         self._stop = threading.Event()
@@ -397,7 +400,7 @@ class ServoEmulator:
 
     def _answer(self, packet: pk.Packet, host_baud: int | None, now: float) -> list[tuple[EmulatedServo, bytes]]:
         try:
-            return self._chain.handle(packet, self._heard(host_baud, now), now)
+            return self.chain.handle(packet, self._heard(host_baud, now), now)
         except ValueError as exc:  # e.g. a reply longer than a packet can be: no answer
             self._stats["bad_packets"] += 1
             self._complain("unanswerable", "emulator: cannot answer instruction 0x%02X: %s", packet.instruction, exc)
