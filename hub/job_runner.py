@@ -38,7 +38,7 @@ from inhand.hub.manipulation.online import make_targets
 from inhand.hub.perception.improved import make_method
 from inhand.hub.perception.validate import PAPER_REGIONS, monte_carlo
 from inhand.hub.rig import Rig
-from inhand.hub.tasks import TaskError, collect_task, manipulate_task
+from inhand.hub.tasks import TaskError, collect_task, load_training, manipulate_task
 
 log = logging.getLogger(__name__)
 
@@ -157,6 +157,10 @@ def _run_validate(job: Job, spec: ValidateSpec, site: JobSite, notify: Callable[
 
 def _run_manipulate(job: Job, spec: ManipulateSpec, site: JobSite, notify: Callable[[Job], None]) -> None:
     cfg = _frames(site, spec.frames)
+    try:
+        train = load_training(cfg, spec.train)  # before the hand or the sensors are touched
+    except TaskError as exc:
+        raise JobFailed(str(exc)) from None
     ctx = _context(site, cfg)
     targets = make_targets(cfg)
     if spec.moves is not None:
@@ -171,7 +175,7 @@ def _run_manipulate(job: Job, spec: ManipulateSpec, site: JobSite, notify: Calla
         notify(job)
 
     try:
-        result = manipulate_task(ctx, spec.method, spec.train, targets, stop=job.stop.is_set,
+        result = manipulate_task(ctx, spec.method, train, targets, stop=job.stop.is_set,
                                  names=[site.root.relative(p) for p in spec.train], on_move=on_move)
     except TaskError as exc:
         raise JobFailed(str(exc)) from None

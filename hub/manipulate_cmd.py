@@ -18,7 +18,7 @@ from inhand.common.session import StopFlag, ZenohOptions, add_zenoh_arguments, m
 from inhand.hub.config import load_hub_config, load_rig_gripper
 from inhand.hub.manipulation.online import make_targets
 from inhand.hub.rig import open_rig
-from inhand.hub.tasks import manipulate_task
+from inhand.hub.tasks import load_training, manipulate_task
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -41,13 +41,13 @@ def main(args: argparse.Namespace) -> int:
         if args.moves < 1:
             raise UsageError(f"--moves must be at least 1, got {args.moves}")
         targets = targets[:args.moves]
+    train = load_training(cfg, [Path(p) for p in args.train])  # before the bus is opened
     gcfg = load_rig_gripper(cfg).with_overrides(port=args.port, protocol=args.protocol)
     conf = make_config(cfg.zenoh, ZenohOptions.from_args(args))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     with StopFlag() as stop, open_rig(cfg, conf, gcfg) as rig:
-        result = manipulate_task(rig, method, [Path(p) for p in args.train], targets, stop=stop.is_set,
-                                 names=args.train)
+        result = manipulate_task(rig, method, train, targets, stop=stop.is_set, names=args.train)
     write_text_atomic(out / "results.json", json.dumps(result, indent=2) + "\n")
     msg = f"{result['moves']} moves"
     if rig.retries.count:

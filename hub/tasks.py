@@ -17,16 +17,18 @@ import numpy as np
 from inhand.common.errors import InhandError
 from inhand.common.progress import Progress
 from inhand.hub.collect import check_out, run_collect
+from inhand.hub.config import HubConfig
 from inhand.hub.dataset import check_rig, load_feature_sets
 from inhand.hub.manipulation.loop import manipulate
 from inhand.hub.manipulation.online import RigEnvironment, filter_config, run_summary, warn_one_way
+from inhand.hub.perception.features import FeatureSet
 from inhand.hub.perception.improved import make_method
 from inhand.hub.rig import Rig
 from inhand.hub.transient import redo
 
 log = logging.getLogger(__name__)
 
-__all__ = ["TaskError", "collect_task", "ensure_grasped", "home", "manipulate_task"]
+__all__ = ["TaskError", "collect_task", "ensure_grasped", "home", "load_training", "manipulate_task"]
 
 class TaskError(InhandError, ValueError):
     """A task cannot run as asked on this rig (its data do not fit it); says what and why."""
@@ -78,39 +80,42 @@ def collect_task(rig: Rig, out: Path, sets: int, *, resume: bool = False, stop=N
     return files
 
 
-def manipulate_task(rig: Rig, method: str, train: Sequence[Path], targets: np.ndarray, *,
-                    stop: Callable[[], bool], names: Sequence[str] | None = None,
-                    on_move: OnMove | None = None, on_fitted: Callable[[], None] | None = None,
-                    ) -> dict[str, object]:
-    """Move the object along ``targets`` (label units) by touch alone with location ``method``
-    fitted on the training set files ``train``; returns the results (``results.json``'s fields;
-    ``names``: how the training files are recorded there, their paths by default).
-
-    Training sets of another rig, other sensors, another number of classes than the gripper's,
-    or another pin count than the sensors have now are refused (:class:`TaskError`) before the
-    hand moves.
-    """
-    cfg = rig.cfg
+def load_training(cfg: HubConfig, train: Sequence[Path]) -> FeatureSet:
+    """The training sets for a manipulation on the rig of ``cfg``: sets of another rig, other
+    sensors or units are refused (:class:`TaskError`, naming the file) before anything of the
+    rig is touched."""
     fs, datasets = load_feature_sets(train)
     check_rig(datasets, train, hand=cfg.rig.hand, sensors=cfg.sensors, units=cfg.object.units)
     if datasets[0].sensor_names != cfg.sensors:
         raise TaskError(f"the training sets are of sensors {list(datasets[0].sensor_names)}, this rig "
                         f"has {list(cfg.sensors)}")
-    n = rig.gripper.state().n_classes
-    if fs.n_classes != n:
-        raise TaskError(f"the training sets have {fs.n_classes} classes, the gripper {n}")
-    if 2 * rig.reference.shape[0] != fs.X.shape[1]:
-        raise TaskError(f"the sensors now have {rig.reference.shape[0]} pins, the training sets "
-                        f"{fs.X.shape[1] // 2}: recollect after recalibrating")
     warn_one_way(fs)
-    model = make_method(method).fit_set(fs)
-    if on_fitted is not None:
-        on_fitted()
+    return fs
+
+
+def manipulate_task(rig: Rig, method: str, train: FeatureSet, targets: np.ndarray, *,
+                    stop: Callable[[], bool], names: Sequence[str],
+                    on_move: OnMove | None = None) -> dict[str, object]:
+    """Move the object along ``targets`` (label units) by touch alone with location ``method``
+    fitted on ``train`` (:func:`load_training`); returns the results (``results.json``'s
+    fields; ``names``: the training files as recorded there).
+
+    Training sets of another number of classes than the gripper's, or another pin count than
+    the sensors have now, are refused (:class:`TaskError`) before the hand moves.
+    """
+    cfg = rig.cfg
+    n = rig.gripper.state().n_classes
+    if train.n_classes != n:
+        raise TaskError(f"the training sets have {train.n_classes} classes, the gripper {n}")
+    if 2 * rig.reference.shape[0] != train.X.shape[1]:
+        raise TaskError(f"the sensors now have {rig.reference.shape[0]} pins, the training sets "
+                        f"{train.X.shape[1] // 2}: recollect after recalibrating")
+    model = make_method(method).fit_set(train)
     ensure_grasped(rig, stop)
     home(rig, stop)
     env = RigEnvironment(rig, cfg.manipulate.frames or cfg.collect.frames_per_class, should_stop=stop)
-    run = manipulate(env, model, targets, fs.class_values, filter_config(cfg, fs), units=fs.units,
+    run = manipulate(env, model, targets, train.class_values, filter_config(cfg, train), units=train.units,
                      on_move=on_move, should_stop=stop)
     return {"hand": cfg.rig.hand, "object": cfg.object.name, "method": method,
-            "training_sets": len(train), "train": [str(p) for p in (names or train)], **run_summary(run),
+            "training_sets": len(names), "train": [str(p) for p in names], **run_summary(run),
             "sensor_outages": [o.as_dict() for o in env.outages], **rig.retries.as_dict()}
