@@ -19,7 +19,6 @@ from inhand.common.session import ZenohOptions, make_config, open_session
 pytestmark = pytest.mark.system  # processes, Zenoh sessions or a pty: not in make test-fast
 
 
-
 def _get(conf, key):
     return json.loads(conf.get_json(key))
 

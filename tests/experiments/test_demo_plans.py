@@ -25,7 +25,6 @@ from tests.conftest import REPO
 pytestmark = pytest.mark.system  # processes, Zenoh sessions or a pty: not in make test-fast
 
 
-
 def test_quick_follows_the_start_of_the_paper_paced_sinusoid_not_a_faster_one() -> None:
     quick = {p.hand: p for p in plans(quick=True)}
     full = {p.hand: p for p in plans(quick=False)}
