@@ -58,7 +58,7 @@ from inhand.hub.manipulation.loop import manipulate
 from inhand.hub.manipulation.online import make_targets
 from inhand.hub.perception.features import FeatureSet
 from inhand.hub.perception.method import ScaledLikelihood
-from inhand.hub.validate_cmd import measured_class_values
+from inhand.hub.tasks import measured_class_values
 from inhand.twin.config import load_twin_config
 from inhand.twin.synth import SynthPlan, TwinSynth
 from inhand.twin.synth_env import SynthEnvironment

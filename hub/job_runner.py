@@ -2,8 +2,8 @@
 
 :func:`run_job` runs one job planned by :func:`inhand.hub.jobs.plan_job` on the daemon's
 :class:`Rig`, reporting progress through a callback. Cancellation sets the job's stop flag: a
-collect stops between classes (complete sets are kept), a manipulation before its next move, a
-validation between its stages.
+collect stops between classes (complete sets are kept), a manipulation before its next move; a
+validation, a matter of seconds, runs to its end.
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ import dataclasses
 import json
 import logging
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -23,7 +23,6 @@ from inhand.common.errors import InhandError
 from inhand.common.progress import Progress
 from inhand.hub.collect import CollectError, existing_sets, set_path
 from inhand.hub.config import HubConfig
-from inhand.hub.dataset import Dataset, check_rig, load_feature_sets
 from inhand.hub.gripper.base import Gripper, GripperInterrupted
 from inhand.hub.jobs import (
     RESULTS_FILE,
@@ -35,10 +34,15 @@ from inhand.hub.jobs import (
     ValidateSpec,
 )
 from inhand.hub.manipulation.online import make_targets
-from inhand.hub.perception.improved import make_method
-from inhand.hub.perception.validate import PAPER_REGIONS, monte_carlo
 from inhand.hub.rig import Rig
-from inhand.hub.tasks import TaskError, collect_task, load_training, manipulate_task
+from inhand.hub.tasks import (
+    TaskError,
+    ValidationInputError,
+    collect_task,
+    load_training,
+    manipulate_task,
+    validate_task,
+)
 
 log = logging.getLogger(__name__)
 
@@ -124,33 +128,22 @@ def _run_collect(job: Job, spec: CollectSpec, site: JobSite, notify: Callable[[J
         job.message += f" ({ctx.retries.count} step(s) redone after transient faults)"
 
 
-def _check_rig(cfg: HubConfig, datasets: Sequence[Dataset], paths: Sequence[Path]) -> None:
-    """Sets of another rig (hand, sensors, units) are refused, naming the file."""
-    check_rig(datasets, paths, hand=cfg.rig.hand, sensors=cfg.sensors, units=cfg.object.units)
-
-
 def _run_validate(job: Job, spec: ValidateSpec, site: JobSite, notify: Callable[[Job], None]) -> None:
-    job.total = 3
-    train, train_ds = load_feature_sets(spec.train)
-    test, test_ds = load_feature_sets(spec.test)
-    _check_rig(site.rig.cfg, train_ds + test_ds, spec.train + spec.test)
-    if train.X.shape[1] != test.X.shape[1]:
-        raise JobFailed(f"train has {train.X.shape[1]} features, test {test.X.shape[1]}: sets of "
-                        "different sensors")
-    job.done, job.message = 1, f"fitting {spec.method} on {len(spec.train)} set(s)"
+    job.total = 2
+    job.done, job.message = 1, f"{spec.method}: fitting on {len(spec.train)} set(s), then Monte Carlo"
     notify(job)
-    method = make_method(spec.method).fit_set(train)
-    if job.stop.is_set():
-        return
-    job.done, job.message = 2, f"Monte Carlo, {spec.iterations} decisions per class"
-    notify(job)
-    result = monte_carlo(method, test, iterations=spec.iterations, frames=spec.frames, seed=0,
-                         regions=PAPER_REGIONS.get(site.rig.cfg.rig.hand),
-                         extra={"train": [site.root.relative(p) for p in spec.train],
-                                "test": [site.root.relative(p) for p in spec.test]})
+    try:
+        v = validate_task(spec.train, spec.test, [spec.method], cfg=site.rig.cfg, iterations=spec.iterations,
+                          frames=spec.frames, seed=0)
+    except ValidationInputError as exc:
+        raise JobFailed(str(exc)) from None
+    (result,) = v.results
+    result = dataclasses.replace(result, extra={**result.extra,
+                                                "train": [site.root.relative(p) for p in spec.train],
+                                                "test": [site.root.relative(p) for p in spec.test]})
     spec.out.mkdir(exist_ok=True)
     _write_json(spec.out / VALIDATION_FILE, result.to_dict())
-    job.done = 3
+    job.done = 2
     job.files = (site.root.relative(spec.out / VALIDATION_FILE),)
     job.message = f"{spec.method}: mean error {result.mean_error:.3g} {result.units}"
 

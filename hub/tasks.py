@@ -1,34 +1,51 @@
-"""The tasks that move a hand, once for every front end: collect and manipulate over a :class:`Rig`.
+"""The hub's tasks, once for every front end: collect and manipulate over a :class:`Rig`, and
+validate over dataset files.
 
-The command line (``inhand-hub collect``, ``inhand-hub manipulate``) opens a rig for one task;
-the daemon's jobs run them on its long-lived rig (:mod:`inhand.hub.job_runner`). Both get the
-same checks, the same redos after transient faults (:mod:`inhand.hub.transient`) and the same
-``results.json`` fields; a front end only adds what is its own (the daemon: the job's ID).
+The command line (``inhand-hub collect``, ``manipulate``, ``validate``) opens a rig for one task
+(validation needs none); the daemon's jobs run them on its long-lived rig
+(:mod:`inhand.hub.job_runner`). Both get the same checks, the same redos after transient faults
+(:mod:`inhand.hub.transient`) and the same results; a front end only adds what is its own (the
+daemon: the job's ID and file names relative to its data root; the command line: the report
+and the figures).
 """
 
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable, Sequence
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from inhand.common.errors import InhandError
+from inhand.common.errors import InhandError, UsageError
 from inhand.common.progress import Progress
 from inhand.hub.collect import check_out, run_collect
 from inhand.hub.config import HubConfig
-from inhand.hub.dataset import check_rig, load_feature_sets
+from inhand.hub.dataset import Dataset, check_rig, load_feature_sets
 from inhand.hub.manipulation.loop import manipulate
 from inhand.hub.manipulation.online import RigEnvironment, filter_config, run_summary, warn_one_way
 from inhand.hub.perception.features import FeatureSet
 from inhand.hub.perception.improved import make_method
+from inhand.hub.perception.validate import DEFAULT_ITERATIONS, PAPER_REGIONS, ValidationResult, monte_carlo
 from inhand.hub.rig import Rig
 from inhand.hub.transient import redo
 
 log = logging.getLogger(__name__)
 
-__all__ = ["TaskError", "collect_task", "ensure_grasped", "home", "load_training", "manipulate_task"]
+__all__ = [
+    "TaskError",
+    "Validation",
+    "ValidationInputError",
+    "collect_task",
+    "ensure_grasped",
+    "home",
+    "load_training",
+    "manipulate_task",
+    "validate_task",
+]
 
 class TaskError(InhandError, ValueError):
     """A task cannot run as asked on this rig (its data do not fit it); says what and why."""
@@ -119,3 +136,154 @@ def manipulate_task(rig: Rig, method: str, train: FeatureSet, targets: np.ndarra
     return {"hand": cfg.rig.hand, "object": cfg.object.name, "method": method,
             "training_sets": len(names), "train": [str(p) for p in names], **run_summary(run),
             "sensor_outages": [o.as_dict() for o in env.outages], **rig.retries.as_dict()}
+
+
+# --- validation ----------------------------------------------------------------------------
+
+
+class ValidationInputError(InhandError, ValueError):
+    """Training and test files that cannot be validated together; the message names them."""
+
+
+# --- inputs ------------------------------------------------------------------------------------
+
+
+def check_compatible(train: Sequence[Dataset], test: Sequence[Dataset],
+                     train_paths: Sequence[str | Path], test_paths: Sequence[str | Path]) -> None:
+    """Raise :class:`ValidationInputError` unless every file describes the same rig and range.
+
+    Same hand, sensors (names and pin counts), label units and location classes (count and
+    values); a different object or rig name is allowed (a generalisation test) but logged.
+    """
+    ref, ref_path = train[0], train_paths[0]
+    for d, p in [*zip(train[1:], train_paths[1:], strict=True), *zip(test, test_paths, strict=True)]:
+        problems = []
+        if d.hand != ref.hand:
+            problems.append(f"hand {d.hand!r} vs {ref.hand!r}")
+        if d.units != ref.units:
+            problems.append(f"label units {d.units!r} vs {ref.units!r}")
+        if d.sensor_names != ref.sensor_names or d.pin_counts != ref.pin_counts:
+            problems.append(f"sensors {list(zip(d.sensor_names, d.pin_counts, strict=True))} vs "
+                            f"{list(zip(ref.sensor_names, ref.pin_counts, strict=True))}")
+        if d.n_classes != ref.n_classes:
+            problems.append(f"{d.n_classes} location classes vs {ref.n_classes}")
+        elif not np.allclose(d.class_values, ref.class_values, atol=1e-6):
+            problems.append(f"class values {d.class_values[0]:g}..{d.class_values[-1]:g} vs "
+                            f"{ref.class_values[0]:g}..{ref.class_values[-1]:g} {ref.units}")
+        if problems:
+            raise ValidationInputError(
+                f"{p} cannot be validated with {ref_path}: " + "; ".join(problems)
+                + " (train and test files must come from the same rig, sensors and range)")
+        if d.object != ref.object or d.rig != ref.rig:
+            log.warning("%s: object %r / rig %r differ from %s (%r / %r): validating across them",
+                        p, d.object, d.rig, ref_path, ref.object, ref.rig)
+    shared = {d.sha256 for d in train} & {d.sha256 for d in test}
+    if shared:
+        log.warning("%d file(s) are both training and test data: the errors will be optimistic", len(shared))
+
+
+def load_inputs(train_paths: Sequence[str | Path], test_paths: Sequence[str | Path],
+                ) -> tuple[list[FeatureSet], FeatureSet, list[Dataset], list[Dataset]]:
+    """Per-file training feature sets, the joined test set, and the datasets (checked)."""
+    if not train_paths or not test_paths:
+        raise UsageError("need at least one training file (--train) and one test file (--test)")
+    train_sets, train_ds = [], []
+    for p in train_paths:
+        fs, (ds,) = load_feature_sets([p])
+        train_sets.append(fs)
+        train_ds.append(ds)
+    test, test_ds = load_feature_sets(list(test_paths))
+    check_compatible(train_ds, test_ds, train_paths, test_paths)
+    return train_sets, test, train_ds, test_ds
+
+
+def regions_for(dataset: Dataset) -> dict[str, tuple[float, float]]:
+    """The regions the papers report for this hand (seed 000: 0-5 / 5-20 mm; seed 001: around
+    the -6..18 deg mid range), {} for others."""
+    return dict(PAPER_REGIONS.get(dataset.hand, {}))
+
+
+def join_training(sets: Sequence[FeatureSet]) -> FeatureSet:
+    """The per-file training sets as one (:class:`ValidationInputError` if they do not join)."""
+    try:
+        return FeatureSet.concat(list(sets))
+    except ValueError as exc:
+        raise ValidationInputError(f"cannot join the training files: {exc}") from exc
+
+
+
+
+def measured_class_values(train: FeatureSet) -> np.ndarray:
+    """Each class's mean true location over the training frames ``(C,)`` (the twin's pose, or
+    the recorded label): what a tracker measured, instead of the nominal line fit."""
+    sums = np.bincount(train.classes, weights=train.labels, minlength=train.n_classes)
+    counts = np.bincount(train.classes, minlength=train.n_classes)
+    return np.where(counts > 0, sums / np.maximum(counts, 1), train.class_values)
+
+
+def fit_and_validate(name: str, train: FeatureSet, test: FeatureSet, *, iterations: int,
+                      frames: int | None, seed: int, regions: Mapping[str, tuple[float, float]],
+                      class_values: str = "nominal", extra: Mapping[str, Any] | None = None,
+                      ) -> ValidationResult:
+    method = make_method(name)
+    values = train.class_values if class_values == "nominal" else measured_class_values(train)
+    t0 = time.perf_counter()
+    method.fit(train.X, train.classes, train.n_classes, class_values=values,
+               groups=train.groups, moves=train.moves, directions=train.directions)
+    fit_s = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    result = monte_carlo(method, test, iterations=iterations, frames=frames, seed=seed, regions=regions,
+                         extra={**(extra or {}), "fit_s": round(fit_s, 4),
+                                "temperature": float(getattr(method, "temperature", 1.0)),
+                                "n_train_frames": int(train.X.shape[0])})
+    return replace(result, extra={**result.extra, "monte_carlo_s": round(time.perf_counter() - t1, 4)})
+
+
+def run_methods(names: Sequence[str], train: FeatureSet, test: FeatureSet, *,
+                iterations: int = DEFAULT_ITERATIONS, frames: int | None = None, seed: int = 0,
+                regions: Mapping[str, tuple[float, float]] | None = None, class_values: str = "nominal",
+                progress: Progress | None = None) -> list[ValidationResult]:
+    """Fit and validate each method of ``names`` on the same data, in order. ``class_values``:
+    ``"nominal"`` (the files' class values) or ``"measured"`` (:func:`measured_class_values`)."""
+    out = []
+    for name in names:
+        out.append(fit_and_validate(name, train, test, iterations=iterations, frames=frames,
+                                     seed=seed, regions=regions or {}, class_values=class_values))
+        if progress is not None:
+            progress.advance(note=f"{name} done")
+    return out
+
+
+@dataclass(frozen=True)
+class Validation:
+    """A validation's inputs and results: the per-file training sets, the joined test set, the
+    datasets, the papers' regions of the hand, and one result per method."""
+
+    train_sets: list[FeatureSet]
+    test: FeatureSet
+    train_datasets: list[Dataset]
+    test_datasets: list[Dataset]
+    regions: dict[str, tuple[float, float]]
+    results: list[ValidationResult]
+
+
+def validate_task(train: Sequence[str | Path], test: Sequence[str | Path], methods: Sequence[str], *,
+                  cfg: HubConfig | None = None, iterations: int = DEFAULT_ITERATIONS,
+                  frames: int | None = None, seed: int = 0, class_values: str = "nominal",
+                  progress: Progress | None = None) -> Validation:
+    """Fit each of ``methods`` on the training files and run the papers' Monte Carlo on the test
+    files (:func:`inhand.hub.perception.validate.monte_carlo`). Files that cannot be validated
+    together, or (with ``cfg``) that are of another rig, are refused naming the file."""
+    train_sets, test_fs, train_ds, test_ds = load_inputs(train, test)
+    if cfg is not None:
+        check_rig(train_ds + test_ds, [*train, *test], hand=cfg.rig.hand, sensors=cfg.sensors,
+                  units=cfg.object.units)
+    regions = regions_for(train_ds[0])
+    try:
+        results = run_methods(methods, join_training(train_sets), test_fs, iterations=iterations, frames=frames,
+                              seed=seed, regions=regions, class_values=class_values, progress=progress)
+    except ValueError as exc:
+        if isinstance(exc, InhandError):
+            raise
+        raise ValidationInputError(f"cannot validate these files: {exc}") from exc
+    return Validation(train_sets, test_fs, train_ds, test_ds, regions, results)

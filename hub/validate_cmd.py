@@ -33,7 +33,7 @@ import logging
 import math
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -42,146 +42,33 @@ import numpy as np
 from inhand.common.atomic import write_text_atomic
 from inhand.common.errors import InhandError, UsageError
 from inhand.common.progress import Progress
-from inhand.hub.dataset import Dataset, load_feature_sets, provenance
+from inhand.hub.dataset import Dataset, provenance
 from inhand.hub.perception.features import FeatureSet
-from inhand.hub.perception.improved import METHODS, make_method
+from inhand.hub.perception.improved import METHODS
 from inhand.hub.perception.validate import (
     DEFAULT_ITERATIONS,
-    PAPER_REGIONS,
     ValidationResult,
     markdown_summary,
-    monte_carlo,
 )
+from inhand.hub.tasks import (
+    ValidationInputError,
+    join_training,
+    validate_task,
+)
+from inhand.hub.tasks import fit_and_validate as _fit_and_validate
 
 log = logging.getLogger(__name__)
 
 __all__ = [
     "CompareRow",
-    "ValidationInputError",
-    "check_compatible",
     "compare_jobs",
     "compare_training_sets",
-    "load_inputs",
-    "regions_for",
-    "run_methods",
+    "set_groups",
     "write_outputs",
 ]
 
 DEFAULT_SETS = (1, 5, 10)
 COMPARE_METHODS = ("paper", "improved")
-
-
-class ValidationInputError(InhandError, ValueError):
-    """Training and test files that cannot be validated together; the message names them."""
-
-
-# --- inputs ------------------------------------------------------------------------------------
-
-
-def check_compatible(train: Sequence[Dataset], test: Sequence[Dataset],
-                     train_paths: Sequence[str | Path], test_paths: Sequence[str | Path]) -> None:
-    """Raise :class:`ValidationInputError` unless every file describes the same rig and range.
-
-    Same hand, sensors (names and pin counts), label units and location classes (count and
-    values); a different object or rig name is allowed (a generalisation test) but logged.
-    """
-    ref, ref_path = train[0], train_paths[0]
-    for d, p in [*zip(train[1:], train_paths[1:], strict=True), *zip(test, test_paths, strict=True)]:
-        problems = []
-        if d.hand != ref.hand:
-            problems.append(f"hand {d.hand!r} vs {ref.hand!r}")
-        if d.units != ref.units:
-            problems.append(f"label units {d.units!r} vs {ref.units!r}")
-        if d.sensor_names != ref.sensor_names or d.pin_counts != ref.pin_counts:
-            problems.append(f"sensors {list(zip(d.sensor_names, d.pin_counts, strict=True))} vs "
-                            f"{list(zip(ref.sensor_names, ref.pin_counts, strict=True))}")
-        if d.n_classes != ref.n_classes:
-            problems.append(f"{d.n_classes} location classes vs {ref.n_classes}")
-        elif not np.allclose(d.class_values, ref.class_values, atol=1e-6):
-            problems.append(f"class values {d.class_values[0]:g}..{d.class_values[-1]:g} vs "
-                            f"{ref.class_values[0]:g}..{ref.class_values[-1]:g} {ref.units}")
-        if problems:
-            raise ValidationInputError(
-                f"{p} cannot be validated with {ref_path}: " + "; ".join(problems)
-                + " (train and test files must come from the same rig, sensors and range)")
-        if d.object != ref.object or d.rig != ref.rig:
-            log.warning("%s: object %r / rig %r differ from %s (%r / %r): validating across them",
-                        p, d.object, d.rig, ref_path, ref.object, ref.rig)
-    shared = {d.sha256 for d in train} & {d.sha256 for d in test}
-    if shared:
-        log.warning("%d file(s) are both training and test data: the errors will be optimistic", len(shared))
-
-
-def load_inputs(train_paths: Sequence[str | Path], test_paths: Sequence[str | Path],
-                ) -> tuple[list[FeatureSet], FeatureSet, list[Dataset], list[Dataset]]:
-    """Per-file training feature sets, the joined test set, and the datasets (checked)."""
-    if not train_paths or not test_paths:
-        raise UsageError("need at least one training file (--train) and one test file (--test)")
-    train_sets, train_ds = [], []
-    for p in train_paths:
-        fs, (ds,) = load_feature_sets([p])
-        train_sets.append(fs)
-        train_ds.append(ds)
-    test, test_ds = load_feature_sets(list(test_paths))
-    check_compatible(train_ds, test_ds, train_paths, test_paths)
-    return train_sets, test, train_ds, test_ds
-
-
-def regions_for(dataset: Dataset) -> dict[str, tuple[float, float]]:
-    """The regions the papers report for this hand (seed 000: 0-5 / 5-20 mm; seed 001: around
-    the -6..18 deg mid range), {} for others."""
-    return dict(PAPER_REGIONS.get(dataset.hand, {}))
-
-
-def _join(sets: Sequence[FeatureSet]) -> FeatureSet:
-    try:
-        return FeatureSet.concat(list(sets))
-    except ValueError as exc:
-        raise ValidationInputError(f"cannot join the training files: {exc}") from exc
-
-
-# --- running -----------------------------------------------------------------------------------
-
-
-def measured_class_values(train: FeatureSet) -> np.ndarray:
-    """Each class's mean true location over the training frames ``(C,)`` (the twin's pose, or
-    the recorded label): what a tracker measured, instead of the nominal line fit."""
-    sums = np.bincount(train.classes, weights=train.labels, minlength=train.n_classes)
-    counts = np.bincount(train.classes, minlength=train.n_classes)
-    return np.where(counts > 0, sums / np.maximum(counts, 1), train.class_values)
-
-
-def _fit_and_validate(name: str, train: FeatureSet, test: FeatureSet, *, iterations: int,
-                      frames: int | None, seed: int, regions: Mapping[str, tuple[float, float]],
-                      class_values: str = "nominal", extra: Mapping[str, Any] | None = None,
-                      ) -> ValidationResult:
-    method = make_method(name)
-    values = train.class_values if class_values == "nominal" else measured_class_values(train)
-    t0 = time.perf_counter()
-    method.fit(train.X, train.classes, train.n_classes, class_values=values,
-               groups=train.groups, moves=train.moves, directions=train.directions)
-    fit_s = time.perf_counter() - t0
-    t1 = time.perf_counter()
-    result = monte_carlo(method, test, iterations=iterations, frames=frames, seed=seed, regions=regions,
-                         extra={**(extra or {}), "fit_s": round(fit_s, 4),
-                                "temperature": float(getattr(method, "temperature", 1.0)),
-                                "n_train_frames": int(train.X.shape[0])})
-    return replace(result, extra={**result.extra, "monte_carlo_s": round(time.perf_counter() - t1, 4)})
-
-
-def run_methods(names: Sequence[str], train: FeatureSet, test: FeatureSet, *,
-                iterations: int = DEFAULT_ITERATIONS, frames: int | None = None, seed: int = 0,
-                regions: Mapping[str, tuple[float, float]] | None = None, class_values: str = "nominal",
-                progress: Progress | None = None) -> list[ValidationResult]:
-    """Fit and validate each method of ``names`` on the same data, in order. ``class_values``:
-    ``"nominal"`` (the files' class values) or ``"measured"`` (:func:`measured_class_values`)."""
-    out = []
-    for name in names:
-        out.append(_fit_and_validate(name, train, test, iterations=iterations, frames=frames,
-                                     seed=seed, regions=regions or {}, class_values=class_values))
-        if progress is not None:
-            progress.advance(note=f"{name} done")
-    return out
 
 
 @dataclass(frozen=True)
@@ -251,7 +138,7 @@ def compare_training_sets(
     plan = [(n, g) for n in counts for g in set_groups(len(train_sets), n, groups)]
     raw: dict[tuple[str, int], list[ValidationResult]] = {}
     for n, g in plan:
-        train = _join([train_sets[i] for i in g])
+        train = join_training([train_sets[i] for i in g])
         for name in names:
             raw.setdefault((name, n), []).append(_fit_and_validate(
                 name, train, test, iterations=iterations, frames=frames, seed=seed,
@@ -399,17 +286,19 @@ def main(args: argparse.Namespace) -> int:
         raise UsageError(f"--frames must be at least 1, got {args.frames}")
     names = list(args.method or (COMPARE_METHODS if args.compare else ("paper",)))
     counts = _parse_sets(args.sets) if args.compare else []
-    train_sets, test, train_ds, test_ds = load_inputs(args.train, args.test)
-    if counts and max(counts) > len(train_sets):
-        raise UsageError(f"--sets {args.sets}: only {len(train_sets)} training file(s) given")
+    if counts and max(counts) > len(args.train):
+        raise UsageError(f"--sets {args.sets}: only {len(args.train)} training file(s) given")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    regions = regions_for(train_ds[0])
+    t0 = time.perf_counter()
+    v = validate_task(args.train, args.test, names, iterations=args.iterations, frames=args.frames,
+                      seed=args.seed, class_values=args.class_values,
+                      progress=Progress(len(names), "validate"))
+    train_sets, test, train_ds, test_ds, regions, results = (
+        v.train_sets, v.test, v.train_datasets, v.test_datasets, v.regions, v.results)
     kw: dict[str, Any] = {"iterations": args.iterations, "frames": args.frames, "seed": args.seed,
                           "regions": regions, "class_values": args.class_values}
-    t0 = time.perf_counter()
     try:
-        results = run_methods(names, _join(train_sets), test, progress=Progress(len(names), "validate"), **kw)
         rows: list[CompareRow] = []
         if counts:
             jobs = compare_jobs(len(names), len(train_sets), counts, args.groups)

@@ -12,14 +12,8 @@ import scipy.io
 
 from inhand.hub.cli import main
 from inhand.hub.dataset import load_dataset, save_dataset
-from inhand.hub.validate_cmd import (
-    ValidationInputError,
-    check_compatible,
-    compare_training_sets,
-    load_inputs,
-    measured_class_values,
-    set_groups,
-)
+from inhand.hub.tasks import ValidationInputError, check_compatible, load_inputs, measured_class_values
+from inhand.hub.validate_cmd import compare_training_sets, set_groups
 from inhand.twin.config import load_twin_config
 from inhand.twin.synth import SynthPlan, config_with, write_sets
 
