@@ -43,7 +43,7 @@ from inhand.hub.manipulation.plots import plot_class_errors, plot_trajectories
 from inhand.hub.perception.features import FeatureSet
 from inhand.hub.perception.improved import LocationMethod, make_method
 from inhand.hub.perception.validate import PAPER_REGIONS, monte_carlo
-from inhand.hub.rig import Rig
+from inhand.hub.tasks import grasp
 from inhand.hub.transient import redo
 from inhand.twin.config import load_twin_config
 from inhand.twin.rig import TwinRig, write_twin_config
@@ -207,20 +207,8 @@ def online_twin(twin: str | Path, out: Path, online_placement_mm: float, *, refe
                              placement_sigma_mm=placement_sigma_mm)
 
 
-def _redo_grasp(ctx: Rig, what: str, stop: StopFlag | None, *, release: bool) -> None:
-    """Grasp (after releasing, with ``release``), redone from a release after a transient fault."""
-    g = ctx.gripper
-    tries = 0
-
-    def grasp() -> None:
-        nonlocal tries
-        tries += 1
-        if release or tries > 1:
-            g.release()
-        g.grasp()
-
-    redo(what, grasp, gripper=g, retries=ctx.retries, fusion=ctx.fusion,
-         alive_timeout_s=ctx.cfg.collect.online_timeout_s, should_stop=stop.is_set if stop else None)
+def _never() -> bool:
+    return False
 
 
 def run_hand(plan: HandPlan, out: Path, stop: StopFlag | None = None) -> dict[str, object]:
@@ -243,7 +231,7 @@ def run_hand(plan: HandPlan, out: Path, stop: StopFlag | None = None) -> dict[st
         with contextlib.ExitStack() as stack:
             ctx = attach_hub(rig, cfg, stack)
             timings["bring_up_s"] = time.monotonic() - t0
-            _redo_grasp(ctx, "grasp", stop, release=False)
+            grasp(ctx, stop.is_set if stop else _never, what="grasp")
             t = time.monotonic()
             train_files = run_collect(ctx, hand_out / "train", plan.train_sets, stop=stop)
             test_files = run_collect(ctx, hand_out / "test", plan.test_sets, stop=stop)
@@ -264,7 +252,7 @@ def run_hand(plan: HandPlan, out: Path, stop: StopFlag | None = None) -> dict[st
             ctx = attach_hub(rig, cfg, stack)
             # both pipelines' runs from one grasp, one after the other (seed 001's successive
             # runs; the experiments' default): the same placement, so the two compare paired
-            _redo_grasp(ctx, "online grasp", stop, release=True)
+            grasp(ctx, stop.is_set if stop else _never, what="online grasp", release=True)
             for name in ("paper", "improved"):
                 start = start_class(cfg, n)
                 redo(f"{name}: to the start class {start}", lambda start=start: ctx.gripper.move_to_class(start),  # type: ignore[misc]

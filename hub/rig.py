@@ -20,7 +20,6 @@ import contextlib
 import logging
 from collections.abc import Iterator
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Literal
 
 import numpy as np
@@ -32,7 +31,7 @@ from inhand.hub.dataset import Sensor
 from inhand.hub.fusion import SensorFusion
 from inhand.hub.gripper import make_gripper
 from inhand.hub.gripper.base import Gripper, GripperConfig
-from inhand.hub.gripper.calibration import Calibration, default_calibration_path, load_calibration
+from inhand.hub.gripper.calibration import Calibration, calibration_path, load_calibration
 from inhand.hub.gripper.motion import StopSignal
 from inhand.hub.transient import Retries
 from inhand.hub.truth import WorldTruth
@@ -67,7 +66,7 @@ def saved_calibration(gcfg: GripperConfig) -> Calibration | None:
     """The calibration ``inhand-hub gripper calibrate`` saved for this hand (the config's
     ``calibration`` file, else the state folder's), or None when there is none: then the
     driver takes everything from the config. A damaged file is an error naming it."""
-    path = Path(gcfg.calibration or default_calibration_path(gcfg.hand)).expanduser()
+    path = calibration_path(gcfg)
     if not path.is_file():
         if gcfg.calibration:
             log.warning("%s: no calibration file %s; using the config's limits", gcfg.hand, path)

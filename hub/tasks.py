@@ -25,6 +25,7 @@ from inhand.common.progress import Progress
 from inhand.hub.collect import check_out, run_collect
 from inhand.hub.config import HubConfig
 from inhand.hub.dataset import Dataset, check_rig, load_feature_sets
+from inhand.hub.gripper.motion import StopSignal
 from inhand.hub.manipulation.loop import manipulate
 from inhand.hub.manipulation.online import RigEnvironment, filter_config, run_summary, warn_one_way
 from inhand.hub.perception.features import FeatureSet
@@ -41,11 +42,13 @@ __all__ = [
     "ValidationInputError",
     "collect_task",
     "ensure_grasped",
+    "grasp",
     "home",
     "load_training",
     "manipulate_task",
     "validate_task",
 ]
+
 
 class TaskError(InhandError, ValueError):
     """A task cannot run as asked on this rig (its data do not fit it); says what and why."""
@@ -60,22 +63,26 @@ def _redo(rig: Rig, what: str, step: Callable[[], object], stop: Callable[[], bo
          alive_timeout_s=rig.cfg.collect.online_timeout_s, should_stop=stop)
 
 
-def ensure_grasped(rig: Rig, stop: Callable[[], bool]) -> None:
-    """Grasp unless the hand holds the object; a grasp cut short by a transient fault is redone
-    from a release (:func:`inhand.hub.transient.redo`)."""
+def grasp(rig: Rig, stop: Callable[[], bool], *, what: str = "grasp", release: bool = False) -> None:
+    """Grasp (after releasing, with ``release``: a new grasp of the object); a grasp cut short
+    by a transient fault is redone from a release (:func:`inhand.hub.transient.redo`)."""
     g = rig.gripper
-    if g.state().grasped:
-        return
     tries = 0
 
-    def grasp() -> None:
+    def step() -> None:
         nonlocal tries
         tries += 1
-        if tries > 1:
+        if release or tries > 1:
             g.release()
         g.grasp()
 
-    _redo(rig, "grasp", grasp, stop)
+    _redo(rig, what, step, stop)
+
+
+def ensure_grasped(rig: Rig, stop: Callable[[], bool]) -> None:
+    """Grasp unless the hand holds the object (:func:`grasp`)."""
+    if not rig.gripper.state().grasped:
+        grasp(rig, stop)
 
 
 def home(rig: Rig, stop: Callable[[], bool]) -> None:
@@ -83,7 +90,7 @@ def home(rig: Rig, stop: Callable[[], bool]) -> None:
     _redo(rig, "home", rig.gripper.home, stop)
 
 
-def collect_task(rig: Rig, out: Path, sets: int, *, resume: bool = False, stop=None,  # type: ignore[no-untyped-def]
+def collect_task(rig: Rig, out: Path, sets: int, *, resume: bool = False, stop: StopSignal | None = None,
                  progress: Progress | None = None,
                  on_written: Callable[[Path], None] | None = None) -> list[Path]:
     """Grasp, collect ``sets`` training sets into ``out`` (:func:`inhand.hub.collect.run_collect`,

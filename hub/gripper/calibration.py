@@ -54,6 +54,7 @@ __all__ = [
     "ClassMap",
     "ServoCalibration",
     "TICKS_MAX",
+    "calibration_path",
     "default_calibration_path",
     "dump_toml",
     "load_calibration",
@@ -197,6 +198,12 @@ def default_calibration_path(hand: str) -> Path:
     """``$XDG_STATE_HOME/inhand/gripper-<hand>.calibration.toml`` (``~/.local/state`` by default)."""
     base = Path(os.environ.get("XDG_STATE_HOME") or Path.home() / ".local" / "state")
     return base / "inhand" / f"gripper-{hand}.calibration.toml"
+
+
+def calibration_path(cfg: GripperConfig, override: str | Path | None = None) -> Path:
+    """Where this hand's calibration lives: ``override``, else the config's ``calibration``,
+    else :func:`default_calibration_path`."""
+    return Path(override or cfg.calibration or default_calibration_path(cfg.hand)).expanduser()
 
 
 def load_calibration(path: str | Path) -> Calibration:

@@ -42,7 +42,7 @@ from inhand.hub.gripper.base import (
 from inhand.hub.gripper.calibrate import calibrate
 from inhand.hub.gripper.calibration import (
     Calibration,
-    default_calibration_path,
+    calibration_path,
     load_calibration,
     save_calibration,
 )
@@ -79,7 +79,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _calibration_path(args: argparse.Namespace, cfg: GripperConfig) -> Path:
-    return Path(args.calibration or cfg.calibration or default_calibration_path(cfg.hand)).expanduser()
+    return calibration_path(cfg, args.calibration)
 
 
 def _print_state(state: GripperState, args: argparse.Namespace, **extra: object) -> None:

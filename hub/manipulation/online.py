@@ -19,13 +19,11 @@ import numpy as np
 
 from inhand.hub.collect import observe
 from inhand.hub.config import HubConfig
-from inhand.hub.dataset import check_rig, load_feature_sets
 from inhand.hub.fusion import GatherError, SensorLostError
 from inhand.hub.manipulation.filter import learn_motion_kernel
 from inhand.hub.manipulation.loop import FilterConfig, ManipulationRun
 from inhand.hub.manipulation.trajectories import from_csv, sinusoid, stepped
 from inhand.hub.perception.features import FeatureSet
-from inhand.hub.perception.improved import LocationMethod, make_method
 from inhand.hub.rig import Rig
 from inhand.hub.transient import redo
 
@@ -191,20 +189,6 @@ def filter_config(cfg: HubConfig, train: FeatureSet | None = None) -> FilterConf
                         "(a tracker, or the twin) to learn it")
     return FilterConfig(fill=m.fill, kernel=kernel, estimator=m.estimator, evidence=m.evidence,
                         max_step=m.max_step, turn_classes=m.turn_classes)
-
-
-def train_method(name: str, train_files: list[str],
-                 cfg: HubConfig | None = None) -> tuple[LocationMethod, FeatureSet]:
-    """Fit method ``name`` on dataset files; returns it and the training feature set.
-
-    With ``cfg``, files recorded on another rig are refused first (:func:`inhand.hub.dataset.check_rig`).
-    """
-    fs, datasets = load_feature_sets(train_files)
-    if cfg is not None:
-        check_rig(datasets, train_files, hand=cfg.rig.hand, sensors=cfg.sensors, units=cfg.object.units)
-    warn_one_way(fs)
-    method = make_method(name).fit_set(fs)
-    return method, fs
 
 
 def warn_one_way(fs: FeatureSet) -> None:

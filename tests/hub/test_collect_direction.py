@@ -114,8 +114,9 @@ def test_a_settle_longer_than_the_watchdog_does_not_make_it_hold_the_hand() -> N
 
 @pytest.mark.parametrize(("ways", "warned"), [(("up", "up"), True), (("up", "down"), False), ((None, None), False)])
 def test_training_for_manipulation_warns_when_every_set_went_one_way(tmp_path, rng, caplog, ways, warned):
-    from inhand.hub.dataset import save_dataset
-    from inhand.hub.manipulation.online import train_method
+    from inhand.hub.dataset import load_feature_sets, save_dataset
+    from inhand.hub.manipulation.online import warn_one_way
+    from inhand.hub.perception.improved import make_method
     from tests.hub.test_dataset import make_dataset
 
     files = []
@@ -124,6 +125,8 @@ def test_training_for_manipulation_warns_when_every_set_went_one_way(tmp_path, r
         save_dataset(make_dataset(rng, n_classes=6, extra={} if way is None else {"direction": way}), p)
         files.append(str(p))
     with caplog.at_level("WARNING", logger="inhand.hub.manipulation.online"):
-        method, fs = train_method("paper", files)
+        fs, _ = load_feature_sets(files)
+        warn_one_way(fs)
+        method = make_method("paper").fit_set(fs)
     assert fs.X.shape[0] == 2 * 18 and method.class_values.size == 6
     assert ('direction = "alternate"' in caplog.text) is warned
