@@ -37,8 +37,8 @@ from typing import Any
 
 import numpy as np
 
+from inhand.hub.gripper.hand import get_hand
 from inhand.hub.perception.features import FeatureSet
-from inhand.hub.perception.validate import PAPER_REGIONS
 from inhand.hub.validate_cmd import CompareRow, compare_training_sets
 from inhand.twin.config import load_twin_config
 from inhand.twin.synth import synth_sets
@@ -67,7 +67,7 @@ def run_case(name: str, seeds: int, iterations: int) -> dict[str, Any]:
     """Every (method, n sets) of one case, averaged over seeds; with the per-seed figures."""
     path, n_train, n_test, counts = CASES[name]
     base = load_twin_config(RIGS / path)
-    regions = PAPER_REGIONS[base.rig.hand]
+    regions = dict(get_hand(base.rig.hand).regions)
     per_seed: list[list[CompareRow]] = []
     synth_s = frames = 0.0
     fit_s = 0.0

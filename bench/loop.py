@@ -45,8 +45,8 @@ from inhand.common.session import open_session
 from inhand.hub.collect import collect_set, observe
 from inhand.hub.config import HubConfig, load_hub_config, load_rig_gripper
 from inhand.hub.dynamixel.bus import ServoBus
-from inhand.hub.gripper.gr2 import Gr2Gripper
-from inhand.hub.gripper.m2 import M2Gripper
+from inhand.hub.hands.gr2 import Gr2Gripper
+from inhand.hub.hands.m2 import M2Gripper
 from inhand.hub.manipulation.loop import FilterConfig, manipulate
 from inhand.hub.manipulation.online import RigEnvironment
 from inhand.hub.perception.improved import make_method

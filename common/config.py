@@ -3,9 +3,11 @@
 A config class is a frozen dataclass whose fields are ``int``, ``float``, ``str``, ``bool``,
 ``Literal[...]``, ``tuple[X, ...]`` / fixed tuples, ``X | None``, nested config dataclasses
 or ``dict[str, <config dataclass>]``. Ranges are declared with :func:`setting`; cross-field
-rules go in ``__post_init__`` raising ``ValueError``. :func:`load` turns every problem (missing
-file, TOML syntax, unknown key, wrong type, out-of-range value) into one
-:class:`inhand.common.errors.ConfigError` that names the file and the dotted key.
+rules go in ``__post_init__`` raising ``ValueError``. A table whose schema depends on another
+key (a hand's own table, chosen by ``hand``) is a field declared with :func:`chosen_table`.
+:func:`load` turns every problem (missing file, TOML syntax, unknown key, wrong type,
+out-of-range value) into one :class:`inhand.common.errors.ConfigError` that names the file and
+the dotted key.
 
 Each process has its own file and class (``inhand.edge.config.EdgeConfig``,
 ``inhand.hub.config.HubConfig``, ...); the sections both sides share live here.
@@ -28,7 +30,7 @@ from inhand.common.keys import check_name
 
 T = TypeVar("T")
 
-__all__ = ["ConfigError", "RigSection", "ZenohSection", "from_dict", "load", "setting"]
+__all__ = ["ConfigError", "RigSection", "ZenohSection", "chosen_table", "from_dict", "load", "read_toml", "setting"]
 
 
 def setting(
@@ -45,8 +47,22 @@ def setting(
     return dataclasses.field(default=default, metadata=meta)
 
 
-def load(cls: type[T], path: str | Path) -> T:
-    """Read TOML file ``path`` into an instance of config dataclass ``cls``."""
+#: ``(table, source, prefix) -> (keys it read, value)``: see :func:`chosen_table`.
+Chooser = typing.Callable[[Mapping[str, Any], str, str], tuple[frozenset[str], Any]]
+
+
+def chosen_table(choose: Chooser) -> Any:
+    """A field read by ``choose`` instead of by its type: given the whole table the field sits
+    in (e.g. the top level of a gripper file, where ``hand`` names the hand), the source and
+    the key prefix, it returns the keys it consumed and the field's value (``None`` when the
+    table has nothing for it; ``__post_init__`` then fills the default). Errors it raises as
+    :class:`ConfigError` should name the source and the dotted key."""
+    return dataclasses.field(default=None, metadata={"choose": choose})
+
+
+def read_toml(path: str | Path) -> dict[str, Any]:
+    """The tables of TOML file ``path``; :class:`ConfigError` for a missing, unreadable or
+    malformed file (naming it)."""
     path = Path(path)
     try:
         raw = path.read_bytes()
@@ -60,8 +76,12 @@ def load(cls: type[T], path: str | Path) -> T:
         raise ConfigError(f"{path}: not a text (UTF-8) file; is this a TOML config?") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: invalid TOML: {exc}") from None
-    cfg = from_dict(cls, data, source=str(path))
-    return cfg
+    return data
+
+
+def load(cls: type[T], path: str | Path) -> T:
+    """Read TOML file ``path`` into an instance of config dataclass ``cls``."""
+    return from_dict(cls, read_toml(path), source=str(path))
 
 
 def from_dict(cls: type[T], data: Mapping[str, Any], *, source: str = "<config>", prefix: str = "") -> T:
@@ -73,13 +93,20 @@ def from_dict(cls: type[T], data: Mapping[str, Any], *, source: str = "<config>"
         raise ConfigError(f"{source}: [{where}] must be a table, got {type(data).__name__}")
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
-    unknown = sorted(set(data) - set(fields))
+    kwargs: dict[str, Any] = {}
+    chosen: set[str] = set()
+    for name, f in list(fields.items()):
+        if "choose" in f.metadata:
+            keys, value = f.metadata["choose"](data, source, prefix)
+            chosen |= keys
+            kwargs[name] = value
+            del fields[name]
+    unknown = sorted(set(data) - set(fields) - chosen)
     if unknown:
-        known = ", ".join(sorted(fields))
+        known = ", ".join(sorted(set(fields) | chosen))
         raise ConfigError(
             f"{source}: unknown key {prefix + unknown[0]!r} (known keys here: {known})"
         )
-    kwargs: dict[str, Any] = {}
     for name, f in fields.items():
         key = f"{prefix}{name}"
         if name not in data:
@@ -204,7 +231,8 @@ class RigSection:
     """Which rig (one hand and its sensors) a process belongs to."""
 
     name: str
-    hand: Literal["m2", "gr2"]
+    hand: str  # a registered hand (inhand.hub.gripper.hand); the hub and the twin check which
 
     def __post_init__(self) -> None:
         check_name(self.name, "rig name")
+        check_name(self.hand, "hand")

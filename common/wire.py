@@ -441,9 +441,6 @@ class JobStatus(Message):
             raise WireError(f"JobStatus: progress {self.progress} is outside 0..1")
 
 
-HANDS = ("m2", "gr2")
-
-
 @dataclass(frozen=True, eq=False)
 class WorldState(Message):
     """The digital twin's ground truth: the object's pose in the hand (never seen by the hub's
@@ -457,7 +454,7 @@ class WorldState(Message):
     rig: str = _f(_NAME)
     seq: int = _f(_COUNT)
     time_ns: int = _f(_NS)
-    hand: str = _f(_Str(HANDS))
+    hand: str = _f(_NAME)
     object_mm: float = _f(_Float())
     pose: float = _f(_Float())
     units: str = _f(_Str(("mm", "deg")))

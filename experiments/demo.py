@@ -59,12 +59,7 @@ def report_markdown(runs: list[dict], timings: dict[str, dict], quick: bool) -> 
         "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in runs:
-        paper = r.get("paper") or {}
-        if r["hand"] == "m2":
-            ref = f"passive ~{paper.get('passive_5_20mm')} mm (5-20 mm), online < {paper.get('active_online')} mm"
-        else:
-            ref = (f"passive {paper.get('passive_5')}°, online {paper.get('active_5')}° (5 sets); "
-                   f"{paper.get('passive_10')}° / {paper.get('active_10')}° (10 sets)")
+        ref = r.get("paper_note", "")
         u = r["units"]
         lines.append(
             f"| {r['hand'].upper()} | {r['method']} | {r['training_sets']} | {_fmt(r['passive_mean_error'])} {u} "

@@ -29,21 +29,19 @@ from typing import Literal
 from inhand.common.session import StopFlag
 from inhand.experiments.rig import attach_hub
 from inhand.experiments.runner import training_placement_mm
-from inhand.hub.collect import run_collect
 from inhand.hub.config import HubConfig, load_hub_config
 from inhand.hub.dataset import load_feature_sets
+from inhand.hub.gripper.hand import get_hand
 from inhand.hub.manipulation.loop import (
     FilterConfig,
     ManipulationRun,
-    TestSetEnvironment,
-    manipulate,
 )
-from inhand.hub.manipulation.online import RigEnvironment, make_targets, motion_kernel
+from inhand.hub.manipulation.online import make_targets, motion_kernel
 from inhand.hub.manipulation.plots import plot_class_errors, plot_trajectories
 from inhand.hub.perception.features import FeatureSet
 from inhand.hub.perception.improved import LocationMethod, make_method
-from inhand.hub.perception.validate import PAPER_REGIONS, monte_carlo
-from inhand.hub.tasks import grasp
+from inhand.hub.perception.validate import monte_carlo
+from inhand.hub.tasks import collect_task, grasp, steer, steer_offline
 from inhand.hub.transient import redo
 from inhand.twin.config import load_twin_config
 from inhand.twin.rig import TwinRig, write_twin_config
@@ -68,6 +66,8 @@ class HandPlan:
     run_moves: int | None = None  # follow only the first N targets (the trajectory's pace kept)
     iterations: int = 1000
     paper: dict[str, float] = field(default_factory=dict)
+    # how the report quotes ``paper``: a str.format template over its keys
+    paper_note: str = ""
     # Training sets step up and down in turn: manipulation rolls the object both ways, and the
     # rolling friction's shear differs with direction; trained one way only, both pipelines
     # misread the other (on the GR2 twin by 2.6-3.7 deg; see docs/manipulation.md). Both train on the
@@ -133,6 +133,7 @@ def plans(quick: bool, online_placement_mm: float | None = None) -> list[HandPla
         iterations=200 if quick else 1000,
         # seed 000: e ~ 0.1 mm over 5-20 mm, online errors typically below 1 mm
         paper={"passive_5_20mm": 0.1, "active_online": 1.0},
+        paper_note="passive ~{passive_5_20mm} mm (5-20 mm), online < {active_online} mm",
     )
     gr2 = HandPlan(
         hand="gr2", twin="deploy/rigs/gr2/twin.toml",
@@ -146,6 +147,7 @@ def plans(quick: bool, online_placement_mm: float | None = None) -> list[HandPla
         # for 1 / 5 / 10 training sets
         paper={"passive_1": 2.1, "passive_5": 0.7, "passive_10": 0.2,
                "active_1": 5.0, "active_5": 3.8, "active_10": 3.4},
+        paper_note="passive {passive_5}°, online {active_5}° (5 sets); {passive_10}° / {active_10}° (10 sets)",
         online_placement_mm=GR2_ONLINE_PLACEMENT_MM if online_placement_mm is None else online_placement_mm,
         online_placement_sigma_mm=GR2_ONLINE_PLACEMENT_SIGMA_MM,
     )
@@ -186,9 +188,9 @@ def models_for(train: FeatureSet) -> dict[str, LocationMethod]:
 
 def start_class(cfg: HubConfig, n: int) -> int:
     """The class of ``n`` where a grasp puts the object, for runs that do not read it from the
-    hand: seed 000 starts at the grasp (class 0) and first goes to the centre; the GR2 grasps
-    the object in the centre of its range."""
-    return 0 if cfg.rig.hand == "m2" else n // 2
+    hand (:meth:`Hand.grasp_class`): seed 000 starts at the grasp (class 0) and first goes to
+    the centre; the GR2 grasps the object in the centre of its range."""
+    return get_hand(cfg.rig.hand).grasp_class(n)
 
 
 def online_twin(twin: str | Path, out: Path, online_placement_mm: float, *, reference_mm: float | None = None,
@@ -233,8 +235,8 @@ def run_hand(plan: HandPlan, out: Path, stop: StopFlag | None = None) -> dict[st
             timings["bring_up_s"] = time.monotonic() - t0
             grasp(ctx, stop.is_set if stop else _never, what="grasp")
             t = time.monotonic()
-            train_files = run_collect(ctx, hand_out / "train", plan.train_sets, stop=stop)
-            test_files = run_collect(ctx, hand_out / "test", plan.test_sets, stop=stop)
+            train_files = collect_task(ctx, hand_out / "train", plan.train_sets, stop=stop)
+            test_files = collect_task(ctx, hand_out / "test", plan.test_sets, stop=stop)
             timings["collect_s"] = time.monotonic() - t
             retries = {"collect": ctx.retries.count}
         rig.check()
@@ -258,22 +260,19 @@ def run_hand(plan: HandPlan, out: Path, stop: StopFlag | None = None) -> dict[st
                 redo(f"{name}: to the start class {start}", lambda start=start: ctx.gripper.move_to_class(start),  # type: ignore[misc]
                      gripper=ctx.gripper, retries=ctx.retries, fusion=ctx.fusion,
                      alive_timeout_s=cfg.collect.online_timeout_s, should_stop=stop.is_set if stop else None)
-                env = RigEnvironment(ctx, cfg.manipulate.frames or cfg.collect.frames_per_class)
-                online[name] = manipulate(env, models[name], targets, train.class_values,
-                                          filters[name], units=cfg.object.units,
-                                          should_stop=stop.is_set if stop else None)
+                online[name], _ = steer(ctx, models[name], targets, train.class_values, filters[name],
+                                        stop=stop.is_set if stop else None)
             retries["online"] = ctx.retries.count
         rig.check()
     timings["online_s"] = time.monotonic() - t
     test, _ = load_feature_sets(test_files)
     t = time.monotonic()
     passive = {name: monte_carlo(m, test, iterations=plan.iterations, seed=1,
-                                 regions=PAPER_REGIONS.get(plan.hand)) for name, m in models.items()}
+                                 regions=get_hand(plan.hand).regions) for name, m in models.items()}
     offline = {}
     for name in ("paper", "improved"):
-        env_off = TestSetEnvironment(test, start=start_class(cfg, test.n_classes), seed=2)
-        offline[name] = manipulate(env_off, models[name], targets, test.class_values, filters[name],
-                                   units=cfg.object.units)
+        offline[name] = steer_offline(models[name], test, targets, test.class_values, filters[name],
+                                      start=start_class(cfg, test.n_classes), seed=2)
     timings["validate_s"] = time.monotonic() - t
     units = cfg.object.units
     figs = {
@@ -310,6 +309,7 @@ def run_hand(plan: HandPlan, out: Path, stop: StopFlag | None = None) -> dict[st
             # pipelines: they share the sessions), by session
             "retries": retries,
             "paper": plan.paper,
+            "paper_note": plan.paper_note.format(**plan.paper),
         })
     return {"runs": runs, "timings_s": timings, "figures": {k: str(v) for k, v in figs.items()},
             "online": online, "offline": offline}

@@ -28,13 +28,12 @@ from inhand.common.errors import InhandError
 from inhand.common.progress import Progress
 from inhand.common.session import StopFlag
 from inhand.hub import transient
-from inhand.hub.collect import run_collect
 from inhand.hub.config import HubConfig, load_hub_config, load_rig_gripper
 from inhand.hub.fusion import SensorLostError
-from inhand.hub.manipulation.loop import FilterConfig, ManipulationRun, manipulate
-from inhand.hub.manipulation.online import RigEnvironment
+from inhand.hub.manipulation.loop import FilterConfig, ManipulationRun
 from inhand.hub.perception.improved import LocationMethod
 from inhand.hub.rig import Rig, open_rig
+from inhand.hub.tasks import collect_task, steer
 from inhand.twin.rig import REPO, TwinRig
 
 log = logging.getLogger(__name__)
@@ -196,7 +195,7 @@ class RigSession:
         for i in range(sets):
             def one(i: int = i) -> list[Path]:
                 self.regrasp()
-                return run_collect(ctx, out, i + 1, resume=True, stop=self.stop, progress=progress)
+                return collect_task(ctx, out, i + 1, resume=True, stop=self.stop, progress=progress)
 
             files = self.attempt(f"{label} set {i + 1}", one)
         return files
@@ -213,10 +212,8 @@ class RigSession:
 
         def one() -> ManipulationRun:
             progress = Progress(len(targets), label)
-            env = RigEnvironment(ctx, self.cfg.manipulate.frames or self.cfg.collect.frames_per_class)
-            run = manipulate(env, model, targets, class_values, filt, units=self.cfg.object.units,
-                             on_move=lambda t, *_: progress.advance(),
-                             should_stop=self.stop.is_set if self.stop is not None else None)
+            run, _ = steer(ctx, model, targets, class_values, filt, on_move=lambda t, *_: progress.advance(),
+                           stop=self.stop.is_set if self.stop is not None else None)
             # where this run's grasp held the object (the twin's truth): what sets the papers'
             # error of a condition (docs/twin-calibration.md, *Online*)
             w = ctx.truth.latest() if ctx.truth is not None else None

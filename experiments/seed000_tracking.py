@@ -21,10 +21,12 @@ from inhand.experiments.paper_values import M2_TRACKING, SEED000, with_source
 from inhand.experiments.rig import RIGS, hub_config
 from inhand.experiments.runner import Experiment, PlanBase, fmt, ideal_error, pm, run_entry, table
 from inhand.hub.dataset import load_feature_sets
-from inhand.hub.manipulation.loop import ManipulationRun, TestSetEnvironment, manipulate
+from inhand.hub.gripper.hand import get_hand
+from inhand.hub.manipulation.loop import ManipulationRun
 from inhand.hub.manipulation.online import make_targets
 from inhand.hub.manipulation.plots import plot_trajectories
-from inhand.hub.perception.validate import PAPER_REGIONS, monte_carlo
+from inhand.hub.perception.validate import monte_carlo
+from inhand.hub.tasks import steer_offline
 
 NAME = "seed000-tracking"
 HELP = "seed 000 Figs. 9-11: offline vs online tracking, M2, 20/25/30 mm cylinders"
@@ -101,9 +103,9 @@ def run(ex: Experiment, p: Plan) -> None:
         offline: dict[str, ManipulationRun] = {}
         with ex.timed("validate_s"):
             for m in p.methods:
-                passive = monte_carlo(models[m], test, iterations=p.iterations, seed=1, regions=PAPER_REGIONS["m2"])
-                env = TestSetEnvironment(test, start=start_class(cfg, test.n_classes), seed=2)
-                offline[m] = manipulate(env, models[m], targets, test.class_values, filters[m], units="mm")
+                passive = monte_carlo(models[m], test, iterations=p.iterations, seed=1, regions=get_hand("m2").regions)
+                offline[m] = steer_offline(models[m], test, targets, test.class_values, filters[m],
+                                           start=start_class(cfg, test.n_classes), seed=2)
                 paper = with_source(M2_TRACKING.get(d), SEED000) if m == "paper" else {}
                 row = run_entry(hand="m2", obj=name, method=m, training_sets=p.train_sets, units="mm",
                                 passive=passive, online=online[m], paper=paper, diameter_mm=d,

@@ -50,9 +50,10 @@ from inhand.experiments.runner import (
     training_placement_mm,
 )
 from inhand.hub.dataset import load_feature_sets
+from inhand.hub.gripper.hand import get_hand
 from inhand.hub.manipulation.loop import ManipulationRun
 from inhand.hub.manipulation.online import make_targets
-from inhand.hub.perception.validate import PAPER_REGIONS, monte_carlo
+from inhand.hub.perception.validate import monte_carlo
 
 NAME = "seed001-training-sets"
 DEFAULT_RUNS = 5  # seed 001: "The experiment is performed 5 times for each cylinder"
@@ -167,7 +168,7 @@ def run(ex: Experiment, p: Plan) -> None:
                 train, models, _f = fitted[n_sets]
                 for m in p.methods:
                     passive = monte_carlo(models[m], test, iterations=p.iterations, seed=1,
-                                          regions=PAPER_REGIONS["gr2"] if d == 20.0 else None)
+                                          regions=get_hand("gr2").regions if d == 20.0 else None)
                     row = run_entry(hand="gr2", obj=name, method=m, training_sets=n_sets, units="deg",
                                     passive=passive, online=runs_by.get((d, n_sets, m), []),
                                     paper=_paper(d, n_sets, top) if m == "paper" else {}, diameter_mm=d,

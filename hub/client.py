@@ -5,7 +5,7 @@
     inhand-hub job collect    --config HUB.toml --out train-a [--sets N] [--frames K] [--resume] [--wait]
     inhand-hub job validate   --config HUB.toml --train train-a [...] --test test-a [...]
                               [--method paper] [--iterations N] [--frames K] [--out NAME] [--wait]
-    inhand-hub job manipulate --config HUB.toml --train train-a [...] [--method paper]
+    inhand-hub job manipulate --config HUB.toml --train train-a [...] [--method paper] [--test test-a ...]
                               [--frames K] [--moves N] [--out NAME] [--wait]
     inhand-hub job status     --config HUB.toml [JOB_ID] [--json]
     inhand-hub job cancel     --config HUB.toml [JOB_ID]
@@ -164,6 +164,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     common(p)
     waiting(p)
     p.add_argument("--train", nargs="+", required=True, help="training set folder NAME(s)")
+    p.add_argument("--test", nargs="+", default=[],
+                   help="offline: test set folder NAME(s) for the papers' virtual environment (the hand stays)")
     p.add_argument("--method", default="", help="location method (default: the daemon's config)")
     p.add_argument("--frames", type=int, default=0, help="frames per decision (default: the daemon's)")
     p.add_argument("--moves", type=int, default=0, help="stop after this many moves (default: all)")
@@ -198,7 +200,7 @@ def _build(args: argparse.Namespace, rig: str) -> wire.JobRequest:
                                   "job_id": args.job_id})
     fields = {"collect": ("out", "sets", "frames", "resume"),
               "validate": ("train", "test", "method", "iterations", "frames", "out"),
-              "manipulate": ("train", "method", "frames", "moves", "out")}[args.action]
+              "manipulate": ("train", "test", "method", "frames", "moves", "out")}[args.action]
     for f in fields:
         v = getattr(args, f)
         base[f] = tuple(v) if isinstance(v, list) else v

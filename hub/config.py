@@ -29,6 +29,7 @@ import numpy as np
 from inhand.common.config import RigSection, ZenohSection, load, setting
 from inhand.common.keys import check_name
 from inhand.hub.gripper.base import GripperConfig, load_gripper_config
+from inhand.hub.gripper.hand import get_hand
 
 
 @dataclass(frozen=True)
@@ -109,6 +110,7 @@ class HubConfig:
     manipulate: ManipulateSection = field(default_factory=ManipulateSection)
 
     def __post_init__(self) -> None:
+        get_hand(self.rig.hand)  # a hand the hub can drive (UnknownHandError lists them)
         if not self.sensors:
             raise ValueError("sensors: a rig needs at least one sensor")
         for s in self.sensors:

@@ -73,6 +73,12 @@ log = logging.getLogger(__name__)
 
 STATE_BY_KIND = {"collect": "collecting", "validate": "validating", "manipulate": "manipulating"}
 NEEDS_RIG = ("collect", "manipulate")
+
+
+def needs_rig(kind: str, test: object) -> bool:
+    """Whether a job moves the hand and reads the sensors (a manipulate job with test sets is
+    offline: it does neither)."""
+    return kind in NEEDS_RIG and not (kind == "manipulate" and test)
 MAX_PENDING_QUERIES = 32
 STOP_JOB_TIMEOUT_S = 15.0
 
@@ -145,7 +151,7 @@ class HubDaemon:
             changed = self._wake.wait(min(period, self.feed_period_s))
             self._wake.clear()
             job = self.queue.current
-            if job is None or job.kind not in NEEDS_RIG:
+            if job is None or not needs_rig(job.kind, getattr(job.spec, "test", ())):
                 self.gripper.feed()
             now = time.monotonic()
             if changed or now >= next_put:
@@ -350,7 +356,7 @@ class HubDaemon:
             log.info("%s: cancel asked by %s", job.id, req.client or "a client")
             self._notify(job)
             return [job.status(self.rig, **self._counts())]
-        if req.kind in NEEDS_RIG:
+        if needs_rig(req.kind, req.test):
             down = [s for s, v in self.sensors().items() if v != "ok"]
             if down:
                 raise JobRefused("sensors", f"sensor(s) {', '.join(down)} offline (no liveliness token): "

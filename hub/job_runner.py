@@ -39,7 +39,9 @@ from inhand.hub.tasks import (
     TaskError,
     ValidationInputError,
     collect_task,
+    load_offline,
     load_training,
+    manipulate_offline_task,
     manipulate_task,
     validate_task,
 )
@@ -148,7 +150,42 @@ def _run_validate(job: Job, spec: ValidateSpec, site: JobSite, notify: Callable[
     job.message = f"{spec.method}: mean error {result.mean_error:.3g} {result.units}"
 
 
+def _run_manipulate_offline(job: Job, spec: ManipulateSpec, site: JobSite, notify: Callable[[Job], None]) -> None:
+    cfg = _frames(site, spec.frames)
+    try:
+        train, test = load_offline(spec.train, spec.test)
+    except ValidationInputError as exc:
+        raise JobFailed(str(exc)) from None
+    values = train.class_values
+    job.total = int(make_targets(cfg, lo=float(values[0]), hi=float(values[-1]))[:spec.moves].size)
+    job.message = f"fitting {spec.method} (offline)"
+    notify(job)
+
+    def on_move(t: int, posterior: np.ndarray, est: float, target: float) -> None:
+        job.done, job.message = t + 1, f"offline move {t + 1}/{job.total}: estimate {est:.2f}, target {target:.2f}"
+        notify(job)
+
+    result = manipulate_offline_task(cfg, spec.method, train, test, seed=0, moves=spec.moves,
+                                     names=[site.root.relative(p) for p in spec.train],
+                                     test_names=[site.root.relative(p) for p in spec.test],
+                                     stop=job.stop.is_set, on_move=on_move)
+    _finish_manipulate(job, spec, site, result)
+
+
+def _finish_manipulate(job: Job, spec: ManipulateSpec, site: JobSite, result: dict[str, object]) -> None:
+    result["job"] = job.id
+    spec.out.mkdir(exist_ok=True)
+    _write_json(spec.out / RESULTS_FILE, result)
+    job.files = (site.root.relative(spec.out / RESULTS_FILE),)
+    err = result.get("mean_error")
+    job.message = f"{result['moves']} {result['mode']} moves" + (
+        f", mean error {err:.2f} {result['units']}" if isinstance(err, float) else "")
+
+
 def _run_manipulate(job: Job, spec: ManipulateSpec, site: JobSite, notify: Callable[[Job], None]) -> None:
+    if spec.test:
+        _run_manipulate_offline(job, spec, site, notify)
+        return
     cfg = _frames(site, spec.frames)
     try:
         train = load_training(cfg, spec.train)  # before the hand or the sensors are touched
@@ -172,13 +209,7 @@ def _run_manipulate(job: Job, spec: ManipulateSpec, site: JobSite, notify: Calla
                                  names=[site.root.relative(p) for p in spec.train], on_move=on_move)
     except TaskError as exc:
         raise JobFailed(str(exc)) from None
-    result["job"] = job.id
-    spec.out.mkdir(exist_ok=True)
-    _write_json(spec.out / RESULTS_FILE, result)
-    job.files = (site.root.relative(spec.out / RESULTS_FILE),)
-    err = result.get("mean_error")
-    job.message = f"{result['moves']} moves" + (f", mean error {err:.2f} {result['units']}"
-                                                if isinstance(err, float) else "")
+    _finish_manipulate(job, spec, site, result)
 
 
 def run_job(job: Job, site: JobSite, notify: Callable[[Job], None]) -> None:
@@ -206,7 +237,8 @@ def run_job(job: Job, site: JobSite, notify: Callable[[Job], None]) -> None:
             log.info("%s: %s", job.id, job.message)
         else:
             job.state = "failed"
-            held = _hold(site.rig.gripper) if job.kind != "validate" and "hand is held" not in text else ""
+            moved = job.kind == "collect" or (isinstance(job.spec, ManipulateSpec) and not job.spec.test)
+            held = _hold(site.rig.gripper) if moved and "hand is held" not in text else ""
             job.message = f"{type(exc).__name__}: {text}{held}"
             log.error("%s failed: %s", job.id, job.message)
     else:

@@ -55,7 +55,7 @@ RESULTS_FILE = "results.json"
 PARAMETERS: dict[str, frozenset[str]] = {
     "collect": frozenset({"out", "sets", "frames", "resume"}),
     "validate": frozenset({"train", "test", "method", "iterations", "frames", "out"}),
-    "manipulate": frozenset({"train", "method", "frames", "moves", "out"}),
+    "manipulate": frozenset({"train", "test", "method", "frames", "moves", "out"}),
     "status": frozenset({"job_id"}),
     "cancel": frozenset({"job_id"}),
 }
@@ -146,11 +146,14 @@ class ValidateSpec:
 
 @dataclass(frozen=True)
 class ManipulateSpec:
+    """``test`` given: offline, the papers' virtual environment on those sets (no hand moves)."""
+
     train: tuple[Path, ...]
     method: str
     frames: int | None
     moves: int | None
     out: Path
+    test: tuple[Path, ...] = ()
 
 
 Spec = CollectSpec | ValidateSpec | ManipulateSpec
@@ -228,7 +231,8 @@ def plan_job(req: wire.JobRequest, root: DataRoot, cfg: HubConfig, job_id: str) 
     if req.kind == "manipulate":
         return ManipulateSpec(
             train=_sets(root, req.train, "train"), method=_method(req.method, cfg.perception.method),
-            frames=frames, moves=req.moves or None, out=_fresh_out(root, req.out or job_id, RESULTS_FILE))
+            frames=frames, moves=req.moves or None, out=_fresh_out(root, req.out or job_id, RESULTS_FILE),
+            test=_sets(root, req.test, "test") if req.test else ())
     raise JobRefused("parameter", f"{req.kind} is not a job that runs")
 
 

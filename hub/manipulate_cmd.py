@@ -1,16 +1,27 @@
-"""``inhand-hub manipulate --config HUB.toml --train SETS... --out DIR``: by touch alone.
+"""``inhand-hub manipulate``: move an object by touch alone, on the rig or offline.
 
-Trains the configured (or ``--method``) location method on the given training sets, grasps,
-and follows the configured trajectory (or ``--trajectory-csv``'s) by touch alone
-(:func:`inhand.hub.tasks.manipulate_task`), then writes ``DIR/results.json``, the same fields as
-the daemon's manipulate job (docs/results.md).
+Online (``--config HUB.toml --train SETS... --out DIR``): trains the configured (or
+``--method``) location method on the training sets, grasps, and follows the configured
+trajectory (or ``--trajectory-csv``'s) by touch alone (:func:`inhand.hub.tasks.manipulate_task`).
+
+Offline (``--offline --train SETS... --test SETS...``): the papers' virtual environment on
+recorded sets, no rig: the same filter and trajectory steer a virtual hand whose observations
+are moves drawn from the test sets at its true class (:func:`inhand.hub.tasks.manipulate_offline_task`);
+``--seed`` makes the draw repeatable.
+
+Both write ``DIR/results.json`` (the fields of the daemon's manipulate job, docs/results.md)
+and ``DIR/trajectory.png`` (target, estimate and, where known, the true location per move).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 from pathlib import Path
+from typing import cast
+
+import numpy as np
 
 from inhand.common.atomic import write_text_atomic
 from inhand.common.errors import UsageError
@@ -18,41 +29,93 @@ from inhand.common.session import StopFlag, ZenohOptions, add_zenoh_arguments, m
 from inhand.hub.config import load_hub_config, load_rig_gripper
 from inhand.hub.manipulation.online import make_targets
 from inhand.hub.rig import open_rig
-from inhand.hub.tasks import load_training, manipulate_task
+from inhand.hub.tasks import load_offline, load_training, manipulate_offline_task, manipulate_task
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--config", required=True, help="hub TOML file")
+    parser.add_argument("--config", required=True, help="hub TOML file (the rig; offline: its filter and trajectory)")
     parser.add_argument("--train", nargs="+", required=True, help="training set files (set_NN.npz)")
+    parser.add_argument("--offline", action="store_true",
+                        help="the papers' virtual environment on --test sets instead of the rig")
+    parser.add_argument("--test", nargs="+", help="offline: test set files the virtual hand observes")
+    parser.add_argument("--seed", type=int, default=0, help="offline: seed of the draws from the test sets")
     parser.add_argument("--method", default=None, help="location method (default: the config's)")
     parser.add_argument("--trajectory-csv", help="targets from a CSV column 'target' instead")
     parser.add_argument("--moves", type=int, default=None, help="only the first N moves of the trajectory")
-    parser.add_argument("--out", required=True, help="folder for results.json")
+    parser.add_argument("--frames", type=int, default=None,
+                        help="frames per decision (default: the config's [manipulate] frames)")
+    parser.add_argument("--out", required=True, help="folder for results.json and trajectory.png")
+    parser.add_argument("--no-figure", action="store_true", help="write results.json only")
     parser.add_argument("--port", help="servo port override (the twin's /dev/pts/N)")
     parser.add_argument("--protocol", type=int, choices=(1, 2))
     add_zenoh_arguments(parser)
 
 
+def plot_result(result: dict[str, object], path: Path) -> Path:
+    """Target, estimate and (where known) the true location of each move of ``result``."""
+    from matplotlib.figure import Figure
+
+    targets = np.asarray(result["targets"], dtype=np.float64)
+    estimates = np.asarray(result["estimates"], dtype=np.float64)
+    true = np.array([np.nan if v is None else v for v in cast(list[float | None], result["true"])], dtype=np.float64)
+    moves = np.arange(targets.size)
+    fig = Figure(figsize=(8, 3.6), dpi=110)
+    ax = fig.subplots()
+    ax.step(moves, targets, where="post", color="k", lw=1.5, label="target")
+    ax.plot(moves, estimates, lw=1.0, ls="--", label="estimate")
+    if np.isfinite(true).any():
+        ax.plot(moves, true, lw=1.2, label="true")
+    ax.set_xlabel("move")
+    ax.set_ylabel(f"location ({result['units']})")
+    err = result.get("mean_error")
+    title = f"{result['hand']} {result['mode']}, {result['method']}"
+    if isinstance(err, float):
+        title += f": mean |target - true| {err:.2f} {result['units']}"
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="best")
+    fig.tight_layout()
+    fig.savefig(path)
+    return path
+
+
 def main(args: argparse.Namespace) -> int:
     cfg = load_hub_config(args.config)
     method = args.method or cfg.perception.method
-    targets = make_targets(cfg, args.trajectory_csv)
-    if args.moves is not None:
-        if args.moves < 1:
-            raise UsageError(f"--moves must be at least 1, got {args.moves}")
-        targets = targets[:args.moves]
-    train = load_training(cfg, [Path(p) for p in args.train])  # before the bus is opened
-    gcfg = load_rig_gripper(cfg).with_overrides(port=args.port, protocol=args.protocol)
-    conf = make_config(cfg.zenoh, ZenohOptions.from_args(args))
+    if args.moves is not None and args.moves < 1:
+        raise UsageError(f"--moves must be at least 1, got {args.moves}")
+    if args.frames is not None:
+        if args.frames < 1:
+            raise UsageError(f"--frames must be at least 1, got {args.frames}")
+        cfg = dataclasses.replace(cfg, manipulate=dataclasses.replace(cfg.manipulate, frames=args.frames))
+    if args.offline != bool(args.test):
+        raise UsageError("--offline needs --test SETS..., and --test is only for --offline")
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    with StopFlag() as stop, open_rig(cfg, conf, gcfg) as rig:
-        result = manipulate_task(rig, method, train, targets, stop=stop.is_set, names=args.train)
+    if args.offline:
+        train, test = load_offline(args.train, args.test)
+        out.mkdir(parents=True, exist_ok=True)
+        with StopFlag() as stop:
+            result = manipulate_offline_task(cfg, method, train, test, names=args.train, test_names=args.test,
+                                             seed=args.seed, moves=args.moves, csv=args.trajectory_csv,
+                                             stop=stop.is_set)
+        redone = 0
+    else:
+        targets = make_targets(cfg, args.trajectory_csv)[:args.moves]
+        train = load_training(cfg, [Path(p) for p in args.train])  # before the bus is opened
+        gcfg = load_rig_gripper(cfg).with_overrides(port=args.port, protocol=args.protocol)
+        conf = make_config(cfg.zenoh, ZenohOptions.from_args(args))
+        out.mkdir(parents=True, exist_ok=True)
+        with StopFlag() as stop, open_rig(cfg, conf, gcfg) as rig:
+            result = manipulate_task(rig, method, train, targets, stop=stop.is_set, names=args.train)
+        redone = rig.retries.count
     write_text_atomic(out / "results.json", json.dumps(result, indent=2) + "\n")
-    msg = f"{result['moves']} moves"
-    if rig.retries.count:
-        msg += f" ({rig.retries.count} redone after transient faults, see the log)"
+    msg = f"{result['moves']} {result['mode']} moves"
+    if redone:
+        msg += f" ({redone} redone after transient faults, see the log)"
     if "mean_error" in result:
         msg += f", mean error {result['mean_error']:.2f} {result['units']}"
-    print(f"manipulate: {msg}; wrote {out / 'results.json'}")
+    wrote = [out / "results.json"]
+    if not args.no_figure and result["moves"]:
+        wrote.append(plot_result(result, out / "trajectory.png"))
+    print(f"manipulate: {msg}; wrote {', '.join(map(str, wrote))}")
     return 0

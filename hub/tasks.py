@@ -1,5 +1,5 @@
-"""The hub's tasks, once for every front end: collect and manipulate over a :class:`Rig`, and
-validate over dataset files.
+"""The hub's tasks, once for every front end: collect and manipulate over a :class:`Rig`;
+validate and manipulate offline (the papers' virtual environment) over dataset files.
 
 The command line (``inhand-hub collect``, ``manipulate``, ``validate``) opens a rig for one task
 (validation needs none); the daemon's jobs run them on its long-lived rig
@@ -25,12 +25,20 @@ from inhand.common.progress import Progress
 from inhand.hub.collect import check_out, run_collect
 from inhand.hub.config import HubConfig
 from inhand.hub.dataset import Dataset, check_rig, load_feature_sets
+from inhand.hub.gripper.hand import UnknownHandError, get_hand
 from inhand.hub.gripper.motion import StopSignal
-from inhand.hub.manipulation.loop import manipulate
-from inhand.hub.manipulation.online import RigEnvironment, filter_config, run_summary, warn_one_way
+from inhand.hub.manipulation.loop import FilterConfig, ManipulationRun, TestSetEnvironment, manipulate
+from inhand.hub.manipulation.online import (
+    RigEnvironment,
+    SensorOutage,
+    filter_config,
+    make_targets,
+    run_summary,
+    warn_one_way,
+)
 from inhand.hub.perception.features import FeatureSet
-from inhand.hub.perception.improved import make_method
-from inhand.hub.perception.validate import DEFAULT_ITERATIONS, PAPER_REGIONS, ValidationResult, monte_carlo
+from inhand.hub.perception.improved import LocationMethod, make_method
+from inhand.hub.perception.validate import DEFAULT_ITERATIONS, ValidationResult, monte_carlo
 from inhand.hub.rig import Rig
 from inhand.hub.transient import redo
 
@@ -45,7 +53,11 @@ __all__ = [
     "grasp",
     "home",
     "load_training",
+    "load_offline",
+    "manipulate_offline_task",
     "manipulate_task",
+    "steer",
+    "steer_offline",
     "validate_task",
 ]
 
@@ -137,12 +149,26 @@ def manipulate_task(rig: Rig, method: str, train: FeatureSet, targets: np.ndarra
     model = make_method(method).fit_set(train)
     ensure_grasped(rig, stop)
     home(rig, stop)
-    env = RigEnvironment(rig, cfg.manipulate.frames or cfg.collect.frames_per_class, should_stop=stop)
-    run = manipulate(env, model, targets, train.class_values, filter_config(cfg, train), units=train.units,
-                     on_move=on_move, should_stop=stop)
-    return {"hand": cfg.rig.hand, "object": cfg.object.name, "method": method,
+    run, outages = steer(rig, model, targets, train.class_values, filter_config(cfg, train), stop=stop,
+                         on_move=on_move)
+    return {"mode": "online", "hand": cfg.rig.hand, "object": cfg.object.name, "method": method,
             "training_sets": len(names), "train": [str(p) for p in names], **run_summary(run),
-            "sensor_outages": [o.as_dict() for o in env.outages], **rig.retries.as_dict()}
+            "sensor_outages": [o.as_dict() for o in outages], **rig.retries.as_dict()}
+
+
+def steer(rig: Rig, model: LocationMethod, targets: np.ndarray, class_values: np.ndarray, filt: FilterConfig, *,
+          stop: Callable[[], bool] | None = None, on_move: OnMove | None = None,
+          ) -> tuple[ManipulationRun, list[SensorOutage]]:
+    """One online run from where the hand holds the object: ``model`` (fitted) and the filter
+    ``filt`` steer it along ``targets`` (label units), each decision from the rig's
+    ``[manipulate] frames`` (else ``[collect] frames_per_class``) frames. Returns the run and
+    the sensor outages it rode out. :func:`manipulate_task` and the experiments' runs both
+    steer through here."""
+    cfg = rig.cfg
+    env = RigEnvironment(rig, cfg.manipulate.frames or cfg.collect.frames_per_class, should_stop=stop)
+    run = manipulate(env, model, targets, class_values, filt, units=cfg.object.units, on_move=on_move,
+                     should_stop=stop)
+    return run, list(env.outages)
 
 
 # --- validation ----------------------------------------------------------------------------
@@ -205,9 +231,12 @@ def load_inputs(train_paths: Sequence[str | Path], test_paths: Sequence[str | Pa
 
 
 def regions_for(dataset: Dataset) -> dict[str, tuple[float, float]]:
-    """The regions the papers report for this hand (seed 000: 0-5 / 5-20 mm; seed 001: around
-    the -6..18 deg mid range), {} for others."""
-    return dict(PAPER_REGIONS.get(dataset.hand, {}))
+    """The regions the dataset's hand reports accuracy over (:attr:`Hand.regions`: the
+    papers' for the M2 and the GR2), {} for a dataset of no registered hand."""
+    try:
+        return dict(get_hand(dataset.hand).regions)
+    except UnknownHandError:
+        return {}
 
 
 def join_training(sets: Sequence[FeatureSet]) -> FeatureSet:
@@ -294,3 +323,50 @@ def validate_task(train: Sequence[str | Path], test: Sequence[str | Path], metho
             raise
         raise ValidationInputError(f"cannot validate these files: {exc}") from exc
     return Validation(train_sets, test_fs, train_ds, test_ds, regions, results)
+
+
+# --- offline manipulation ------------------------------------------------------------------
+
+def load_offline(train: Sequence[str | Path], test: Sequence[str | Path]) -> tuple[FeatureSet, FeatureSet]:
+    """The training sets (joined) and the test sets of an offline manipulation, checked to come
+    from one rig, sensors and class range (:class:`ValidationInputError` names the file)."""
+    train_sets, test_set, _, _ = load_inputs(train, test)
+    return join_training(train_sets), test_set
+
+
+def manipulate_offline_task(cfg: HubConfig, method: str, train: FeatureSet, test: FeatureSet, *,
+                            names: Sequence[str | Path], test_names: Sequence[str | Path], seed: int = 0,
+                            moves: int | None = None, csv: str | None = None,
+                            stop: Callable[[], bool] = lambda: False,
+                            on_move: OnMove | None = None) -> dict[str, object]:
+    """The papers' virtual environment: ``method`` fitted on ``train`` steers a virtual hand
+    whose observations are moves drawn (seeded) from ``test`` at its true class; the filter and
+    the trajectory are ``cfg``'s, over the training sets' class range. Returns the results, the
+    fields of :func:`manipulate_task` with ``mode = "offline"``, the test files and the seed.
+    The same inputs and seed give the same figures."""
+    n = train.n_classes
+    values = train.class_values
+    if moves is not None and moves < 1:
+        raise UsageError(f"moves must be at least 1, got {moves}")
+    targets = make_targets(cfg, csv, lo=float(values[0]), hi=float(values[-1]))[:moves]
+    try:
+        start = get_hand(cfg.rig.hand).grasp_class(n)
+    except UnknownHandError:
+        start = n // 2
+    model = make_method(method).fit_set(train)
+    run = steer_offline(model, test, targets, values, filter_config(cfg, train), start=start, seed=seed,
+                        frames=cfg.manipulate.frames or None, stop=stop, on_move=on_move)
+    return {"mode": "offline", "hand": cfg.rig.hand, "object": cfg.object.name, "method": method,
+            "training_sets": len(names), "train": [str(p) for p in names],
+            "test": [str(p) for p in test_names], "seed": int(seed), "start_class": int(start),
+            **run_summary(run)}
+
+
+def steer_offline(model: LocationMethod, test: FeatureSet, targets: np.ndarray, class_values: np.ndarray,
+                  filt: FilterConfig, *, start: int, seed: int = 0, frames: int | None = None,
+                  stop: Callable[[], bool] | None = None, on_move: OnMove | None = None) -> ManipulationRun:
+    """One run in the papers' virtual environment: ``model`` (fitted) steers a virtual hand from
+    class ``start``, each observation a move drawn (``seed``) from ``test`` at its true class
+    (``frames`` of its frames; None: all)."""
+    env = TestSetEnvironment(test, start=start, frames=frames, seed=seed)
+    return manipulate(env, model, targets, class_values, filt, units=test.units, on_move=on_move, should_stop=stop)

@@ -103,13 +103,8 @@ def twin_rig(hand: str, protocol: int, *, diameter_mm: float | None = None, slip
     """
     twin = load_twin_config(REPO / "deploy" / "rigs" / hand / "twin.toml")
     d = diameter_mm or twin.object.diameter_mm
-    plant: M2Plant | Gr2Plant
-    if hand == "m2":
-        p = twin.plant.m2 if slip else dataclasses.replace(twin.plant.m2, slip=SlipParams(0, 0, 0, 0))
-        plant = M2Plant(p, d)
-    else:
-        q = twin.plant.gr2 if slip else dataclasses.replace(twin.plant.gr2, slip=SlipParams(0, 0, 0, 0))
-        plant = Gr2Plant(q, d)
+    params = twin.plant if slip else dataclasses.replace(twin.plant, slip=SlipParams(0, 0, 0, 0))
+    plant: M2Plant | Gr2Plant = M2Plant(params, d) if hand == "m2" else Gr2Plant(params, d)
     opened = plant.open_positions()
     ids = tuple(plant.servo_ids)
     cfg = EmulatorConfig(protocol=protocol, ids=ids, initial_positions=tuple(opened[i] for i in ids),  # type: ignore[arg-type]

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import json
+import re
 import subprocess
 import sys
 import textwrap
 import tomllib
+from importlib import metadata
 from pathlib import Path
 
 import pytest
@@ -83,3 +86,62 @@ def test_the_product_offers_the_papers_method_and_the_improved_one(tmp_path: Pat
     product, with_ablations = out.splitlines()
     assert product == "['improved', 'paper']"
     assert int(with_ablations) > 2
+
+
+def _requirement_name(req: str) -> str:
+    return re.split(r"[\s<>=!~;\[(]", req.strip(), maxsplit=1)[0].lower().replace("_", "-")
+
+
+def _closure(names: set[str]) -> list[metadata.Distribution]:
+    """The installed distributions ``names`` need, with what they need in turn (extras aside)."""
+    seen: dict[str, metadata.Distribution] = {}
+    todo = list(names)
+    while todo:
+        name = todo.pop()
+        if name in seen:
+            continue
+        dist = metadata.distribution(name)
+        seen[name] = dist
+        todo += [_requirement_name(r) for r in dist.requires or [] if "extra ==" not in r]
+    return list(seen.values())
+
+
+def test_a_fresh_venv_with_only_the_edge_extras_runs_the_agent(tmp_path: Path, real_data: Path) -> None:
+    """A Pi's ``pip install .[edge]``, offline: a new venv holding only the edge extras'
+    distributions (linked from this one) and inhand installed from the source tree by pip.
+    There the edge programs run on a real frame, and the hub's dependencies are absent."""
+    venv = tmp_path / "pi"
+    subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True, timeout=60)
+    (site,) = (venv / "lib").glob("python3*/site-packages")
+    wanted = {_requirement_name(r) for r in PYPROJECT["project"]["optional-dependencies"]["edge"]}
+    build = {"setuptools", "wheel"}  # what pip needs to build the wheel without an index
+    for dist in _closure(wanted | build):
+        tops = {Path(str(f)).parts[0] for f in dist.files or [] if not str(f).startswith("..")}
+        for top in tops:
+            src = Path(str(dist.locate_file(top)))
+            if src.exists() and not (site / top).exists():
+                (site / top).symlink_to(src)
+    pip = subprocess.run([sys.executable, "-m", "pip", "--python", str(venv / "bin" / "python"), "install",
+                          "--no-deps", "--no-build-isolation", "--no-index", "--quiet", str(REPO)],
+                         capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert pip.returncode == 0, pip.stdout + pip.stderr
+    frame = sorted((real_data / "frames_bw").glob("*.png"))[0]
+    detect = subprocess.run([str(venv / "bin" / "inhand-edge"), "detect", str(frame), "--json"],
+                            capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert detect.returncode == 0, detect.stderr
+    assert len(json.loads(detect.stdout)[str(frame)]["pins"]) > 100  # a 127-pin TacTip
+    probe = subprocess.run([str(venv / "bin" / "python"), "-c", textwrap.dedent(f"""
+        import importlib.util, sys
+        from inhand.edge import agent, cli
+        from inhand.edge.config import load_edge_config
+        from inhand.edge.sources import make_source
+        cfg = load_edge_config({str(REPO / "deploy/edge/pi-camera.toml")!r})
+        print(type(make_source(cfg.source, rig=cfg.rig, sensor=cfg.sensor)).__name__)
+        print(sorted(m for m in ("dynamixel_sdk", "matplotlib") if importlib.util.find_spec(m)))
+        print(sorted(m for m in sys.modules if m.startswith(("inhand.twin", "inhand.hub"))))
+        print(agent.__file__)
+    """)], capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert probe.returncode == 0, probe.stderr
+    kind, hub_deps, pulled, where = probe.stdout.splitlines()
+    assert (kind, hub_deps, pulled) == ("OpenCVCamera", "[]", "[]")
+    assert where.startswith(str(site)), where  # the installed copy, not the source tree

@@ -3,10 +3,11 @@
 Sections (every key optional unless marked; ranges checked at load, errors name file and key)::
 
     seed = 0                      # one seed for the plant, the world's drift and the renderers
-    [rig]        name, hand       # required: "m2" or "gr2"
+    [rig]        name, hand       # required: a hand with a twin ("m2", "gr2")
     [object]     diameter_mm, placement_mm
-    [plant.m2]   servo maps, steps, grasp, nonlinearity, backlash, grip; [plant.m2.slip]
-    [plant.gr2]  servo maps, gap/closure/roll geometry, grip wave;      [plant.gr2.slip]
+    [plant.<hand>]  the hand's plant (its twin's ``params``; held in ``TwinConfig.plant``):
+                 m2: servo maps, steps, grasp, nonlinearity, backlash, grip; [plant.m2.slip]
+                 gr2: servo maps, gap/closure/roll geometry, grip wave;      [plant.gr2.slip]
     [sensors.<name>]  kind = "tacthumb" | "tactip", side (gr2: "left"/"right"), pins, dome,
                       drift; [sensors.<name>.optics], [sensors.<name>.contact],
                       [sensors.<name>.render] (inhand.twin.render.RenderParams; the window is
@@ -18,31 +19,33 @@ Sections (every key optional unless marked; ranges checked at load, errors name 
     [host]       timeout_ms, retries, call_timeout_s: what a driver on this emulated bus must
                  allow (:class:`HostSection`)
 
-Without a ``[sensors]`` table a hand gets its paper's sensors: the M2 one TacThumb "thumb",
-the GR2 two 127-pin TacTips "left" and "right". Noise knobs for calibrating the twin against
+Without a ``[sensors]`` table a hand gets its paper's sensors (its twin's
+``default_sensors``): the M2 one TacThumb "thumb", the GR2 two 127-pin TacTips "left" and
+"right". Noise knobs for calibrating the twin against
 the papers' accuracy: ``plant.*.slip.*``, ``plant.*.backlash*``, ``sensors.*.drift_mm`` and
 ``sensors.*.render.{jitter_px, micro_move_px, noise_sigma, blur_sigma}``.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from collections.abc import Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Any
 
-from inhand.common.config import RigSection, ZenohSection, load, setting
+from inhand.common.config import ConfigError, RigSection, ZenohSection, chosen_table, from_dict, load, setting
+from inhand.hub.gripper.hand import UnknownHandError
 from inhand.twin.contact import ContactParams
-from inhand.twin.gr2_plant import Gr2Params, gr2_range_deg
+from inhand.twin.hand import TwinError, twin_hand
 from inhand.twin.layouts import CapGeometry, tacthumb_layout, tactip_layout
-from inhand.twin.m2_plant import M2Params
 from inhand.twin.optics import SensorModel, tacthumb_model, tactip_model
 from inhand.twin.render import TACTHUMB_640, TACTIP331_640, TACTIP_640, RenderParams
+from inhand.twin.sections import ObjectSection, OpticsSection, SensorSection
 from inhand.twin.servo_bus_config import EmulatorConfig
 
 __all__ = [
     "ObjectSection",
     "OpticsSection",
-    "PlantSection",
     "SensorSection",
     "TwinConfig",
     "WorldSection",
@@ -64,56 +67,26 @@ def contact_defaults(kind: str) -> ContactParams:
     return _CONTACT_DEFAULTS[kind]
 
 
-@dataclass(frozen=True)
-class ObjectSection:
-    """The grasped cylinder: diameter and its placement along the rolling/palm axis (mm)."""
-
-    diameter_mm: float = setting(25.0, lo=10.0, hi=50.0)
-    placement_mm: float = setting(0.0, lo=-10.0, hi=10.0)
-
-
-@dataclass(frozen=True)
-class OpticsSection:
-    """A sensor's camera: image size (px); ``focal_px`` 0 = fit the skin to the window;
-    ``distance_mm`` (TacThumb: lens to pad); ``camera_depth_mm`` (TacTip: lens below the rim)."""
-
-    width: int = setting(640, lo=16, hi=8192)
-    height: int = setting(480, lo=16, hi=8192)
-    focal_px: float = setting(0.0, lo=0.0, hi=100000.0)
-    distance_mm: float = setting(60.0, lo=1.0, hi=1000.0)
-    camera_depth_mm: float = setting(4.0, lo=-10.0, hi=100.0)
-
-
-@dataclass(frozen=True)
-class SensorSection:
-    """One simulated tactile sensor. ``pins`` 0 = the kind's default (26 / 127);
-    ``pitch_mm`` 0 = the layout's default; ``first_row_mm`` (TacThumb) distance of the first
-    pin row from the thumb's tip, 0 = the layout's default (14 mm); ``drift_mm``: rms of a
-    slow random shift of the whole skin (correlation time ``drift_tau_s``)."""
-
-    kind: Literal["tacthumb", "tactip"] = "tactip"
-    side: Literal["", "left", "right"] = ""
-    pins: int = setting(0, lo=0, hi=4096)
-    pitch_mm: float = setting(0.0, lo=0.0, hi=50.0)
-    first_row_mm: float = setting(0.0, lo=0.0, hi=500.0)
-    tip_diameter_mm: float = setting(40.0, lo=5.0, hi=200.0)
-    cap_height_mm: float = setting(20.0, lo=0.5, hi=100.0)
-    coverage: float = setting(0.8, lo=0.05, hi=1.0)
-    drift_mm: float = setting(0.0, lo=0.0, hi=5.0)
-    drift_tau_s: float = setting(30.0, lo=0.01, hi=1e6)
-    optics: OpticsSection = field(default_factory=OpticsSection)
-    contact: ContactParams | None = None
-    render: RenderParams | None = None
-
-    def __post_init__(self) -> None:
-        if self.kind == "tacthumb" and self.pins not in (0, 26) and self.pins % 2:
-            raise ValueError(f"a TacThumb has 2 columns of pins, so pins must be even (got {self.pins})")
-
-
-@dataclass(frozen=True)
-class PlantSection:
-    m2: M2Params = field(default_factory=M2Params)
-    gr2: Gr2Params = field(default_factory=Gr2Params)
+def _plant_table(data: Mapping[str, Any], source: str, prefix: str) -> tuple[frozenset[str], Any]:
+    """``[plant.<hand>]`` as the hand's twin parameters."""
+    rig = data.get("rig")
+    name = rig.get("hand") if isinstance(rig, Mapping) else None
+    if not isinstance(name, str):
+        return frozenset({"plant"}), None  # TwinConfig reports the missing or bad rig
+    try:
+        _, twin = twin_hand(name)
+    except (UnknownHandError, TwinError) as exc:
+        raise ConfigError(f"{source}: key {prefix + 'rig.hand'!r}: {exc}") from None
+    plant = data.get("plant", {})
+    if not isinstance(plant, Mapping):
+        raise ConfigError(f"{source}: [{prefix}plant] must be a table, got {type(plant).__name__}")
+    others = sorted(set(plant) - {name})
+    if others:
+        raise ConfigError(f"{source}: [{prefix}plant.{others[0]}] is not this rig's hand ({name}): "
+                          f"the plant's table is [{prefix}plant.{name}]")
+    if name not in plant:
+        return frozenset({"plant"}), None
+    return frozenset({"plant"}), from_dict(twin.params, plant[name], source=source, prefix=f"{prefix}plant.{name}.")
 
 
 @dataclass(frozen=True)
@@ -149,7 +122,8 @@ class HostSection:
 class TwinConfig:
     rig: RigSection
     object: ObjectSection = field(default_factory=ObjectSection)
-    plant: PlantSection = field(default_factory=PlantSection)
+    # The hand's plant parameters ([plant.<hand>]): its twin's ``params`` class.
+    plant: Any = chosen_table(_plant_table)
     sensors: dict[str, SensorSection] = field(default_factory=dict)
     world: WorldSection = field(default_factory=WorldSection)
     zenoh: ZenohSection = field(default_factory=ZenohSection)
@@ -159,37 +133,19 @@ class TwinConfig:
     seed: int = setting(0, lo=0, hi=2**63 - 1)
 
     def __post_init__(self) -> None:
-        sensors = dict(self.sensors)
-        if not sensors:
-            sensors = ({"thumb": SensorSection(kind="tacthumb")} if self.rig.hand == "m2" else
-                       {"left": SensorSection(side="left"), "right": SensorSection(side="right")})
-        if self.rig.hand == "m2":
-            if len(sensors) != 1 or next(iter(sensors.values())).kind != "tacthumb":
-                raise ValueError(f"an M2 rig has exactly one sensor of kind 'tacthumb', got {_kinds(sensors)}")
-        else:
-            gr2_range_deg(self.object.diameter_mm)  # raises for a cylinder the GR2 cannot hold
-            fixed = {}
-            for name, s in sensors.items():
-                side: Literal["", "left", "right"] = s.side or (
-                    "left" if name == "left" else "right" if name == "right" else "")
-                if s.kind != "tactip" or not side:
-                    raise ValueError(
-                        f"sensors.{name}: a GR2 sensor must be kind = 'tactip' with side = 'left' "
-                        "or 'right' (or be named left/right)")
-                fixed[name] = replace(s, side=side)
-            if sorted(s.side for s in fixed.values()) != ["left", "right"]:
-                raise ValueError(f"a GR2 rig has one TacTip on each side, got {_kinds(fixed)}")
-            sensors = fixed
+        _, twin = twin_hand(self.rig.hand)
+        plant = twin.params() if self.plant is None else self.plant
+        if not isinstance(plant, twin.params):
+            raise ValueError(f"plant: the {self.rig.hand}'s plant takes a {twin.params.__name__}, "
+                             f"got {type(plant).__name__}")
+        object.__setattr__(self, "plant", plant)
+        sensors = twin.check_sensors(dict(self.sensors) or twin.default_sensors(), self.object)
         object.__setattr__(self, "sensors", sensors)
 
     @property
     def sides(self) -> dict[str, str]:
-        """GR2: sensor name -> "left"/"right"."""
+        """Sensor name -> its side on the hand ("left"/"right"; "" where a hand has no sides)."""
         return {name: s.side for name, s in self.sensors.items()}
-
-
-def _kinds(sensors: dict[str, SensorSection]) -> str:
-    return ", ".join(f"{n} ({s.kind}{' ' + s.side if s.side else ''})" for n, s in sensors.items()) or "none"
 
 
 def load_twin_config(path: str | Path) -> TwinConfig:

@@ -1,4 +1,5 @@
-"""The simulated GR2 with two TacTips (seed 001): :class:`Gr2Plant` and its parameters; the
+"""The simulated GR2 with two TacTips (seed 001): :class:`Gr2Plant`, its parameters
+(``[plant.gr2]``) and the GR2's twin (:data:`TWIN`: its sensors, its plant, its class values); the
 model is described in :mod:`inhand.twin.plant`."""
 
 from __future__ import annotations
@@ -6,7 +7,8 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from typing import Any, Literal
 
 import numpy as np
 
@@ -17,11 +19,14 @@ from inhand.twin.contact import (
     gr2_contacts,
     grip_wave,
 )
+from inhand.twin.hand import TwinHand
+from inhand.twin.optics import SensorModel
 from inhand.twin.plant import PlantBase, ServoMap, SlipParams
+from inhand.twin.sections import ObjectSection, SensorSection, describe_sensors
 
 log = logging.getLogger(__name__)
 
-__all__ = ["GR2_RANGES_DEG", "Gr2Params", "Gr2Plant", "gr2_range_deg"]
+__all__ = ["GR2_RANGES_DEG", "TWIN", "Gr2Params", "Gr2Plant", "Gr2Twin", "gr2_range_deg"]
 
 
 #: Seed 001, Table I: orientation range (deg) per cylinder diameter (mm).
@@ -198,3 +203,43 @@ class Gr2Plant(PlantBase):
         orientation to the most positive (Table I), both fingers position-controlled."""
         lo, hi = self.d_range
         return [self.positions_at(lo + (hi - lo) * k / (count - 1)) for k in range(count)]
+
+
+class Gr2Twin(TwinHand):
+    """The GR2's twin: a TacTip on each finger; the cylinder's orientation range (seed 001
+    Table I) in equal increments."""
+
+    params = Gr2Params
+    frames_per_class = 10  # seed 001 Sec. III-B2
+
+    def default_sensors(self) -> dict[str, SensorSection]:
+        return {"left": SensorSection(side="left"), "right": SensorSection(side="right")}
+
+    def check_sensors(self, sensors: Mapping[str, SensorSection], obj: ObjectSection) -> dict[str, SensorSection]:
+        gr2_range_deg(obj.diameter_mm)  # raises for a cylinder the GR2 cannot hold
+        fixed = {}
+        for name, s in sensors.items():
+            side: Literal["", "left", "right"] = s.side or (
+                "left" if name == "left" else "right" if name == "right" else "")
+            if s.kind != "tactip" or not side:
+                raise ValueError(
+                    f"sensors.{name}: a GR2 sensor must be kind = 'tactip' with side = 'left' "
+                    "or 'right' (or be named left/right)")
+            fixed[name] = replace(s, side=side)
+        if sorted(s.side for s in fixed.values()) != ["left", "right"]:
+            raise ValueError(f"a GR2 rig has one TacTip on each side, got {describe_sensors(fixed)}")
+        return fixed
+
+    def build_plant(self, params: Any, obj: ObjectSection, sensors: Mapping[str, SensorSection],
+                    models: Mapping[str, SensorModel], seed: int) -> Gr2Plant:
+        contacts = {name: m.contact for name, m in models.items()}
+        radius = next(iter(models.values())).skin_radius_mm
+        return Gr2Plant(params, obj.diameter_mm, obj.placement_mm, contacts,
+                        {name: s.side for name, s in sensors.items()}, radius, seed)
+
+    def class_values(self, params: Any, obj: ObjectSection, classes: int) -> np.ndarray:
+        lo, hi = gr2_range_deg(obj.diameter_mm)
+        return np.linspace(lo, hi, classes)
+
+
+TWIN = Gr2Twin()

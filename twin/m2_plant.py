@@ -1,5 +1,6 @@
-"""The simulated M2 with a TacThumb (seed 000): :class:`M2Plant` and its parameters; the model
-is described in :mod:`inhand.twin.plant`."""
+"""The simulated M2 with a TacThumb (seed 000): :class:`M2Plant`, its parameters
+(``[plant.m2]``) and the M2's twin (:data:`TWIN`: its sensor, its plant, its class values);
+the model is described in :mod:`inhand.twin.plant`."""
 
 from __future__ import annotations
 
@@ -7,6 +8,9 @@ import logging
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
 
 from inhand.common.config import setting
 from inhand.twin.contact import (
@@ -14,11 +18,14 @@ from inhand.twin.contact import (
     ContactState,
     thumb_contact,
 )
+from inhand.twin.hand import TwinHand
+from inhand.twin.optics import SensorModel
 from inhand.twin.plant import PlantBase, ServoMap, SlipParams
+from inhand.twin.sections import ObjectSection, SensorSection, describe_sensors
 
 log = logging.getLogger(__name__)
 
-__all__ = ["M2Params", "M2Plant"]
+__all__ = ["TWIN", "M2Params", "M2Plant", "M2Twin"]
 
 
 @dataclass(frozen=True)
@@ -148,3 +155,30 @@ class M2Plant(PlantBase):
     def range_positions(self, count: int = 40) -> list[dict[int, int]]:
         """The training run: ``count`` positions one paper step apart from the grasp down."""
         return [self.step_positions(k) for k in range(count)]
+
+
+class M2Twin(TwinHand):
+    """The M2's twin: one TacThumb, position along the thumb in ``mm_per_step`` per class."""
+
+    params = M2Params
+    frames_per_class = 15  # seed 000 Sec. IV-A
+
+    def default_sensors(self) -> dict[str, SensorSection]:
+        return {"thumb": SensorSection(kind="tacthumb")}
+
+    def check_sensors(self, sensors: Mapping[str, SensorSection], obj: ObjectSection) -> dict[str, SensorSection]:
+        if len(sensors) != 1 or next(iter(sensors.values())).kind != "tacthumb":
+            raise ValueError(f"an M2 rig has exactly one sensor of kind 'tacthumb', got {describe_sensors(sensors)}")
+        return dict(sensors)
+
+    def build_plant(self, params: Any, obj: ObjectSection, sensors: Mapping[str, SensorSection],
+                    models: Mapping[str, SensorModel], seed: int) -> M2Plant:
+        contacts = {name: m.contact for name, m in models.items()}
+        return M2Plant(params, obj.diameter_mm, obj.placement_mm, contacts, seed)
+
+    def class_values(self, params: Any, obj: ObjectSection, classes: int) -> np.ndarray:
+        # seed 000 Fig. 6: 0.5 mm per class from the grasp
+        return float(params.mm_per_step) * np.arange(classes, dtype=np.float64)
+
+
+TWIN = M2Twin()

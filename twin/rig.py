@@ -61,7 +61,7 @@ def write_twin_config(base: Path, out: Path, *, placement_mm: float | None = Non
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(text)
     cfg = load_twin_config(out)
-    sigma = (cfg.plant.m2 if cfg.rig.hand == "m2" else cfg.plant.gr2).slip.placement_sigma_mm
+    sigma = cfg.plant.slip.placement_sigma_mm
     if (placement_mm is not None and cfg.object.placement_mm != float(placement_mm)) or (
             seed is not None and cfg.seed != int(seed)) or (
             placement_sigma_mm is not None and sigma != float(placement_sigma_mm)):

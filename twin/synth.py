@@ -42,15 +42,15 @@ from inhand.common.progress import Progress
 from inhand.edge.detect import DetectParams, PinDetector
 from inhand.edge.track import PinTracker, TrackParams, reference_from_frames
 from inhand.hub.dataset import Dataset, Sensor, save_dataset
+from inhand.hub.gripper.hand import get_hand
 from inhand.twin.config import TwinConfig, load_twin_config
-from inhand.twin.gr2_plant import gr2_range_deg
+from inhand.twin.hand import twin_hand
 from inhand.twin.render import FrameRenderer, RenderParams
 from inhand.twin.world import World
 
 log = logging.getLogger(__name__)
 
 __all__ = [
-    "FRAMES_PER_CLASS",
     "SynthPlan",
     "TwinSynth",
     "class_values",
@@ -60,8 +60,6 @@ __all__ = [
     "write_sets",
 ]
 
-#: K frames per location class in the papers: seed 000 Sec. IV-A (15), seed 001 Sec. III-B2 (10).
-FRAMES_PER_CLASS = {"m2": 15, "gr2": 10}
 #: The true-pose fields stored per frame: those of ``inhand.hub.truth.WorldTruth`` (what ``collect``
 #: stores on the twin), then the plant's slip (pose units) and friction state (-1..1).
 POSE_FIELDS = ("pose", "grip_force", "placement_mm", "world_seq", "slip", "friction")
@@ -91,25 +89,24 @@ class SynthPlan:
             raise ValueError(f"direction must be 'up' or 'alternate', got {self.direction!r}")
 
     def frames_for(self, hand: str) -> int:
-        return self.frames_per_class or FRAMES_PER_CLASS[hand]
+        """K: this plan's, else the hand's paper value (its twin's ``frames_per_class``)."""
+        return self.frames_per_class or twin_hand(hand)[1].frames_per_class
 
 
 def class_values(cfg: TwinConfig, classes: int = 40) -> np.ndarray:
-    """Nominal location of each class ``(C,)``: mm (M2) or deg (GR2), equally spaced.
+    """Nominal location of each class ``(C,)`` in the hand's units, equally spaced (the hand's
+    twin's ``class_values``).
 
     M2: ``mm_per_step`` per class from the grasp (seed 000 Fig. 6: 0.5 mm); GR2: the cylinder's
     orientation range in equal increments, ends included (seed 001 Fig. 4, Table I).
     """
-    if cfg.rig.hand == "m2":
-        return cfg.plant.m2.mm_per_step * np.arange(classes, dtype=np.float64)
-    lo, hi = gr2_range_deg(cfg.object.diameter_mm)
-    return np.linspace(lo, hi, classes)
+    return twin_hand(cfg.rig.hand)[1].class_values(cfg.plant, cfg.object, classes)
 
 
 def twin_settings(cfg: TwinConfig, world: World | None = None) -> dict[str, Any]:
     """The twin's physics and camera settings as plain JSON (stored with every synthetic set)."""
     world = world or World.from_config(cfg)
-    plant = cfg.plant.m2 if cfg.rig.hand == "m2" else cfg.plant.gr2
+    plant = cfg.plant
     return _jsonable({
         "seed": cfg.seed,
         "object": asdict(cfg.object),
@@ -173,7 +170,8 @@ class TwinSynth:
         self.world = World.from_config(cfg)
         self.plant = self.world.plant
         self.hand = self.world.hand
-        self.units = "mm" if self.hand == "m2" else "deg"
+        self.hand_spec = get_hand(self.hand)
+        self.units = self.hand_spec.units
         self.frames_per_class = self.plan.frames_for(self.hand)
         self.class_values = class_values(cfg, self.plan.classes)
         self.source = source
@@ -215,15 +213,16 @@ class TwinSynth:
         self._positions = dict(target)
 
     def _path_to_start(self, route: list[dict[int, int]], start: int = 0) -> list[dict[int, int]]:
-        """From the grasp to class ``start``: the M2 (grasped at class 0) straight there, the
-        GR2 (grasped in the centre) through the range positions between."""
+        """From the grasp to class ``start`` through the range positions between (from the one
+        nearest the grasp: the M2 grasps at class 0, the GR2 in the centre)."""
         grasp = self.plant.grasp_positions()
         ids = self.plant.servo_ids
-        if self.hand != "gr2":
-            return [route[k] for k in range(1, start + 1)] or [route[0]]
         centre = min(range(len(route)), key=lambda k: sum(abs(route[k][i] - grasp[i]) for i in ids))
         step = -1 if start <= centre else 1
-        return [route[k] for k in range(centre, start + step, step)]
+        path = [route[k] for k in range(centre, start + step, step)]
+        if len(path) > 1 and path[0] == grasp:
+            path = path[1:]  # already there
+        return path
 
     def collect_set(self, index: int = 0, progress: Progress | None = None) -> Dataset:
         """One pass: open, grasp, go to the start, K frames at each class, open. ``progress``
@@ -267,7 +266,7 @@ class TwinSynth:
             np.array(pins, np.float64), np.concatenate([self.references[n] for n in self.names]),
             self.class_values[cls], cls, self.class_values, self.sensors, self.units,
             seen=seen_arr, epochs=np.array(epochs), capture_ns=np.array(capture, np.int64),
-            label_name="position along the thumb" if self.hand == "m2" else "orientation",
+            label_name=self.hand_spec.label,
             hand=self.hand, object=f"cylinder-{self.cfg.object.diameter_mm:g}mm", rig=self.cfg.rig.name,
             frames_per_move=k_frames, true_pose=np.array(pose, np.float64), true_pose_fields=POSE_FIELDS,
             label_field="pose",

@@ -43,8 +43,8 @@ class SynthEnvironment:
         if holding is None:
             synth.go(synth.plant.open_positions())
             synth.go(synth.plant.grasp_positions())
-            # The M2 grasps at class 0, the GR2 in the centre of its range.
-            self._cls = len(self.route) // 2 if synth.hand == "gr2" else 0
+            # where the hand is after a grasp (the M2 at class 0, the GR2 in the centre)
+            self._cls = synth.hand_spec.grasp_class(len(self.route))
         elif not 0 <= holding < len(self.route):
             raise ValueError(f"holding class {holding} is outside 0..{len(self.route) - 1}")
         else:

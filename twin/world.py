@@ -34,8 +34,7 @@ import zenoh
 from inhand.common import keys
 from inhand.common.wire import SensorContact, WorldState, encode
 from inhand.twin.config import TwinConfig, build_sensor
-from inhand.twin.gr2_plant import Gr2Plant
-from inhand.twin.m2_plant import M2Plant
+from inhand.twin.hand import twin_hand
 from inhand.twin.optics import SensorModel
 from inhand.twin.plant import Plant, PlantState
 from inhand.twin.render import RenderParams
@@ -50,12 +49,8 @@ TRUTH_COLUMNS = ("seq", "time_ns", "pose", "units", "grip_force_n", "in_contact"
 
 def build_plant(cfg: TwinConfig, models: Mapping[str, SensorModel]) -> Plant:
     """The plant of a twin config, with its sensors' contact constants."""
-    contacts = {name: m.contact for name, m in models.items()}
-    if cfg.rig.hand == "m2":
-        return M2Plant(cfg.plant.m2, cfg.object.diameter_mm, cfg.object.placement_mm, contacts, cfg.seed)
-    radius = next(iter(models.values())).skin_radius_mm
-    return Gr2Plant(cfg.plant.gr2, cfg.object.diameter_mm, cfg.object.placement_mm, contacts,
-                    cfg.sides, radius, cfg.seed)
+    _, twin = twin_hand(cfg.rig.hand)
+    return twin.build_plant(cfg.plant, cfg.object, cfg.sensors, models, cfg.seed)
 
 
 class World:

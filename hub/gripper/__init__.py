@@ -7,9 +7,10 @@
         g.feed()                   # at least every safety.watchdog_s while the loop runs
         print(g.state().class_position)
 
-Modules: ``base`` (interface, errors, config, state), ``driver`` (the shared engine),
-``m2``/``gr2`` (the hands), ``calibration`` (file and routine), ``safety`` (the Goal
-Position choke point, the watchdog), ``cli`` (``inhand-hub gripper``).
+Modules: ``base`` (interface, errors, config, state), ``settings`` (the sections every hand
+shares), ``driver`` (the shared engine), ``calibration`` (file and routine), ``safety`` (the
+Goal Position choke point, the watchdog), ``cli`` (``inhand-hub gripper``). The hands
+themselves (their plans, tables and class maps) are in :mod:`inhand.hub.hands`.
 """
 
 from __future__ import annotations
@@ -17,16 +18,13 @@ from __future__ import annotations
 from inhand.hub.gripper.base import Gripper, GripperConfig, load_gripper_config
 from inhand.hub.gripper.calibration import Calibration, load_calibration, save_calibration
 from inhand.hub.gripper.driver import ServoGripper
-from inhand.hub.gripper.gr2 import Gr2Gripper
-from inhand.hub.gripper.m2 import M2Gripper
+from inhand.hub.gripper.hand import get_hand
 from inhand.hub.gripper.motion import StopSignal
 
 __all__ = [
     "Calibration",
-    "Gr2Gripper",
     "Gripper",
     "GripperConfig",
-    "M2Gripper",
     "ServoGripper",
     "load_calibration",
     "load_gripper_config",
@@ -34,10 +32,11 @@ __all__ = [
     "save_calibration",
 ]
 
-_HANDS: dict[str, type[ServoGripper]] = {"m2": M2Gripper, "gr2": Gr2Gripper}
-
-
 def make_gripper(config: GripperConfig, calibration: Calibration | None = None, *,
                  stop: StopSignal | None = None) -> ServoGripper:
     """The driver for ``config.hand`` (not yet connected: use ``with`` or ``connect()``)."""
-    return _HANDS[config.hand](config, calibration, stop=stop)
+    driver = get_hand(config.hand).driver
+    if not (isinstance(driver, type) and issubclass(driver, ServoGripper)):
+        raise TypeError(f"hand {config.hand!r}: its driver {driver!r} is not a ServoGripper")
+    gripper: ServoGripper = driver(config, calibration, stop=stop)
+    return gripper

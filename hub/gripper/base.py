@@ -4,7 +4,8 @@ A gripper moves a grasped object along one manipulation axis in **location class
 (0..C-1, C = ``motion.n_classes``, 40 in both seed papers): the M2 rolls a cylinder along the
 TacThumb (class k = k rolling steps down from the grasp, ~0.5 mm each), the GR2 reorients it
 (class 0 = the most negative orientation, C-1 the most positive, equal increments in motor
-space). Implementations: :class:`inhand.hub.gripper.m2.M2Gripper`, :class:`inhand.hub.gripper.gr2.Gr2Gripper`.
+space). Each kind of hand is in :mod:`inhand.hub.hands` (:mod:`~inhand.hub.hands.m2`,
+:mod:`~inhand.hub.hands.gr2`, or one registered by a plug-in).
 
 Servo positions are **normalised 0..1 per servo** as in the OpenHand software: ``ticks =
 4095 * (lo + a * (hi - lo))``, or from ``hi`` down for a reversed servo; ``a`` increasing =
@@ -15,16 +16,16 @@ has no current mode, so "torque control" is a torque limit with the goal beyond 
 Configuration (one TOML file per rig, ``deploy/rigs/<rig>/gripper.toml``, loaded by
 :func:`load_gripper_config`; every key optional except ``hand``)::
 
-    hand = "m2"                     # or "gr2"
+    hand = "m2"                     # a registered hand: "m2", "gr2", or a plug-in's
     calibration = ""                # calibration file (relative to this file); "" = default path
     [bus]        inhand.hub.dynamixel.bus.BusConfig: port, protocol, baudrate, retries, timeout_ms, ...
-    [servos.<role>]  id, lo, hi, reversed   (M2: antagonist, agonist; GR2: left, right)
+    [servos.<role>]  id, lo, hi, reversed   (the hand's roles; M2: antagonist, agonist; GR2: left, right)
     [torque]     max, grasp, hold, contact  (fractions of full torque)
     [motion]     n_classes, max_steps_per_move, speed_rpm, settle_ticks, settle_polls, poll_s,
                  move_timeout_s, grasp_timeout_s
     [safety]     watchdog_s, exit_policy, fault_policy, monitor_hz
-    [m2]         step_antagonist, step_agonist, open_antagonist, open_agonist
-    [gr2]        overshoot, range_lo, range_hi, open
+    [<hand>]     the hand's own table, e.g. [m2] (inhand.hub.hands.m2.M2Config) or [gr2]
+                 (inhand.hub.hands.gr2.Gr2Config); held in ``GripperConfig.params``
 """
 
 from __future__ import annotations
@@ -32,18 +33,20 @@ from __future__ import annotations
 import abc
 import dataclasses
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
-from typing import Literal, Self
+from typing import Any, Self
 
-from inhand.common.config import load, setting
+from inhand.common.config import ConfigError, chosen_table, from_dict, load
 from inhand.common.errors import InhandError
 from inhand.hub.dynamixel.bus import BusConfig
+from inhand.hub.gripper.hand import BUILTIN, UnknownHandError, get_hand
+from inhand.hub.gripper.settings import MotionConfig, SafetyConfig, ServoConfig, TorqueConfig
 
 __all__ = [
     "CalibrationError",
-    "Gr2Config",
     "Gripper",
     "GripperCommError",
     "GripperConfig",
@@ -55,19 +58,13 @@ __all__ = [
     "GripperNotConnectedError",
     "GripperState",
     "GripperStateError",
-    "M2Config",
     "MotionConfig",
-    "ROLES",
     "SafetyConfig",
     "ServoConfig",
     "ServoState",
     "TorqueConfig",
     "load_gripper_config",
 ]
-
-#: The servo roles of each hand, in OpenHand servo-index order (servo 0, servo 1).
-ROLES: dict[str, tuple[str, str]] = {"m2": ("antagonist", "agonist"), "gr2": ("left", "right")}
-
 
 # ----------------------------------------------------------------------------- errors
 class GripperError(InhandError):
@@ -129,149 +126,66 @@ class CalibrationError(GripperError, ValueError):
 
 
 # ----------------------------------------------------------------------------- config
-@dataclass(frozen=True)
-class ServoConfig:
-    """One servo: Dynamixel ``id`` and its OpenHand normalisation (fractions of 4095 at a=0, 1)."""
-
-    id: int = setting(1, lo=0, hi=252)
-    lo: float = setting(0.05, lo=0.0, hi=1.0)
-    hi: float = setting(0.6, lo=0.0, hi=1.0)
-    reversed: bool = False
-
-    def __post_init__(self) -> None:
-        if not self.lo < self.hi:
-            raise ValueError(f"servo {self.id}: lo ({self.lo}) must be below hi ({self.hi})")
-
-
-@dataclass(frozen=True)
-class TorqueConfig:
-    """Torque limits, fractions of full torque: ``max`` for position moves (OpenHand 0.4),
-    ``grasp`` while closing on the object, ``hold`` for the GR2 finger that keeps the grasp
-    (OpenHand 0.2); ``contact``: the fraction of the grasp torque a closing servo's load must
-    reach for the grasp to count as contact."""
-
-    max: float = setting(0.4, lo=0.01, hi=1.0)
-    grasp: float = setting(0.2, lo=0.01, hi=1.0)
-    hold: float = setting(0.2, lo=0.01, hi=1.0)
-    contact: float = setting(0.6, lo=0.1, hi=1.0)
-
-    def __post_init__(self) -> None:
-        if self.grasp > self.max or self.hold > self.max:
-            raise ValueError(f"grasp ({self.grasp}) and hold ({self.hold}) torques must not exceed max ({self.max})")
-
-
-@dataclass(frozen=True)
-class MotionConfig:
-    """``n_classes``: location classes along the range; ``max_steps_per_move``: the per-move
-    bound (classes per motor command; longer moves are made of settled segments);
-    ``speed_rpm``: Moving Speed / Profile Velocity (0 = the firmware's maximum);
-    a move has settled when every position-controlled servo is within ``settle_ticks`` of its
-    goal and no servo moved more than 1 tick for ``settle_polls`` polls ``poll_s`` apart."""
-
-    n_classes: int = setting(40, lo=2, hi=1000)
-    max_steps_per_move: int = setting(5, lo=1, hi=1000)
-    speed_rpm: float = setting(0.0, lo=0.0, hi=55.0)
-    settle_ticks: int = setting(3, lo=0, hi=100)
-    settle_polls: int = setting(3, lo=1, hi=100)
-    poll_s: float = setting(0.01, lo=0.001, hi=1.0)
-    move_timeout_s: float = setting(5.0, lo=0.05, hi=600.0)
-    grasp_timeout_s: float = setting(15.0, lo=0.05, hi=600.0)
-
-
-@dataclass(frozen=True)
-class SafetyConfig:
-    """``watchdog_s``: hold the hand when the controlling loop has not called ``feed()`` (or any
-    command) for this long; ``exit_policy``: on disconnect, exceptions and SIGTERM, "hold"
-    (goal := present, torque stays on) or "release" (torque off: the hand goes limp);
-    ``fault_policy``: the same choice after a hardware error; ``monitor_hz``: background polls
-    for hardware errors while idle (0 = off)."""
-
-    watchdog_s: float = setting(0.5, lo=0.05, hi=60.0)
-    exit_policy: Literal["hold", "release"] = "hold"
-    fault_policy: Literal["hold", "release"] = "hold"
-    monitor_hz: float = setting(5.0, lo=0.0, hi=100.0)
-
-
-@dataclass(frozen=True)
-class M2Config:
-    """The M2's rolling step and open pose (normalised).
-
-    The defaults are seed 000's step (antagonist released by 0.05, agonist tightened by 0.025
-    per step down). 40 of those need 2.0 normalised, more than one servo's 0..1 range, so a
-    40-class config must scale them (the shipped one and the twin use 0.01 / 0.005, same 2:1
-    ratio): the check in :class:`GripperConfig` says so.
-    """
-
-    step_antagonist: float = setting(0.05, lo=1e-4, hi=0.5)
-    step_agonist: float = setting(0.025, lo=1e-4, hi=0.5)
-    open_antagonist: float = setting(0.7, lo=0.0, hi=1.0)
-    open_agonist: float = setting(0.25, lo=0.0, hi=1.0)
-
-
-@dataclass(frozen=True)
-class Gr2Config:
-    """The GR2's position-torque scheme: ``overshoot`` (normalised) puts the torque-limited
-    finger's goal beyond the object (OpenHand ~0.15); ``range_lo``/``range_hi``: the object's
-    range in motor space ``d = (a_left - a_right) / 2`` relative to the grasp (defaults: a 20 mm
-    cylinder's -34.4..32.3 deg, seed 001 Table I, in the twin's geometry); ``open``: both
-    fingers' normalised position when released."""
-
-    overshoot: float = setting(0.15, lo=0.0, hi=1.0)
-    range_lo: float = setting(-0.150, lo=-1.0, hi=0.0)
-    range_hi: float = setting(0.141, lo=0.0, hi=1.0)
-    open: float = setting(0.0, lo=0.0, hi=1.0)
-
-    def __post_init__(self) -> None:
-        if not self.range_lo < self.range_hi:
-            raise ValueError(f"range_lo ({self.range_lo}) must be below range_hi ({self.range_hi})")
-
-
-_DEFAULT_SERVOS = {
-    "m2": {"antagonist": ServoConfig(1, 0.05, 0.6), "agonist": ServoConfig(2, 0.05, 0.6)},
-    "gr2": {"left": ServoConfig(1, 0.05, 0.7), "right": ServoConfig(2, 0.05, 0.7, reversed=True)},
-}
-
-
 def _default_bus() -> BusConfig:
     return BusConfig(port="/dev/ttyUSB0")
 
 
+def _hand_table(data: Mapping[str, Any], source: str, prefix: str) -> tuple[frozenset[str], Any]:
+    """The table named by ``hand`` (``[m2]``, ``[gr2]``, ...) as that hand's config class."""
+    name = data.get("hand")
+    if not isinstance(name, str):
+        return frozenset(), None  # GripperConfig reports the missing or bad hand
+    try:
+        hand = get_hand(name)
+    except UnknownHandError as exc:
+        raise ConfigError(f"{source}: key {prefix + 'hand'!r}: {exc}") from None
+    others = sorted(k for k in data if k != name and k in BUILTIN)
+    if others:
+        raise ConfigError(f"{source}: [{prefix}{others[0]}] is the {others[0]}'s table, but this file's hand "
+                          f"is the {name}: remove it or fix `hand`")
+    if name not in data:
+        return frozenset({name}), None
+    return frozenset({name}), from_dict(hand.params, data[name], source=source, prefix=f"{prefix}{name}.")
+
+
 @dataclass(frozen=True)
 class GripperConfig:
-    """One hand on one servo bus (see the module docstring for the file layout)."""
+    """One hand on one servo bus (see the module docstring for the file layout).
 
-    hand: Literal["m2", "gr2"]
+    ``params`` is the hand's own table (``[m2]``, ``[gr2]``, ...) as its config class
+    (:attr:`inhand.hub.gripper.hand.Hand.params`); left out, the hand's defaults."""
+
+    hand: str
     calibration: str = ""
     bus: BusConfig = field(default_factory=_default_bus)
     servos: dict[str, ServoConfig] = field(default_factory=dict)
     torque: TorqueConfig = field(default_factory=TorqueConfig)
     motion: MotionConfig = field(default_factory=MotionConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
-    m2: M2Config = field(default_factory=M2Config)
-    gr2: Gr2Config = field(default_factory=Gr2Config)
+    params: Any = chosen_table(_hand_table)
 
     def __post_init__(self) -> None:
-        roles = ROLES[self.hand]
-        servos = dict(self.servos) or dict(_DEFAULT_SERVOS[self.hand])
+        hand = get_hand(self.hand)
+        roles = hand.roles
+        params = hand.params() if self.params is None else self.params
+        if not isinstance(params, hand.params):
+            raise ValueError(f"{self.hand}: params must be a {hand.params.__name__}, got {type(params).__name__}")
+        object.__setattr__(self, "params", params)
+        servos = dict(self.servos) or dict(hand.default_servos)
         if set(servos) != set(roles):
             raise ValueError(f"servos: the {self.hand} has servos {list(roles)}, got {sorted(servos)}")
-        ids = [servos[r].id for r in roles]
-        if len(set(ids)) != len(ids):
-            raise ValueError(f"servos: {roles[0]} and {roles[1]} share servo id {ids[0]}")
+        by_id: dict[int, str] = {}
+        for r in roles:
+            if servos[r].id in by_id:
+                raise ValueError(f"servos: {by_id[servos[r].id]} and {r} share servo id {servos[r].id}")
+            by_id[servos[r].id] = r
         object.__setattr__(self, "servos", {r: servos[r] for r in roles})
-        if self.hand == "m2":
-            span = (self.motion.n_classes - 1) * max(self.m2.step_antagonist, self.m2.step_agonist)
-            if span > 1.0:
-                raise ValueError(
-                    f"m2: {self.motion.n_classes} classes of step_antagonist {self.m2.step_antagonist} / "
-                    f"step_agonist {self.m2.step_agonist} span {span:.2f} normalised, more than a servo's "
-                    "0..1 range (seed 000's 0.05/0.025 would need 2.0); keep the 2:1 ratio and scale "
-                    "them down, e.g. 0.01/0.005 as the twin does (docs/hardware.md)"
-                )
+        hand.check_params(params, self.motion)
 
     @property
-    def roles(self) -> tuple[str, str]:
-        return ROLES[self.hand]
+    def roles(self) -> tuple[str, ...]:
+        """The hand's servo roles, in OpenHand servo-index order."""
+        return get_hand(self.hand).roles
 
     def with_overrides(self, *, port: str | None = None, protocol: int | None = None,
                        exit_policy: str | None = None) -> GripperConfig:

@@ -21,12 +21,13 @@ with errors naming file and key)::
     antagonist = 0.7
     agonist = 0.3
 
-    [classes]                         # motor steps -> location classes
+    [classes]                         # motor steps -> location classes: the hand's ClassMap
     n_classes = 40
     step_antagonist = 0.01            # M2: class k = k steps down from the grasp
     step_agonist = 0.005
     # GR2 instead: range_lo / range_hi, motor-space d = (a_left - a_right)/2 relative to the
-    # grasp; class k at d = range_lo + k (range_hi - range_lo) / (n_classes - 1)
+    # grasp; class k at d = range_lo + k (range_hi - range_lo) / (n_classes - 1).
+    # Each hand's keys: inhand.hub.hands.m2.M2Classes, inhand.hub.hands.gr2.Gr2Classes, ...
 
 :func:`inhand.hub.gripper.calibrate.calibrate` finds the values on the bus;
 :meth:`Calibration.from_config` takes everything from the config instead (no grasp pose).
@@ -41,11 +42,13 @@ import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 from inhand.common.atomic import write_text_atomic
-from inhand.common.config import ConfigError, load, setting
-from inhand.hub.gripper.base import ROLES, CalibrationError, GripperConfig
+from inhand.common.config import ConfigError, chosen_table, from_dict, load, setting
+from inhand.hub.gripper.base import CalibrationError, GripperConfig
+from inhand.hub.gripper.hand import UnknownHandError, get_hand
+from inhand.hub.gripper.settings import ClassMap
 
 log = logging.getLogger(__name__)
 
@@ -111,49 +114,45 @@ class ServoCalibration:
         return min(max(int(ticks), self.min_ticks), self.max_ticks)
 
 
-@dataclass(frozen=True)
-class ClassMap:
-    """Motor steps -> location classes. M2: ``step_antagonist``/``step_agonist`` (normalised per
-    class, class 0 = the grasp). GR2: ``range_lo``/``range_hi`` in motor space relative to
-    the grasp, class 0 at ``range_lo``, C-1 at ``range_hi``."""
-
-    n_classes: int = setting(40, lo=2, hi=1000)
-    step_antagonist: float = setting(0.0, lo=0.0, hi=0.5)
-    step_agonist: float = setting(0.0, lo=0.0, hi=0.5)
-    range_lo: float = setting(0.0, lo=-1.0, hi=0.0)
-    range_hi: float = setting(0.0, lo=0.0, hi=1.0)
-
-    @property
-    def increment(self) -> float:
-        """GR2: motor-space d per class."""
-        return (self.range_hi - self.range_lo) / (self.n_classes - 1)
+def _class_table(data: Mapping[str, Any], source: str, prefix: str) -> tuple[frozenset[str], Any]:
+    """``[classes]`` as the class map of the file's hand."""
+    name = data.get("hand")
+    if not isinstance(name, str) or "classes" not in data:
+        return frozenset({"classes"}), None  # Calibration reports what is missing
+    try:
+        hand = get_hand(name)
+    except UnknownHandError as exc:
+        raise ConfigError(f"{source}: key {prefix + 'hand'!r}: {exc}") from None
+    return frozenset({"classes"}), from_dict(hand.classes, data["classes"], source=source, prefix=f"{prefix}classes.")
 
 
 @dataclass(frozen=True)
 class Calibration:
     """Everything the driver needs to map classes to ticks safely (see the module docstring)."""
 
-    hand: Literal["m2", "gr2"]
+    hand: str
     servos: dict[str, ServoCalibration]
-    classes: ClassMap
+    classes: ClassMap = chosen_table(_class_table)  # the hand's own ClassMap subclass
     grasp: dict[str, float] = field(default_factory=dict)
     source: Literal["bus", "config"] = "config"
     created: str = ""
     protocol: int = setting(2, lo=1, hi=2)
 
     def __post_init__(self) -> None:
-        roles = ROLES[self.hand]
+        hand = get_hand(self.hand)
+        roles = hand.roles
+        if self.classes is None:
+            raise ValueError("missing required table [classes]")
+        if not isinstance(self.classes, hand.classes):
+            raise ValueError(f"classes: the {self.hand}'s class map is a {hand.classes.__name__}, "
+                             f"got {type(self.classes).__name__}")
         object.__setattr__(self, "servos", dict(self.servos))
         object.__setattr__(self, "grasp", dict(self.grasp))
         if set(self.servos) != set(roles):
             raise ValueError(f"servos: the {self.hand} has servos {list(roles)}, got {sorted(self.servos)}")
         if self.grasp and set(self.grasp) != set(roles):
             raise ValueError(f"grasp: give a position for each of {list(roles)}, got {sorted(self.grasp)}")
-        c = self.classes
-        if self.hand == "m2" and (c.step_antagonist <= 0 or c.step_agonist <= 0):
-            raise ValueError("classes: the m2 needs step_antagonist and step_agonist > 0")
-        if self.hand == "gr2" and not c.range_lo < c.range_hi:
-            raise ValueError(f"classes: the gr2 needs range_lo < range_hi, got {c.range_lo}, {c.range_hi}")
+        hand.check_classes(self.classes)
 
     @classmethod
     def from_config(cls, cfg: GripperConfig) -> Calibration:
@@ -162,11 +161,7 @@ class Calibration:
         for role, s in cfg.servos.items():
             ends = sorted((round(s.lo * TICKS_MAX), round(s.hi * TICKS_MAX)))
             servos[role] = ServoCalibration(s.id, s.lo, s.hi, s.reversed, ends[0], ends[1])
-        if cfg.hand == "m2":
-            classes = ClassMap(cfg.motion.n_classes, step_antagonist=cfg.m2.step_antagonist,
-                               step_agonist=cfg.m2.step_agonist)
-        else:
-            classes = ClassMap(cfg.motion.n_classes, range_lo=cfg.gr2.range_lo, range_hi=cfg.gr2.range_hi)
+        classes = get_hand(cfg.hand).class_map(cfg.params, cfg.motion.n_classes)
         return cls(cfg.hand, servos, classes, source="config", protocol=cfg.bus.protocol)
 
     def with_grasp(self, grasp: Mapping[str, float]) -> Calibration:

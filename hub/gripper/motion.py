@@ -1,6 +1,6 @@
 """The plan engine both hands share; a hand only says *where* its servos go.
 
-A hand (:mod:`inhand.hub.gripper.m2`, :mod:`inhand.hub.gripper.gr2`) turns a move into a :class:`Plan`:
+A hand (:mod:`inhand.hub.hands.m2`, :mod:`inhand.hub.hands.gr2`, ...) turns a move into a :class:`Plan`:
 per servo a normalised goal, a torque limit and a mode ("position": the servo must arrive;
 "press": torque-limited with the goal beyond the object, it stops where the object pushes
 back with that torque). This module (:class:`PlanEngine`, the base of :class:`~inhand.hub.gripper.driver.ServoGripper`)

@@ -147,8 +147,13 @@ class RigEnvironment:
         return None if w is None else float(w.pose)
 
 
-def make_targets(cfg: HubConfig, csv: str | None = None) -> np.ndarray:
-    lo, hi = cfg.object.label_lo, cfg.object.label_hi
+def make_targets(cfg: HubConfig, csv: str | None = None, *, lo: float | None = None,
+                 hi: float | None = None) -> np.ndarray:
+    """The configured trajectory (label units) over ``[object] label_lo..label_hi``, or over
+    ``lo..hi`` where given (an offline run: the training sets' class range); ``csv``: a file's
+    column ``target`` instead, checked against the range."""
+    lo = cfg.object.label_lo if lo is None else lo
+    hi = cfg.object.label_hi if hi is None else hi
     m = cfg.manipulate
     if csv:
         return from_csv(csv, lo=lo, hi=hi)

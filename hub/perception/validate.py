@@ -44,15 +44,6 @@ log = logging.getLogger(__name__)
 DEFAULT_ITERATIONS = 1000
 RESULTS_SCHEMA = "inhand-validation-results/1"
 
-# The regions the papers report, as half-open ranges of class values in label units: seed 000
-# Sec. IV-B (TacThumb, mm from the start of the range: near the tip vs the rest), seed 001
-# Sec. IV-B (GR2 with the 20 mm cylinder, deg: the harder mid range and the rest).
-PAPER_REGIONS: dict[str, dict[str, tuple[float, float]]] = {
-    "m2": {"0-5 mm": (0.0, 5.0), "5-20 mm": (5.0, math.inf)},
-    "gr2": {"-34 to -6 deg": (-math.inf, -6.0), "-6 to 18 deg": (-6.0, 18.0), "18 to 32 deg": (18.0, math.inf)},
-}
-
-
 class Scorer(Protocol):
     """What the Monte Carlo needs of a fitted model (any :class:`LocationMethod`, or the bare
     :class:`~inhand.hub.perception.histogram.HistogramModel`)."""

@@ -72,7 +72,7 @@ limits = [0.1, 0.7]
         ('[rig]\nname="a"\nhand="m2"\n[zenoh]\nleese_ms = 3', "unknown key 'zenoh.leese_ms'"),
         ('rate = "fast"\n[rig]\nname="a"\nhand="m2"', "key 'rate' must be a number"),
         ('rate = 1000.0\n[rig]\nname="a"\nhand="m2"', "key 'rate' = 1000.0 is out of range 0.1..500.0"),
-        ('[rig]\nname="a"\nhand="m3"', "key 'rig.hand' = 'm3' is not one of 'm2', 'gr2'"),
+        ('[rig]\nname="a"\nhand="m 3"', "hand 'm 3' is not a valid name"),
         ('[rig]\nname="a/b"\nhand="m2"', "rig name 'a/b' is not a valid name"),
         ('rate = 3', "missing required key 'rig'"),
         ('[rig]\nname="a"\nhand="m2"\n[servos.x]\nid = 300', "key 'servos.x.id' = 300 is out of range"),

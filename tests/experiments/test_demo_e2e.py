@@ -51,10 +51,10 @@ def test_quick_demo_writes_both_hands_results_report_and_figures(tmp_path: Path)
         row = next(r for r in res["runs"] if r["hand"] == hand)
         online = load_twin_config(out / hand / "twin-online.toml")
         assert online.object.placement_mm == pytest.approx(row["training_placement_mm"] + offset)
-        sigma = (online.plant.m2 if hand == "m2" else online.plant.gr2).slip.placement_sigma_mm
+        sigma = online.plant.slip.placement_sigma_mm
         base = load_twin_config(REPO / f"deploy/rigs/{hand}/twin.toml")
         assert sigma == (row["online_placement_sigma_mm"] if hand == "gr2" else
-                         base.plant.m2.slip.placement_sigma_mm)
+                         base.plant.slip.placement_sigma_mm)
         assert (out / hand / "logs" / "online").is_dir()
     report = (out / "report.md").read_text()
     assert "| M2 | paper |" in report and "| GR2 | improved |" in report

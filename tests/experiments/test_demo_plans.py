@@ -70,11 +70,11 @@ def test_the_online_twin_places_the_object_from_the_training_grasps_within_a_jig
                       placement_sigma_mm=GR2_ONLINE_PLACEMENT_SIGMA_MM)
     online = load_twin_config(out)
     assert online.object.placement_mm == pytest.approx(0.3 - 1.25)
-    assert online.plant.gr2.slip.placement_sigma_mm == GR2_ONLINE_PLACEMENT_SIGMA_MM
-    assert cfg.plant.gr2.slip.placement_sigma_mm > GR2_ONLINE_PLACEMENT_SIGMA_MM  # tighter than training
+    assert online.plant.slip.placement_sigma_mm == GR2_ONLINE_PLACEMENT_SIGMA_MM
+    assert cfg.plant.slip.placement_sigma_mm > GR2_ONLINE_PLACEMENT_SIGMA_MM  # tighter than training
     # the rest of the slip model is the calibrated twin's
-    assert dataclasses.replace(online.plant.gr2.slip, placement_sigma_mm=cfg.plant.gr2.slip.placement_sigma_mm) \
-        == cfg.plant.gr2.slip
+    assert dataclasses.replace(online.plant.slip, placement_sigma_mm=cfg.plant.slip.placement_sigma_mm) \
+        == cfg.plant.slip
     gr2 = next(p for p in plans(quick=True) if p.hand == "gr2")
     assert gr2.online_placement_sigma_mm == GR2_ONLINE_PLACEMENT_SIGMA_MM
     assert next(p for p in plans(quick=True) if p.hand == "m2").online_placement_sigma_mm is None

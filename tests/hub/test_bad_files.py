@@ -254,7 +254,7 @@ EXPECT = {
     "hub-edge-config-instead": "unknown key 'calibrate'", "hub-unknown-policy": "'abort', 'resume'",
     "hub+gripper-gripper-of-another-rig": "hand 'gr2' does not match rig hand 'm2'",
     "edge+reference-reference-of-another-rig": "taken for gr2/left, not m2/thumb",
-    "twin-gr2-sensors-on-an-m2": "a GR2 sensor must be kind = 'tactip'",
+    "twin-gr2-sensors-on-an-m2": "[plant.m2] is not this rig's hand (gr2)",
     "dataset-truncated": "truncated", "dataset-empty": "empty (0 bytes)", "dataset-altered": "checksum mismatch",
     "dataset-toml-instead": "not an .npz (zip) file", "dataset-plain-npy": "single numpy array (.npy)",
     "dataset-future-version": "version 99 is not supported",
@@ -311,6 +311,21 @@ def test_gr2_sets_given_to_the_m2_hub_manipulate_are_refused_naming_the_file(tmp
     assert "Traceback" not in r.stderr and f"{gr2}: a dataset of another rig" in r.stderr, r.stderr
     assert "'gr2' hand" in r.stderr and "['left', 'right']" in r.stderr
     assert "no-servo-here" not in r.stderr  # refused before the servo bus was opened
+    assert not (tmp_path / "out" / "results.json").exists()
+
+
+def test_offline_manipulate_refuses_a_test_set_of_another_rig_and_a_missing_test(tmp_path: Path) -> None:
+    m2 = tmp_path / "m2"
+    gr2 = tmp_path / "gr2"
+    m2.mkdir(), gr2.mkdir()
+    train, test = _npz(m2, "m2"), _npz(gr2, "gr2")
+    base = ["-m", "inhand.hub.cli", "manipulate", "--offline", "--config", str(M2 / "hub.toml"),
+            "--train", str(train), "--out", str(tmp_path / "out")]
+    r = run_cli([*base, "--test", str(test)], tmp_path)
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    assert str(test) in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    r = run_cli(base, tmp_path)
+    assert r.returncode == 2 and "--offline needs --test" in r.stderr, r.stderr
     assert not (tmp_path / "out" / "results.json").exists()
 
 

@@ -279,6 +279,31 @@ def test_the_command_line_and_the_daemon_manipulate_alike(hub: Hub, tmp_path: Pa
     assert all(isinstance(r["mean_error"], float) and len(r["true"]) == 3 for r in (alone, daemon))
 
 
+def test_offline_the_command_line_and_the_daemon_give_the_same_figures(hub: Hub, tmp_path: Path) -> None:
+    """The papers' virtual environment through both front ends: with the same sets, method and
+    seed, the same results.json, figure for figure."""
+    (m,) = hub.ask(kind="manipulate", train=("train-a",), test=("train-a",), method="paper", moves=25,
+                   out="offline-a")
+    assert m.state == "queued", m.message
+    last = wait_for(hub.session, RIG, m.job_id, timeout=60)
+    assert last.state == "done" and "25 offline moves" in last.message, last.message
+    daemon = json.loads((hub.root / "offline-a" / "results.json").read_text())
+    sets = str(hub.root / "train-a" / "set_01.npz")
+    cli = subprocess.run(
+        [sys.executable, "-m", "inhand.hub.cli", "manipulate", "--offline", "--config", str(hub.hub_toml),
+         "--train", sets, "--test", sets, "--method", "paper", "--moves", "25", "--frames", "2",
+         "--out", str(tmp_path)],
+        cwd=REPO, capture_output=True, text=True, timeout=120, env={"PATH": "/usr/bin:/bin", "PYTHONUNBUFFERED": "1"})
+    assert cli.returncode == 0, cli.stdout + cli.stderr
+    assert "25 offline moves, mean error" in cli.stdout and (tmp_path / "trajectory.png").stat().st_size > 1000
+    alone = json.loads((tmp_path / "results.json").read_text())
+    assert set(daemon) - {"job"} == set(alone) and alone["mode"] == daemon["mode"] == "offline"
+    for key in set(alone) - {"train", "test"}:
+        assert alone[key] == daemon[key], key
+    assert daemon["train"] == daemon["test"] == ["train-a/set_01.npz"] and alone["test"] == [sets]
+    assert isinstance(alone["mean_error"], float) and len(alone["estimates"]) == 25
+
+
 def test_sigterm_during_a_job_stops_the_move_and_exits_0(hub: Hub) -> None:
     (c,) = hub.ask(kind="collect", out="interrupted", sets=1, frames=6)
     assert c.state == "queued", c.message

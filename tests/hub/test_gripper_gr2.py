@@ -6,8 +6,8 @@ import math
 
 import pytest
 
-from inhand.hub.gripper import Gr2Gripper
 from inhand.hub.gripper.calibration import Calibration
+from inhand.hub.hands.gr2 import Gr2Gripper
 from inhand.twin.config import load_twin_config
 from inhand.twin.gr2_plant import GR2_RANGES_DEG, gr2_range_deg
 from inhand.twin.plant import ServoMap
@@ -22,7 +22,7 @@ both = pytest.mark.parametrize("protocol", [1, 2])
 def test_shipped_config_agrees_with_the_twin():
     cfg = gripper_config("gr2", "/dev/ttyUSB0", 2)
     twin = load_twin_config(REPO / "deploy" / "rigs" / "gr2" / "twin.toml")
-    p = twin.plant.gr2
+    p = twin.plant
     cal = Calibration.from_config(cfg)
     for role, m in (("left", p.left), ("right", p.right)):
         s = cfg.servos[role]
@@ -32,9 +32,9 @@ def test_shipped_config_agrees_with_the_twin():
     # the configured motor-space range is the twin's for its cylinder (Table I through its geometry)
     lo, hi = gr2_range_deg(twin.object.diameter_mm)
     r = twin.object.diameter_mm / 2
-    assert cfg.gr2.range_lo == pytest.approx(math.radians(lo) * r / p.roll_mm, abs=5e-4)
-    assert cfg.gr2.range_hi == pytest.approx(math.radians(hi) * r / p.roll_mm, abs=5e-4)
-    assert (cfg.torque.hold, cfg.gr2.overshoot, cfg.servos["left"].hi) == (0.2, 0.15, 0.7)  # OpenHand's
+    assert cfg.params.range_lo == pytest.approx(math.radians(lo) * r / p.roll_mm, abs=5e-4)
+    assert cfg.params.range_hi == pytest.approx(math.radians(hi) * r / p.roll_mm, abs=5e-4)
+    assert (cfg.torque.hold, cfg.params.overshoot, cfg.servos["left"].hi) == (0.2, 0.15, 0.7)  # OpenHand's
 
 
 @both

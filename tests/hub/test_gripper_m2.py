@@ -8,12 +8,11 @@ import math
 import pytest
 
 from inhand.common.config import ConfigError, from_dict
-from inhand.hub.gripper import M2Gripper, make_gripper
+from inhand.hub.gripper import make_gripper
 from inhand.hub.gripper.base import (
     GripperConfig,
     GripperLimitError,
     GripperStateError,
-    M2Config,
     ServoConfig,
 )
 from inhand.hub.gripper.calibrate import calibrate
@@ -22,6 +21,7 @@ from inhand.hub.gripper.calibration import (
     load_calibration,
     save_calibration,
 )
+from inhand.hub.hands.m2 import M2Config, M2Gripper
 from inhand.twin.config import load_twin_config
 from inhand.twin.plant import ServoMap
 from tests.gripper_rig import REPO, TORQUE, gripper_config, twin_rig
@@ -35,12 +35,12 @@ both = pytest.mark.parametrize("protocol", [1, 2])
 # ---------------------------------------------------------------------------- config
 def test_shipped_config_agrees_with_the_twin():
     cfg = gripper_config("m2", "/dev/ttyUSB0", 2)
-    twin = load_twin_config(REPO / "deploy" / "rigs" / "m2" / "twin.toml").plant.m2
+    twin = load_twin_config(REPO / "deploy" / "rigs" / "m2" / "twin.toml").plant
     assert cfg.bus.port == "/dev/ttyUSB0" and cfg.bus.baudrate == 1_000_000
     for role, m in (("antagonist", twin.antagonist), ("agonist", twin.agonist)):
         s = cfg.servos[role]
         assert (s.id, s.lo, s.hi, s.reversed) == (m.id, m.lo, m.hi, m.reversed)
-    assert (cfg.m2.step_antagonist, cfg.m2.step_agonist) == (twin.step_antagonist, twin.step_agonist)
+    assert (cfg.params.step_antagonist, cfg.params.step_agonist) == (twin.step_antagonist, twin.step_agonist)
     # the driver's tick mapping is the twin's, tick for tick
     cal = Calibration.from_config(cfg)
     for role, m in (("antagonist", twin.antagonist), ("agonist", twin.agonist)):
@@ -53,7 +53,7 @@ def test_paper_step_is_the_default_and_cannot_make_40_classes():
     with pytest.raises(ConfigError, match=r"span 1\.95 normalised.*2\.0"):
         from_dict(GripperConfig, {"hand": "m2"}, source="m2.toml")
     ten = from_dict(GripperConfig, {"hand": "m2", "motion": {"n_classes": 10}}, source="m2.toml")
-    assert ten.m2.step_antagonist == 0.05  # fits: 9 x 0.05
+    assert ten.params.step_antagonist == 0.05  # fits: 9 x 0.05
 
 
 def test_config_errors_name_the_key():
@@ -89,7 +89,7 @@ def test_grasp_closes_under_the_grasp_torque_until_contact(protocol):
         assert truth.in_contact and truth.grip_force_n == pytest.approx(0.2 * 15.0, abs=0.5)
         assert state.grasped and state.class_position == 0.0
         assert abs(truth.pose) < 0.5  # the twin's grasp: pose 0 mm
-        assert g.start_pose()["antagonist"] == pytest.approx(rig.config.m2.open_antagonist, abs=1e-3)
+        assert g.start_pose()["antagonist"] == pytest.approx(rig.config.params.open_antagonist, abs=1e-3)
 
 
 def test_grasp_with_the_wrong_direction_says_so():

@@ -23,10 +23,11 @@ from inhand.hub.dynamixel.errors import (
     ServoCorruptError,
     ServoTimeoutError,
 )
-from inhand.hub.gripper import M2Gripper, make_gripper
+from inhand.hub.gripper import make_gripper
 from inhand.hub.gripper.base import GripperCommError, GripperFault, GripperLimitError
 from inhand.hub.gripper.calibration import Calibration
 from inhand.hub.gripper.safety import GoalGuard
+from inhand.hub.hands.m2 import M2Gripper
 from tests.gripper_rig import REPO, TORQUE, twin_rig, wait_for
 
 pytestmark = pytest.mark.system  # processes, Zenoh sessions or a pty: not in make test-fast

@@ -42,7 +42,7 @@ from inhand.common.session import StopFlag, loopback_config, open_session
 from inhand.hub.client import ClientError, request_raw, wait_for
 from inhand.hub.config import load_hub_config
 from inhand.hub.daemon import HubDaemon
-from inhand.hub.gripper import M2Gripper
+from inhand.hub.hands.m2 import M2Gripper
 from inhand.hub.jobs import CLIENT_RE, DataRoot
 from inhand.twin.config import load_twin_config
 from inhand.twin.synth import SynthPlan, write_sets

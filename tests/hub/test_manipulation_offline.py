@@ -149,3 +149,22 @@ def test_frames_are_scored_in_the_direction_of_the_last_move_that_went_somewhere
     rec = _Recorder(40, peak=False)
     manipulate(TestSetEnvironment(down, start=0, seed=0), rec, np.full(4, 10.0), down.class_values)
     assert rec.directions == [-1, -1, -1, -1]
+
+
+def test_the_offline_task_repeats_for_a_seed_and_scores_every_move(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    from inhand.hub.config import load_hub_config
+    from inhand.hub.tasks import manipulate_offline_task
+    from tests.conftest import REPO
+
+    cfg = load_hub_config(REPO / "deploy" / "rigs" / "m2" / "hub.toml")
+    rng = np.random.default_rng(5)
+    train, test = synthetic_world(rng, 3, 1.0), synthetic_world(rng, 2, 1.0)  # noisy: draws matter
+
+    def run(seed: int) -> dict[str, object]:
+        return manipulate_offline_task(cfg, "paper", train, test, names=["a"], test_names=["b"], seed=seed, moves=30)
+
+    a, b, c = run(1), run(1), run(2)
+    assert a == b and a["estimates"] != c["estimates"]
+    assert a["mode"] == "offline" and a["moves"] == 30 and a["start_class"] == 0  # the M2 grasps at class 0
+    assert isinstance(a["mean_error"], float) and len(a["true"]) == 30
+    assert min(a["targets"]) >= train.class_values[0] and max(a["targets"]) <= train.class_values[-1]

@@ -7,10 +7,10 @@ import json
 import numpy as np
 import pytest
 
+from inhand.hub.gripper.hand import get_hand
 from inhand.hub.perception.features import FeatureSet
 from inhand.hub.perception.improved import make_method
 from inhand.hub.perception.validate import (
-    PAPER_REGIONS,
     _sample_frames,
     calibration_report,
     markdown_per_class,
@@ -63,7 +63,7 @@ def test_errors_per_class_overall_and_by_region():
 
 def test_paper_regions_split_the_tacthumb_range():
     test = toy_test(n_classes=40)
-    r = monte_carlo(OffByOne(40, 0.5), test, iterations=5, regions=PAPER_REGIONS["m2"])
+    r = monte_carlo(OffByOne(40, 0.5), test, iterations=5, regions=get_hand("m2").regions)
     assert r.regions["0-5 mm"].n_classes == 10 and r.regions["5-20 mm"].n_classes == 30
     assert r.to_dict()["regions"]["5-20 mm"]["hi"] is None  # infinity is not JSON
 

@@ -1,5 +1,10 @@
 """The Yale OpenHand GR2 (seed 001): two fingers, a shifting position-torque scheme.
 
+Everything the software knows of the GR2 is here: its table of the gripper config (``[gr2]``,
+:class:`Gr2Config`), its class map (:class:`Gr2Classes`), its plans (:class:`Gr2Gripper`) and
+the hand (:class:`Gr2Hand`: roles, defaults, units, the paper's regions, the grasp in the
+centre of the range). Its twin is :mod:`inhand.twin.gr2_plant`.
+
 Servos: ``left`` and ``right`` (the right one usually mirrored: ``reversed = true``). The
 motor-space coordinate is ``d = (a_left - a_right) / 2`` (normalised); the grasp's ``d`` is
 the origin of the class map. Class k lies at ``d = range_lo + k (range_hi - range_lo) / (C-1)``
@@ -22,12 +27,51 @@ orientation.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
 
+from inhand.common.config import setting
 from inhand.hub.gripper.driver import ServoGripper
+from inhand.hub.gripper.hand import Hand, register_hand
 from inhand.hub.gripper.motion import Drive, Plan, Reading
+from inhand.hub.gripper.settings import ClassMap, ServoConfig
 
-__all__ = ["Gr2Gripper"]
+__all__ = ["HAND", "Gr2Classes", "Gr2Config", "Gr2Gripper", "Gr2Hand"]
+
+
+@dataclass(frozen=True)
+class Gr2Config:
+    """The GR2's table of the gripper config (``[gr2]``), its position-torque scheme:
+    ``overshoot`` (normalised) puts the torque-limited finger's goal beyond the object
+    (OpenHand ~0.15); ``range_lo``/``range_hi``: the object's range in motor space
+    ``d = (a_left - a_right) / 2`` relative to the grasp (defaults: a 20 mm cylinder's
+    -34.4..32.3 deg, seed 001 Table I, in the twin's geometry); ``open``: both fingers'
+    normalised position when released."""
+
+    overshoot: float = setting(0.15, lo=0.0, hi=1.0)
+    range_lo: float = setting(-0.150, lo=-1.0, hi=0.0)
+    range_hi: float = setting(0.141, lo=0.0, hi=1.0)
+    open: float = setting(0.0, lo=0.0, hi=1.0)
+
+    def __post_init__(self) -> None:
+        if not self.range_lo < self.range_hi:
+            raise ValueError(f"range_lo ({self.range_lo}) must be below range_hi ({self.range_hi})")
+
+
+@dataclass(frozen=True)
+class Gr2Classes(ClassMap):
+    """The GR2's class map: ``range_lo``/``range_hi`` in motor space relative to the grasp,
+    class 0 at ``range_lo``, C-1 at ``range_hi``."""
+
+    range_lo: float = setting(0.0, lo=-1.0, hi=0.0)
+    range_hi: float = setting(0.0, lo=0.0, hi=1.0)
+
+    @property
+    def increment(self) -> float:
+        """Motor-space d per class."""
+        return (self.range_hi - self.range_lo) / (self.n_classes - 1)
 
 
 class Gr2Gripper(ServoGripper):
@@ -35,9 +79,20 @@ class Gr2Gripper(ServoGripper):
 
     hand = "gr2"
 
+    @property
+    def _params(self) -> Gr2Config:
+        p: Gr2Config = self.config.params
+        return p
+
+    @property
+    def _classes(self) -> Gr2Classes:
+        c = self._cal.classes
+        assert isinstance(c, Gr2Classes)
+        return c
+
     def _offset(self, c: float) -> float:
         """Motor-space d of class ``c`` relative to the grasp."""
-        m = self._cal.classes
+        m = self._classes
         return m.range_lo + c * m.increment
 
     def _pose_at(self, c: float) -> dict[str, float]:
@@ -47,7 +102,7 @@ class Gr2Gripper(ServoGripper):
 
     def _class_of(self, norm: Mapping[str, float]) -> float:
         g = self.start_pose()
-        m = self._cal.classes
+        m = self._classes
         dd = (norm["left"] - norm["right"]) / 2.0 - (g["left"] - g["right"]) / 2.0
         return (dd - m.range_lo) / m.increment
 
@@ -55,11 +110,11 @@ class Gr2Gripper(ServoGripper):
         pose = self._pose_at(c_to)
         pusher, follower = ("left", "right") if c_to >= c_from else ("right", "left")
         t = self.config.torque
-        beyond = min(1.0, pose[follower] + self.config.gr2.overshoot)
+        beyond = min(1.0, pose[follower] + self._params.overshoot)
         return Plan((Drive(follower, beyond, t.hold, "press"), Drive(pusher, pose[pusher], t.max, "position")), pose)
 
     def _ticks_per_class(self) -> dict[str, float]:
-        inc = self._cal.classes.increment
+        inc = self._classes.increment
         return {role: inc * abs(self._servo(role).ticks_per_unit) for role in ("left", "right")}
 
     def _grasp_plan(self) -> Plan:
@@ -69,7 +124,7 @@ class Gr2Gripper(ServoGripper):
     def _after_contact(self, readings: Mapping[str, Reading]) -> Plan:
         t = self.config.torque
         here = {role: self._servo(role).to_norm(r.position) for role, r in readings.items()}
-        beyond = min(1.0, here["right"] + self.config.gr2.overshoot)
+        beyond = min(1.0, here["right"] + self._params.overshoot)
         return Plan((Drive("right", beyond, t.hold, "press"), Drive("left", here["left"], t.max, "position")), here)
 
     def _start_pose(self, plan: Plan, readings: Mapping[str, Reading]) -> dict[str, float]:
@@ -77,12 +132,43 @@ class Gr2Gripper(ServoGripper):
         return {role: self._servo(role).to_norm(r.position) for role, r in readings.items()}
 
     def _open_plan(self) -> Plan:
-        a, top = self.config.gr2.open, self.config.torque.max
+        a, top = self._params.open, self.config.torque.max
         pose = {"left": a, "right": a}
         return Plan(tuple(Drive(role, x, top, "position") for role, x in pose.items()), pose)
 
     def _home_class(self) -> float:
-        return -self._cal.classes.range_lo / self._cal.classes.increment
+        return -self._classes.range_lo / self._classes.increment
 
     def _nominal_from(self, goals: Mapping[str, float], present: Mapping[str, float]) -> dict[str, float]:
         return dict(present)
+
+
+class Gr2Hand(Hand):
+    """The GR2 as the software knows it (see the module docstring)."""
+
+    name = "gr2"
+    roles = ("left", "right")
+    default_servos = {"left": ServoConfig(1, 0.05, 0.7), "right": ServoConfig(2, 0.05, 0.7, reversed=True)}
+    params = Gr2Config
+    classes = Gr2Classes
+    driver = Gr2Gripper
+    units = "deg"
+    label = "orientation"
+    # Seed 001 Sec. IV-B (the 20 mm cylinder, deg): the harder mid range and the rest.
+    regions = {"-34 to -6 deg": (-math.inf, -6.0), "-6 to 18 deg": (-6.0, 18.0), "18 to 32 deg": (18.0, math.inf)}
+    twin = "inhand.twin.gr2_plant"
+
+    def class_map(self, params: Any, n_classes: int) -> Gr2Classes:
+        return Gr2Classes(n_classes, range_lo=params.range_lo, range_hi=params.range_hi)
+
+    def check_classes(self, classes: ClassMap) -> None:
+        lo, hi = getattr(classes, "range_lo", 0.0), getattr(classes, "range_hi", 0.0)
+        if not isinstance(classes, Gr2Classes) or not lo < hi:
+            raise ValueError(f"classes: the gr2 needs range_lo < range_hi, got {lo}, {hi}")
+
+    def grasp_class(self, n_classes: int) -> int:
+        # the fingers close on the object in the middle of its range of orientations
+        return n_classes // 2
+
+
+HAND = register_hand(Gr2Hand())

@@ -1,5 +1,10 @@
 """The Yale OpenHand M2 (seed 000): one finger on an antagonist/agonist tendon pair.
 
+Everything the software knows of the M2 is here: its table of the gripper config (``[m2]``,
+:class:`M2Config`), its class map (:class:`M2Classes`), its plans (:class:`M2Gripper`) and
+the hand (:class:`M2Hand`: roles, defaults, units, the paper's regions). Its twin is
+:mod:`inhand.twin.m2_plant`.
+
 Servo 0 is the antagonist, servo 1 the agonist (their IDs come from the config). Both are
 position-controlled at ``torque.max`` (OpenHand 0.4) while the object rolls.
 
@@ -17,12 +22,44 @@ position-controlled at ``torque.max`` (OpenHand 0.4) while the object rolls.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
 
+from inhand.common.config import setting
 from inhand.hub.gripper.driver import ServoGripper
+from inhand.hub.gripper.hand import Hand, register_hand
 from inhand.hub.gripper.motion import Drive, Plan, Reading
+from inhand.hub.gripper.settings import ClassMap, MotionConfig, ServoConfig
 
-__all__ = ["M2Gripper"]
+__all__ = ["HAND", "M2Classes", "M2Config", "M2Gripper", "M2Hand"]
+
+
+@dataclass(frozen=True)
+class M2Config:
+    """The M2's table of the gripper config (``[m2]``): its rolling step and open pose
+    (normalised).
+
+    The defaults are seed 000's step (antagonist released by 0.05, agonist tightened by 0.025
+    per step down). 40 of those need 2.0 normalised, more than one servo's 0..1 range, so a
+    40-class config must scale them (the shipped one and the twin use 0.01 / 0.005, same 2:1
+    ratio): :meth:`M2Hand.check_params` says so.
+    """
+
+    step_antagonist: float = setting(0.05, lo=1e-4, hi=0.5)
+    step_agonist: float = setting(0.025, lo=1e-4, hi=0.5)
+    open_antagonist: float = setting(0.7, lo=0.0, hi=1.0)
+    open_agonist: float = setting(0.25, lo=0.0, hi=1.0)
+
+
+@dataclass(frozen=True)
+class M2Classes(ClassMap):
+    """The M2's class map: ``step_antagonist``/``step_agonist`` normalised per class, class 0 =
+    the grasp, class k = k steps down the thumb."""
+
+    step_antagonist: float = setting(0.0, lo=0.0, hi=0.5)
+    step_agonist: float = setting(0.0, lo=0.0, hi=0.5)
 
 
 class M2Gripper(ServoGripper):
@@ -30,8 +67,14 @@ class M2Gripper(ServoGripper):
 
     hand = "m2"
 
+    @property
+    def _params(self) -> M2Config:
+        p: M2Config = self.config.params
+        return p
+
     def _steps(self) -> tuple[float, float]:
         c = self._cal.classes
+        assert isinstance(c, M2Classes)
         return c.step_antagonist, c.step_agonist
 
     def _pose_at(self, c: float) -> dict[str, float]:
@@ -57,12 +100,12 @@ class M2Gripper(ServoGripper):
 
     def _grasp_plan(self) -> Plan:
         t = self.config.torque
-        return Plan((Drive("antagonist", self.config.m2.open_antagonist, t.max, "position"),
+        return Plan((Drive("antagonist", self._params.open_antagonist, t.max, "position"),
                      Drive("agonist", 1.0, t.grasp, "press")), {})
 
     def _after_contact(self, readings: Mapping[str, Reading]) -> Plan:
         top = self.config.torque.max
-        pose = {"antagonist": self.config.m2.open_antagonist,
+        pose = {"antagonist": self._params.open_antagonist,
                 "agonist": self._servo("agonist").to_norm(readings["agonist"].position)}
         return Plan(tuple(Drive(role, a, top, "position") for role, a in pose.items()), pose)
 
@@ -71,7 +114,7 @@ class M2Gripper(ServoGripper):
         return {role: self._servo(role).to_norm(self._servo(role).to_ticks(a)) for role, a in plan.nominal.items()}
 
     def _open_plan(self) -> Plan:
-        m2, top = self.config.m2, self.config.torque.max
+        m2, top = self._params, self.config.torque.max
         pose = {"antagonist": m2.open_antagonist, "agonist": m2.open_agonist}
         return Plan(tuple(Drive(role, a, top, "position") for role, a in pose.items()), pose)
 
@@ -80,3 +123,39 @@ class M2Gripper(ServoGripper):
 
     def _nominal_from(self, goals: Mapping[str, float], present: Mapping[str, float]) -> dict[str, float]:
         return dict(goals)
+
+
+class M2Hand(Hand):
+    """The M2 as the software knows it (see the module docstring)."""
+
+    name = "m2"
+    roles = ("antagonist", "agonist")
+    default_servos = {"antagonist": ServoConfig(1, 0.05, 0.6), "agonist": ServoConfig(2, 0.05, 0.6)}
+    params = M2Config
+    classes = M2Classes
+    driver = M2Gripper
+    units = "mm"
+    label = "position along the thumb"
+    # Seed 000 Sec. IV-B: mm from the start of the range, near the tip vs the rest.
+    regions = {"0-5 mm": (0.0, 5.0), "5-20 mm": (5.0, math.inf)}
+    twin = "inhand.twin.m2_plant"
+
+    def class_map(self, params: Any, n_classes: int) -> M2Classes:
+        return M2Classes(n_classes, step_antagonist=params.step_antagonist, step_agonist=params.step_agonist)
+
+    def check_params(self, params: Any, motion: MotionConfig) -> None:
+        span = (motion.n_classes - 1) * max(params.step_antagonist, params.step_agonist)
+        if span > 1.0:
+            raise ValueError(
+                f"m2: {motion.n_classes} classes of step_antagonist {params.step_antagonist} / "
+                f"step_agonist {params.step_agonist} span {span:.2f} normalised, more than a servo's "
+                "0..1 range (seed 000's 0.05/0.025 would need 2.0); keep the 2:1 ratio and scale "
+                "them down, e.g. 0.01/0.005 as the twin does (docs/hardware.md)"
+            )
+
+    def check_classes(self, classes: ClassMap) -> None:
+        if not isinstance(classes, M2Classes) or classes.step_antagonist <= 0 or classes.step_agonist <= 0:
+            raise ValueError("classes: the m2 needs step_antagonist and step_agonist > 0")
+
+
+HAND = register_hand(M2Hand())
