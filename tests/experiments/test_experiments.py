@@ -230,15 +230,14 @@ def test_successive_online_runs_keep_the_grasp_and_a_retry_regrasps(tmp_path: Pa
                              truth=world)
     outcomes = iter(["run", GatherError("thumb: no frames", ["thumb"], {"thumb": 0}), "run", "run", "run"])
 
-    def fake_manipulate(*a: object, **k: object) -> SimpleNamespace:
+    def fake_steer(*a: object, **k: object) -> tuple[SimpleNamespace, list[object]]:
         v = next(outcomes)
         if isinstance(v, Exception):
             raise v
         n = len(a[2])  # type: ignore[arg-type]
-        return SimpleNamespace(targets=np.zeros(n), true=np.zeros(n), extras={})
+        return SimpleNamespace(targets=np.zeros(n), true=np.zeros(n), extras={}), []
 
-    monkeypatch.setattr(rig, "manipulate", fake_manipulate)
-    monkeypatch.setattr(rig, "RigEnvironment", lambda ctx, frames: None)
+    monkeypatch.setattr(rig, "steer", fake_steer)
     targets = np.zeros(3)
 
     def go(regrasp: bool) -> list[object]:

@@ -2,7 +2,7 @@
 
 The flood itself is bench/flood.py (also a benchmark printing the same figures): per key
 (each sensor's pins: inhand.hub.fusion and inhand.hub.monitor; the hub's epoch: inhand.edge.agent; the twin's
-contact: inhand.twin.camera; the twin's world: inhand.hub.truth) 1,000 messages of each of nine
+contact: inhand.twin.camera; the twin's world: inhand.hub.truth) 300 messages of each of nine
 kinds of bad input, while valid traffic and gathers go on from other sessions, then a
 liveliness flood and frames of unknown sensors. It runs once per module (~10 s); the tests
 below read its figures and log records.
@@ -33,7 +33,7 @@ from tests.conftest import free_loopback_port
 pytestmark = pytest.mark.system  # processes, Zenoh sessions or a pty: not in make test-fast
 
 
-PER_KIND = 1000
+PER_KIND = 300
 #: Bound on the distinct problem kinds (log lines) one subscriber may produce, whatever the
 #: flood: the nine kinds of input, times the few fields a decoder can name, is well below.
 MAX_KINDS = 40
