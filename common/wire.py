@@ -351,7 +351,8 @@ class Epoch(Message):
     note: str = _f(_Str(), "")
 
 
-HUB_STATES = ("idle", "collecting", "validating", "manipulating", "holding", "error", "stopped")
+HUB_STATES = ("idle", "collecting", "validating", "manipulating", "grasping", "releasing", "holding", "error",
+              "stopped")
 
 
 @dataclass(frozen=True, eq=False)
@@ -378,7 +379,7 @@ class HubState(Message):
         super().__post_init__()
 
 
-JOB_KINDS = ("collect", "validate", "manipulate", "status", "cancel")
+JOB_KINDS = ("collect", "validate", "manipulate", "grasp", "release", "regrasp", "status", "cancel")
 JOB_STATES = ("idle", "queued", "running", "done", "failed", "cancelled", "refused")
 
 
@@ -388,10 +389,12 @@ class JobRequest(Message):
 
     ``kind``: ``collect`` (``out``, ``sets``, ``frames``, ``resume``), ``validate`` (``train``,
     ``test``, ``method``, ``iterations``, ``frames``, ``out``), ``manipulate`` (``train``,
-    ``method``, ``frames``, ``moves``, ``out``), ``status`` / ``cancel`` (``job_id``; "" = the
-    current job). Names (``out``, ``train``, ``test``) are folder names inside the daemon's
-    data root, never paths; 0 / "" mean "the daemon's configured default". The daemon checks
-    what this schema cannot (names, which fields a kind takes) and refuses with a reason.
+    ``test``, ``method``, ``frames``, ``moves``, ``out``; with ``test``: offline), ``grasp`` /
+    ``release`` / ``regrasp`` (no fields: the hand takes, lets go of, or takes the object afresh),
+    ``status`` / ``cancel`` (``job_id``; "" = the current job). Names (``out``, ``train``,
+    ``test``) are folder names inside the daemon's data root, never paths; 0 / "" mean "the
+    daemon's configured default". The daemon checks what this schema cannot (names, which fields
+    a kind takes) and refuses with a reason.
     """
 
     KIND: ClassVar[str] = "job_request"

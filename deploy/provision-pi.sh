@@ -7,7 +7,8 @@
 #
 #   --config FILE  the agent config to install as /etc/inhand/edge.toml (default
 #                  deploy/edge/pi-camera.toml; an existing /etc/inhand/edge.toml is kept)
-#   --picamera     a CSI camera: install python3-picamera2 from apt and let the venv see it
+#   --picamera     a CSI camera: install python3-picamera2 from apt and let the venv see it;
+#                  numpy, scipy and OpenCV then come from apt too (see below)
 #   --source DIR   the inhand source tree to install (default: the tree holding this script)
 #
 # Then edit /etc/inhand/edge.toml (rig, sensor, hub address, exposure), take the reference
@@ -46,7 +47,12 @@ done
 echo "== packages"
 apt-get update -q
 pkgs=(python3 python3-venv python3-pip v4l-utils)
-[ "$picamera" -eq 1 ] && pkgs+=(python3-picamera2)
+# apt's picamera2 imports simplejpeg, built for the system's numpy (1.x on bookworm); a numpy 2
+# from PyPI in the venv breaks that import ("numpy.dtype size changed", raspberrypi/picamera2
+# #1088, #1211), and current opencv-python-headless wheels need numpy 2. So with --picamera the
+# numeric stack is the system's: numpy, scipy and OpenCV from apt, only the pure additions
+# (Zenoh, msgpack) from PyPI, pinned against the system's numpy.
+[ "$picamera" -eq 1 ] && pkgs+=(python3-picamera2 python3-numpy python3-scipy python3-opencv)
 apt-get install -y -q --no-install-recommends "${pkgs[@]}"
 python3 -c 'import sys; sys.exit(sys.version_info < (3, 11))' \
     || die "Python >= 3.11 is needed (Raspberry Pi OS bookworm has 3.11)"
@@ -64,7 +70,18 @@ venv_opts=()
 [ "$picamera" -eq 1 ] && venv_opts+=(--system-site-packages)
 [ -x "$VENV/bin/python" ] || python3 -m venv "${venv_opts[@]}" "$VENV"
 "$VENV/bin/python" -m pip install --quiet --upgrade pip
-"$VENV/bin/python" -m pip install --quiet "${source_dir}[edge]"
+if [ "$picamera" -eq 1 ]; then
+    pins="$(mktemp)"
+    "$VENV/bin/python" -c 'import numpy, scipy, cv2; print(f"numpy=={numpy.__version__}")' > "$pins" \
+        || die "the system's numpy, scipy or OpenCV does not import (apt install python3-numpy python3-scipy python3-opencv)"
+    "$VENV/bin/python" -m pip install --quiet --constraint "$pins" "eclipse-zenoh>=1.10,<2" "msgpack>=1.0"
+    "$VENV/bin/python" -m pip install --quiet --no-deps "$source_dir"
+    rm -f "$pins"
+    "$VENV/bin/python" -c 'import picamera2' \
+        || die "picamera2 does not import in $VENV: see the error above"
+else
+    "$VENV/bin/python" -m pip install --quiet "${source_dir}[edge]"
+fi
 "$VENV/bin/inhand-edge" --version
 
 echo "== config $CONF_DIR, state $STATE_DIR"

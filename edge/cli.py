@@ -10,6 +10,7 @@ COMMANDS = [
     Command("fake", "inhand.edge.fake", "publish plausible moving PinFrames (tests and bring-up)"),
     Command("run", "inhand.edge.agent", "the edge agent: capture, detect, track, publish pins over Zenoh"),
     Command("calibrate", "inhand.edge.calibrate", "take the reference (rest) pins: median over N frames"),
+    Command("capture", "inhand.edge.capture", "save raw frames from the live source (for autotune, show, detect)"),
     Command("detect", "inhand.edge.detect_cmd", "find (and track) the pins in image files; --json for machines"),
     Command("show", "inhand.edge.show_cmd", "draw the pins and their displacements found in an image"),
     Command("autotune", "inhand.edge.autotune", "search detection settings on rest frames of known pin count"),

@@ -7,6 +7,7 @@
                               [--method paper] [--iterations N] [--frames K] [--out NAME] [--wait]
     inhand-hub job manipulate --config HUB.toml --train train-a [...] [--method paper] [--test test-a ...]
                               [--frames K] [--moves N] [--out NAME] [--wait]
+    inhand-hub job grasp|release|regrasp --config HUB.toml [--wait]
     inhand-hub job status     --config HUB.toml [JOB_ID] [--json]
     inhand-hub job cancel     --config HUB.toml [JOB_ID]
     inhand-hub job watch      --config HUB.toml JOB_ID
@@ -171,6 +172,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--moves", type=int, default=0, help="stop after this many moves (default: all)")
     p.add_argument("--out", default="", help="folder NAME for results.json (default: the job id)")
 
+    for name, text in (("grasp", "grasp the object (the hand must be open or holding nothing)"),
+                       ("release", "let go of the object: the hand opens"),
+                       ("regrasp", "release and grasp again: a new placement of the object")):
+        p = sub.add_parser(name, help=text)
+        common(p)
+        waiting(p)
+
     for name, text in (("status", "the daemon's jobs (or one)"), ("cancel", "cancel a job (default: the running one)"),
                        ("watch", "follow a job until it ends")):
         p = sub.add_parser(name, help=text)
@@ -200,7 +208,7 @@ def _build(args: argparse.Namespace, rig: str) -> wire.JobRequest:
                                   "job_id": args.job_id})
     fields = {"collect": ("out", "sets", "frames", "resume"),
               "validate": ("train", "test", "method", "iterations", "frames", "out"),
-              "manipulate": ("train", "test", "method", "frames", "moves", "out")}[args.action]
+              "manipulate": ("train", "test", "method", "frames", "moves", "out")}.get(args.action, ())
     for f in fields:
         v = getattr(args, f)
         base[f] = tuple(v) if isinstance(v, list) else v

@@ -57,7 +57,7 @@ from inhand.common.session import (
 from inhand.hub.config import HubConfig, load_hub_config, load_rig_gripper
 from inhand.hub.fusion import SensorFusion
 from inhand.hub.gripper.base import Gripper, GripperCommError, GripperFault
-from inhand.hub.job_runner import JobSite, run_job
+from inhand.hub.job_runner import JobSite, moves_hand, run_job
 from inhand.hub.jobs import (
     DataRoot,
     Job,
@@ -71,14 +71,13 @@ from inhand.hub.truth import WorldTruth
 
 log = logging.getLogger(__name__)
 
-STATE_BY_KIND = {"collect": "collecting", "validate": "validating", "manipulate": "manipulating"}
-NEEDS_RIG = ("collect", "manipulate")
+STATE_BY_KIND = {"collect": "collecting", "validate": "validating", "manipulate": "manipulating",
+                 "grasp": "grasping", "release": "releasing", "regrasp": "grasping"}
 
 
-def needs_rig(kind: str, test: object) -> bool:
-    """Whether a job moves the hand and reads the sensors (a manipulate job with test sets is
-    offline: it does neither)."""
-    return kind in NEEDS_RIG and not (kind == "manipulate" and test)
+def needs_sensors(kind: str, test: object) -> bool:
+    """Whether a job reads the sensors (a manipulate job with test sets is offline)."""
+    return kind == "collect" or (kind == "manipulate" and not test)
 MAX_PENDING_QUERIES = 32
 STOP_JOB_TIMEOUT_S = 15.0
 
@@ -151,7 +150,7 @@ class HubDaemon:
             changed = self._wake.wait(min(period, self.feed_period_s))
             self._wake.clear()
             job = self.queue.current
-            if job is None or not needs_rig(job.kind, getattr(job.spec, "test", ())):
+            if job is None or not moves_hand(job):
                 self.gripper.feed()
             now = time.monotonic()
             if changed or now >= next_put:
@@ -356,7 +355,7 @@ class HubDaemon:
             log.info("%s: cancel asked by %s", job.id, req.client or "a client")
             self._notify(job)
             return [job.status(self.rig, **self._counts())]
-        if needs_rig(req.kind, req.test):
+        if needs_sensors(req.kind, req.test):
             down = [s for s, v in self.sensors().items() if v != "ok"]
             if down:
                 raise JobRefused("sensors", f"sensor(s) {', '.join(down)} offline (no liveliness token): "

@@ -29,6 +29,7 @@ from inhand.hub.jobs import (
     VALIDATION_FILE,
     CollectSpec,
     DataRoot,
+    HandSpec,
     Job,
     ManipulateSpec,
     ValidateSpec,
@@ -39,10 +40,12 @@ from inhand.hub.tasks import (
     TaskError,
     ValidationInputError,
     collect_task,
+    grasp,
     load_offline,
     load_training,
     manipulate_offline_task,
     manipulate_task,
+    release,
     validate_task,
 )
 
@@ -212,6 +215,27 @@ def _run_manipulate(job: Job, spec: ManipulateSpec, site: JobSite, notify: Calla
     _finish_manipulate(job, spec, site, result)
 
 
+def _run_hand(job: Job, spec: HandSpec, site: JobSite, notify: Callable[[Job], None]) -> None:
+    job.total = 1
+    job.message = {"grasp": "grasping", "release": "releasing", "regrasp": "releasing, then grasping"}[spec.action]
+    notify(job)
+    rig = site.rig
+    if spec.action == "release":
+        release(rig, job.stop.is_set)
+    else:
+        grasp(rig, job.stop.is_set, what=spec.action, release=spec.action == "regrasp")
+    state = rig.gripper.state()
+    job.done = 1
+    job.message = (f"{spec.action}: the hand holds the object at class {state.class_position:.2f}"
+                   if state.grasped and state.class_position is not None else f"{spec.action}: the hand is open")
+
+
+def moves_hand(job: Job) -> bool:
+    """Whether ``job`` moves the hand (a validate job or an offline manipulation does not)."""
+    spec = job.spec
+    return isinstance(spec, CollectSpec | HandSpec) or (isinstance(spec, ManipulateSpec) and not spec.test)
+
+
 def run_job(job: Job, site: JobSite, notify: Callable[[Job], None]) -> None:
     """Run ``job`` to an end state (done, failed, cancelled); never raises for a job's failure.
 
@@ -225,6 +249,8 @@ def run_job(job: Job, site: JobSite, notify: Callable[[Job], None]) -> None:
             _run_collect(job, job.spec, site, notify)
         elif isinstance(job.spec, ValidateSpec):
             _run_validate(job, job.spec, site, notify)
+        elif isinstance(job.spec, HandSpec):
+            _run_hand(job, job.spec, site, notify)
         else:
             _run_manipulate(job, job.spec, site, notify)
     except Exception as exc:
@@ -237,8 +263,7 @@ def run_job(job: Job, site: JobSite, notify: Callable[[Job], None]) -> None:
             log.info("%s: %s", job.id, job.message)
         else:
             job.state = "failed"
-            moved = job.kind == "collect" or (isinstance(job.spec, ManipulateSpec) and not job.spec.test)
-            held = _hold(site.rig.gripper) if moved and "hand is held" not in text else ""
+            held = _hold(site.rig.gripper) if moves_hand(job) and "hand is held" not in text else ""
             job.message = f"{type(exc).__name__}: {text}{held}"
             log.error("%s failed: %s", job.id, job.message)
     else:

@@ -12,6 +12,8 @@ without a check here:
 - ``method`` must be a key of :data:`inhand.hub.perception.improved.METHODS`.
 - a kind takes only its own parameters (:data:`PARAMETERS`); another one set is refused, so a
   client's mistake is not silently ignored.
+- ``grasp``, ``release`` and ``regrasp`` take no parameters: the hand takes the object, lets
+  go of it, or takes it afresh (a new placement) without the daemon being stopped.
 - ``collect`` refuses an ``out`` that already holds the sets it would write (unless
   ``resume``); ``validate``/``manipulate`` refuse an ``out`` that holds their result file.
 
@@ -30,6 +32,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal
 
 from inhand.common import wire
 from inhand.common.errors import InhandError
@@ -56,6 +59,9 @@ PARAMETERS: dict[str, frozenset[str]] = {
     "collect": frozenset({"out", "sets", "frames", "resume"}),
     "validate": frozenset({"train", "test", "method", "iterations", "frames", "out"}),
     "manipulate": frozenset({"train", "test", "method", "frames", "moves", "out"}),
+    "grasp": frozenset(),
+    "release": frozenset(),
+    "regrasp": frozenset(),
     "status": frozenset({"job_id"}),
     "cancel": frozenset({"job_id"}),
 }
@@ -156,7 +162,14 @@ class ManipulateSpec:
     test: tuple[Path, ...] = ()
 
 
-Spec = CollectSpec | ValidateSpec | ManipulateSpec
+@dataclass(frozen=True)
+class HandSpec:
+    """A grasp, release or regrasp (release, then grasp afresh: a new placement)."""
+
+    action: Literal["grasp", "release", "regrasp"]
+
+
+Spec = CollectSpec | ValidateSpec | ManipulateSpec | HandSpec
 
 
 def given_fields(req: wire.JobRequest) -> set[str]:
@@ -177,8 +190,8 @@ def check_parameters(req: wire.JobRequest) -> None:
                          "digits, '_', '.', '-', '@', ':' (e.g. cli@hostname)")
     extra = sorted(given_fields(req) - PARAMETERS[req.kind])
     if extra:
-        raise JobRefused("parameter", f"a {req.kind} job takes {', '.join(sorted(PARAMETERS[req.kind]))}; "
-                         f"it does not take {', '.join(extra)}")
+        takes = ", ".join(sorted(PARAMETERS[req.kind])) or "no parameters"
+        raise JobRefused("parameter", f"a {req.kind} job takes {takes}; it does not take {', '.join(extra)}")
 
 
 def _method(name: str, default: str) -> str:
@@ -233,6 +246,8 @@ def plan_job(req: wire.JobRequest, root: DataRoot, cfg: HubConfig, job_id: str) 
             train=_sets(root, req.train, "train"), method=_method(req.method, cfg.perception.method),
             frames=frames, moves=req.moves or None, out=_fresh_out(root, req.out or job_id, RESULTS_FILE),
             test=_sets(root, req.test, "test") if req.test else ())
+    if req.kind in ("grasp", "release", "regrasp"):
+        return HandSpec(req.kind)  # type: ignore[arg-type]
     raise JobRefused("parameter", f"{req.kind} is not a job that runs")
 
 
@@ -262,7 +277,7 @@ class Job:
 
     @property
     def out(self) -> str:
-        return self.spec.out.name
+        return "" if isinstance(self.spec, HandSpec) else self.spec.out.name
 
     def status(self, rig: str, **counts: int) -> wire.JobStatus:
         return wire.JobStatus(

@@ -53,6 +53,7 @@ __all__ = [
     "grasp",
     "home",
     "load_training",
+    "release",
     "load_offline",
     "manipulate_offline_task",
     "manipulate_task",
@@ -100,6 +101,11 @@ def ensure_grasped(rig: Rig, stop: Callable[[], bool]) -> None:
 def home(rig: Rig, stop: Callable[[], bool]) -> None:
     """Back to the start pose (redone after a transient fault)."""
     _redo(rig, "home", rig.gripper.home, stop)
+
+
+def release(rig: Rig, stop: Callable[[], bool]) -> None:
+    """Let go of the object: the hand opens (redone after a transient fault)."""
+    _redo(rig, "release", rig.gripper.release, stop)
 
 
 def collect_task(rig: Rig, out: Path, sets: int, *, resume: bool = False, stop: StopSignal | None = None,

@@ -20,6 +20,7 @@ from inhand.edge.sources.base import (
     FrameTimeout,
     LatestFrame,
     SourceError,
+    SourceSetupError,
     StaleFrameError,
     ThreadedSource,
 )
@@ -31,6 +32,7 @@ __all__ = [
     "FrameTimeout",
     "LatestFrame",
     "SourceError",
+    "SourceSetupError",
     "StaleFrameError",
     "ThreadedSource",
     "make_source",

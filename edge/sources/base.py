@@ -41,6 +41,7 @@ __all__ = [
     "FrameTimeout",
     "LatestFrame",
     "SourceError",
+    "SourceSetupError",
     "StaleFrameError",
     "ThreadedSource",
     "check_age",
@@ -48,7 +49,14 @@ __all__ = [
 
 
 class SourceError(InhandError, ConnectionError):
-    """A camera (or replay) cannot deliver frames: missing, unplugged, busy, misconfigured."""
+    """A camera (or replay) cannot deliver frames: missing, unplugged, busy, misconfigured.
+    The agent closes the source and opens it again with backoff."""
+
+
+class SourceSetupError(InhandError):
+    """The source cannot work on this machine as installed: its library is missing or cannot be
+    imported. Opening it again would fail the same way, so the agent stops (exit status 2, which
+    the systemd unit does not restart) with the message, which says what to install or change."""
 
 
 class FrameTimeout(SourceError):

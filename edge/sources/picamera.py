@@ -21,7 +21,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from inhand.edge.config import PicameraSection
-from inhand.edge.sources.base import LatestFrame, SourceError, ThreadedSource
+from inhand.edge.sources.base import LatestFrame, SourceError, SourceSetupError, ThreadedSource
 
 log = logging.getLogger(__name__)
 
@@ -53,6 +53,13 @@ _ABSENT = (
     "picamera2 is not installed: on Raspberry Pi OS run `sudo apt install python3-picamera2` "
     "and make the virtual environment with --system-site-packages (deploy/provision-pi.sh does), "
     "or use [source] kind = 'opencv' for a USB camera"
+)
+# raspberrypi/picamera2 #1088, #1211: apt's picamera2 imports simplejpeg, built for the
+# system's numpy 1.x; a numpy 2 from PyPI in the venv makes that import fail.
+_MISMATCH = (
+    "usually a numpy from PyPI in the virtual environment beside Raspberry Pi OS's picamera2 and "
+    "simplejpeg, which are built for the system's numpy: reprovision with `deploy/provision-pi.sh "
+    "--picamera` (it uses the system's numpy, scipy and OpenCV), or `pip uninstall numpy` in the venv"
 )
 
 
@@ -95,7 +102,10 @@ class PicameraSource(ThreadedSource):
         try:
             module = importlib.import_module("picamera2")
         except ImportError:
-            raise SourceError(f"{self.name}: {_ABSENT}") from None
+            raise SourceSetupError(f"{self.name}: {_ABSENT}") from None
+        except Exception as exc:  # what a broken system package raises on import is its own
+            raise SourceSetupError(f"{self.name}: picamera2 is installed but does not import "
+                                   f"({type(exc).__name__}: {exc}); {_MISMATCH}") from None
         c = self.cfg
         try:
             cam: Picamera2Like = module.Picamera2(c.camera_num)

@@ -158,3 +158,6 @@ def test_provision_script_is_valid_bash_and_installs_only_the_edge_extra() -> No
     assert "--system-site-packages" in text and "usermod -a -G video" in text
     assert "deploy/edge/pi-camera.toml" in text or "edge/pi-camera.toml" in text
     assert "systemd/inhand-edge.service" in text
+    # picamera2 from apt needs the system's numpy: the numeric stack from apt, inhand without deps
+    assert "python3-picamera2 python3-numpy python3-scipy python3-opencv" in text
+    assert '--no-deps "$source_dir"' in text and '--constraint "$pins"' in text

@@ -3,6 +3,7 @@ behind a fake SDK, and the twin's synthetic camera over real Zenoh on loopback."
 
 from __future__ import annotations
 
+import subprocess
 import sys
 import threading
 import time
@@ -29,6 +30,7 @@ from inhand.edge.sources import (
     FrameTimeout,
     LatestFrame,
     SourceError,
+    SourceSetupError,
     StaleFrameError,
     make_source,
 )
@@ -218,8 +220,26 @@ def test_image_folder_source_reads_the_real_tactip_frames(real_data: Path) -> No
 # ----------------------------------------------------------------------------- picamera2
 def test_picamera_source_without_picamera2_says_how_to_install(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setitem(sys.modules, "picamera2", None)  # import picamera2 -> ImportError
-    with pytest.raises(SourceError, match="apt install python3-picamera2"):
+    with pytest.raises(SourceSetupError, match="apt install python3-picamera2"):
         PicameraSource(PicameraSection()).open()
+
+
+def test_a_picamera2_that_fails_to_import_names_the_numpy_mismatch(tmp_path: Path) -> None:
+    """What Pi OS's picamera2 does beside a numpy 2 from PyPI (raspberrypi/picamera2 #1088):
+    the agent stops at once with one line and exit status 2, which its unit does not restart."""
+    fake = tmp_path / "picamera2"
+    fake.mkdir()
+    (fake / "__init__.py").write_text('raise ValueError("numpy.dtype size changed, may indicate binary '
+                                      'incompatibility. Expected 96 from C header, got 88 from PyObject")\n')
+    cfg = tmp_path / "edge.toml"
+    cfg.write_text('rig = "gr2"\nsensor = "left"\n[source]\nkind = "picamera"\n')
+    r = subprocess.run([sys.executable, "-m", "inhand.edge.cli", "run", "--config", str(cfg)], cwd=tmp_path,
+                       capture_output=True, text=True, timeout=60,
+                       env={"PATH": "/usr/bin:/bin", "PYTHONPATH": str(tmp_path), "ZENOH_CONFIG": ""})
+    assert r.returncode == 2, r.stderr
+    err = [line for line in r.stderr.splitlines() if "error:" in line]
+    assert len(err) == 1 and "Traceback" not in r.stderr, r.stderr
+    assert "numpy.dtype size changed" in err[0] and "provision-pi.sh --picamera" in err[0]
 
 
 class FakeRequest:

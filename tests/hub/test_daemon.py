@@ -159,7 +159,8 @@ def test_bad_requests_are_refused_with_reasons_counted_and_serving_goes_on(hub: 
         (None, "empty request"),
         (b"\xc1 not msgpack", "malformed request: not a valid msgpack"),
         (b"\x00" * (wire.MAX_REQUEST + 1), f"exceeds the limit of {wire.MAX_REQUEST} bytes"),
-        (_req(kind="explode"), "'explode' is not one of collect, validate, manipulate, status, cancel"),
+        (_req(kind="explode"),
+         "'explode' is not one of collect, validate, manipulate, grasp, release, regrasp, status, cancel"),
         (wire.encode(wire.Epoch(rig=RIG, epoch=1, time_ns=1)), "expected a 'job_request' message, got 'epoch'"),
         (_req(kind="collect", out="x" * 65), "exceeds 64"),
         (_req(kind="collect", out="../x"), "out '../x' is not a valid name"),
@@ -302,6 +303,21 @@ def test_offline_the_command_line_and_the_daemon_give_the_same_figures(hub: Hub,
         assert alone[key] == daemon[key], key
     assert daemon["train"] == daemon["test"] == ["train-a/set_01.npz"] and alone["test"] == [sets]
     assert isinstance(alone["mean_error"], float) and len(alone["estimates"]) == 25
+
+
+def test_release_grasp_and_regrasp_jobs_change_the_grasp_without_stopping_the_daemon(hub: Hub) -> None:
+    n_states = len(hub.states)
+    for kind, holds in (("release", False), ("grasp", True), ("regrasp", True)):
+        (j,) = hub.ask(kind=kind)
+        assert j.state == "queued" and j.kind == kind, j.message
+        last = wait_for(hub.session, RIG, j.job_id, timeout=60)
+        assert last.state == "done" and last.done == last.total == 1, last.message + hub.tail()
+        assert ("holds the object at class" in last.message) == holds, last.message
+        assert ("the hand is open" in last.message) != holds, last.message
+    seen = {s.state for s in hub.states[n_states:]}
+    assert {"grasping", "releasing"} <= seen, seen
+    (refused,) = hub.ask(kind="grasp", out="somewhere")
+    assert refused.state == "refused" and "a grasp job takes no parameters" in refused.message, refused.message
 
 
 def test_sigterm_during_a_job_stops_the_move_and_exits_0(hub: Hub) -> None:
