@@ -90,7 +90,8 @@ def report_markdown(runs: list[dict], timings: dict[str, dict], quick: bool) -> 
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--quick", action="store_true", help="smaller sets, shorter trajectories (under a minute here)")
+    parser.add_argument("--quick", action="store_true",
+                        help="smaller sets, shorter trajectories (about 75 s on 2 idle cores, the full run 5 min)")
     parser.add_argument("--out", default="out/demo", help="output folder (default out/demo)")
     parser.add_argument("--hand", choices=("m2", "gr2", "both"), default="both")
     parser.add_argument("--online-placement", type=float, default=None, metavar="MM",

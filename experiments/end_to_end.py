@@ -235,8 +235,9 @@ def run_hand(plan: HandPlan, out: Path, stop: StopFlag | None = None) -> dict[st
             timings["bring_up_s"] = time.monotonic() - t0
             grasp(ctx, stop.is_set if stop else _never, what="grasp")
             t = time.monotonic()
-            train_files = collect_task(ctx, hand_out / "train", plan.train_sets, stop=stop)
-            test_files = collect_task(ctx, hand_out / "test", plan.test_sets, stop=stop)
+            # train, then test from where the training sets left the object (one session)
+            train_files = collect_task(ctx, hand_out / "train", plan.train_sets, stop=stop, go_home=False)
+            test_files = collect_task(ctx, hand_out / "test", plan.test_sets, stop=stop, go_home=False)
             timings["collect_s"] = time.monotonic() - t
             retries = {"collect": ctx.retries.count}
         rig.check()

@@ -195,7 +195,8 @@ class RigSession:
         for i in range(sets):
             def one(i: int = i) -> list[Path]:
                 self.regrasp()
-                return collect_task(ctx, out, i + 1, resume=True, stop=self.stop, progress=progress)
+                return collect_task(ctx, out, i + 1, resume=True, stop=self.stop, progress=progress,
+                                    go_home=False)  # the next set regrasps
 
             files = self.attempt(f"{label} set {i + 1}", one)
         return files

@@ -109,16 +109,18 @@ def release(rig: Rig, stop: Callable[[], bool]) -> None:
 
 
 def collect_task(rig: Rig, out: Path, sets: int, *, resume: bool = False, stop: StopSignal | None = None,
-                 progress: Progress | None = None,
-                 on_written: Callable[[Path], None] | None = None) -> list[Path]:
+                 progress: Progress | None = None, on_written: Callable[[Path], None] | None = None,
+                 go_home: bool = True) -> list[Path]:
     """Grasp, collect ``sets`` training sets into ``out`` (:func:`inhand.hub.collect.run_collect`,
-    complete-or-absent files), go home; returns every set file. ``stop``: a flag with
-    ``is_set()``, checked between classes."""
+    complete-or-absent files), go home (unless ``go_home`` is false: a session that collects
+    again at once, as the papers' experiments do, leaves the object where the sets ended);
+    returns every set file. ``stop``: a flag with ``is_set()``, checked between classes."""
     should_stop = stop.is_set if stop is not None else (lambda: False)
     check_out(out, sets, resume=resume)  # before the hand moves
     ensure_grasped(rig, should_stop)
     files = run_collect(rig, out, sets, resume=resume, stop=stop, progress=progress, on_written=on_written)
-    home(rig, should_stop)
+    if go_home:
+        home(rig, should_stop)
     return files
 
 
