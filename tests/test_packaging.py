@@ -4,16 +4,19 @@ from __future__ import annotations
 
 import json
 import re
+import shutil
+import signal
 import subprocess
 import sys
 import textwrap
+import time
 import tomllib
 from importlib import metadata
 from pathlib import Path
 
 import pytest
 
-from tests.conftest import REPO
+from tests.conftest import REPO, free_loopback_port
 
 pytestmark = pytest.mark.system  # processes, Zenoh sessions or a pty: not in make test-fast
 
@@ -145,3 +148,31 @@ def test_a_fresh_venv_with_only_the_edge_extras_runs_the_agent(tmp_path: Path, r
     kind, hub_deps, pulled, where = probe.stdout.splitlines()
     assert (kind, hub_deps, pulled) == ("OpenCVCamera", "[]", "[]")
     assert where.startswith(str(site)), where  # the installed copy, not the source tree
+
+    # The agent itself, with the twin, the hub and the research taken out of the install: it
+    # captures (real frames replayed), detects, tracks and publishes, then stops on SIGTERM.
+    for part in ("twin", "hub", "experiments"):
+        shutil.rmtree(site / "inhand" / part)
+    cfg = tmp_path / "edge.toml"
+    cfg.write_text(f'rig = "m2"\nsensor = "thumb"\n[source]\nkind = "images"\n'
+                   f'[source.images]\nfolder = "{real_data / "frames_bw"}"\nfps = 20.0\nloop = true\n'
+                   f'[calibrate]\nat_start = true\nframes = 5\n'
+                   f'[zenoh]\nmode = "peer"\nlisten = ["tcp/127.0.0.1:{free_loopback_port()}"]\n')
+    log = tmp_path / "agent.log"
+    with log.open("wb") as f:
+        agent_proc = subprocess.Popen([str(venv / "bin" / "inhand-edge"), "run", "--config", str(cfg)],
+                                      cwd=tmp_path, stdout=f, stderr=subprocess.STDOUT,
+                                      env={"PATH": "/usr/bin:/bin", "ZENOH_CONFIG": ""})
+        try:
+            deadline = time.monotonic() + 60
+            while "; publishing on" not in log.read_text() and time.monotonic() < deadline:
+                assert agent_proc.poll() is None, log.read_text()
+                time.sleep(0.2)
+            time.sleep(1.0)
+        finally:
+            agent_proc.send_signal(signal.SIGTERM)
+            code = agent_proc.wait(30)
+    text = log.read_text()
+    assert code == 0, text
+    stopped = re.search(r"agent m2/thumb: stopped after (\d+) frames", text)
+    assert stopped and int(stopped.group(1)) > 5, text

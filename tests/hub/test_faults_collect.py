@@ -93,6 +93,14 @@ def check_folder(out: Path) -> dict[str, str]:
     return sets
 
 
+def wait_for_text(log: Path, text: str, proc: subprocess.Popen[bytes], timeout: float) -> None:
+    t_end = time.monotonic() + timeout
+    while text not in log.read_text(errors="replace"):
+        assert proc.poll() is None, f"collect exited early:\n{log.read_text()[-3000:]}"
+        assert time.monotonic() < t_end, f"no {text!r} within {timeout} s:\n{log.read_text()[-3000:]}"
+        time.sleep(0.05)
+
+
 def wait_for_file(path: Path, proc: subprocess.Popen[bytes], log: Path, timeout: float) -> None:
     t_end = time.monotonic() + timeout
     while not path.exists():
@@ -113,13 +121,15 @@ CRASH = textwrap.dedent("""
 """)
 
 
-@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM], ids=["sigkill", "sigterm"])
-def test_hub_stopped_mid_collect_leaves_only_verified_sets_and_resume_finishes(
-        collect: Collect, tmp_path: Path, sig: signal.Signals) -> None:
-    out = tmp_path / "train"
-    proc, log = collect.start(out)
-    wait_for_file(out / "set_01.npz", proc, log, 60.0)
-    time.sleep(1.0)  # well into set 2
+def _stop_during_set_2(collect: Collect, out: Path, sig: signal.Signals, *extra: str) -> str:
+    """Start a collect of SETS sets, stop it with ``sig`` well into set 2; returns its log."""
+    proc, log = collect.start(out, *extra)
+    if extra:  # resuming: set 1 is there already, set 2 starts at once
+        wait_for_text(log, "resuming: 1 of 2 sets already complete", proc, 60.0)
+        time.sleep(2.0)
+    else:
+        wait_for_file(out / "set_01.npz", proc, log, 60.0)
+        time.sleep(1.0)
     assert proc.poll() is None, log.read_text()[-2000:]
     proc.send_signal(sig)
     code = proc.wait(30)
@@ -130,6 +140,15 @@ def test_hub_stopped_mid_collect_leaves_only_verified_sets_and_resume_finishes(
         assert code == 2, text[-2000:]
         assert "collection interrupted; rerun with --resume to continue" in text
         assert "Traceback" not in text
+    return text
+
+
+def test_hub_stopped_mid_collect_leaves_only_verified_sets_and_resume_finishes(
+        collect: Collect, tmp_path: Path) -> None:
+    """Killed (SIGKILL) in set 2, then resumed and stopped (SIGTERM) in set 2 again, then
+    resumed to the end: every time only complete, verified sets are left."""
+    out = tmp_path / "train"
+    _stop_during_set_2(collect, out, signal.SIGKILL)
     first = check_folder(out)
     assert list(first) == ["set_01.npz"], first  # set 2 was under way: absent, never half there
     t_first = (out / "set_01.npz").stat().st_mtime_ns
@@ -143,15 +162,18 @@ def test_hub_stopped_mid_collect_leaves_only_verified_sets_and_resume_finishes(
     code, text = collect.run(out)
     assert code == 2 and "set_01.npz exists: use --resume" in text, text[-2000:]
 
+    _stop_during_set_2(collect, out, signal.SIGTERM, "--resume")
+    assert check_folder(out) == first
+
     t0 = time.monotonic()
     code, text = collect.run(out, "--resume")
     assert code == 0, text[-3000:]
-    print(f"resume after {sig.name}: {time.monotonic() - t0:.1f} s for the missing set")
+    print(f"resume: {time.monotonic() - t0:.1f} s for the missing set")
     assert "resuming: 1 of 2 sets already complete" in text
     sets = check_folder(out)
     assert sorted(sets) == ["set_01.npz", "set_02.npz"]
     assert sets["set_01.npz"] == first["set_01.npz"] and (out / "set_01.npz").stat().st_mtime_ns == t_first
-    assert not list(out.glob(f"*{PARTIAL_SUFFIX}"))  # the leftover of the interrupted write is gone
+    assert not list(out.glob(f"*{PARTIAL_SUFFIX}"))  # the leftovers of the interrupted writes are gone
     two = load_dataset(out / "set_02.npz")
     assert two.n_classes == 40 and two.frames_per_move == 1 and two.sensor_names == ("thumb",)
 
