@@ -142,7 +142,7 @@ class ServoChain:
             if addr is not None:
                 listed = [(sid, addr, length) for sid in params[4:]]
                 out = self._group_read(listed, heard, fast=inst == pk.INST_FAST_SYNC_READ)
-        elif inst in (pk.INST_BULK_READ, pk.INST_FAST_BULK_READ):
+        elif inst == pk.INST_BULK_READ or (inst == pk.INST_FAST_BULK_READ and p2):  # fast: 2.0 only
             requests = self._bulk_requests(params)
             if requests is not None:
                 out = self._group_read(requests, heard, fast=inst == pk.INST_FAST_BULK_READ)

@@ -592,6 +592,14 @@ def test_any_packet_or_garbage_is_handled_without_crashing(protocol, packets, ga
     assert set(emu.positions()) <= {1, 2, *range(253)}
 
 
+def test_protocol_1_has_no_fast_reads_so_they_get_no_reply():
+    """Fast Sync/Bulk Read are Protocol 2.0 instructions: a 1.0 chain ignores them (found by the
+    property test above: a 1.0 broadcast FAST_BULK_READ was answered in 2.0's fast format)."""
+    emu = ServoEmulator.with_servos((1, 2), protocol=1, clock="manual")
+    for inst, params in ((pk.INST_FAST_BULK_READ, b"\x00\x00\x01\x00"), (pk.INST_FAST_SYNC_READ, b"\x24\x02\x01\x02")):
+        assert emu.feed(pk.encode_instruction(1, pk.BROADCAST_ID, inst, params)) == []
+
+
 def test_emulator_config_is_validated():
     with pytest.raises(ValueError, match="duplicate"):
         EmulatorConfig(ids=(1, 1))
