@@ -12,7 +12,6 @@ import cv2
 import numpy as np
 import pytest
 
-from inhand.edge.capture import main as capture_main  # noqa: F401 - the command's module imports
 from inhand.edge.cli import main
 from tests.conftest import REPO
 
@@ -58,6 +57,7 @@ def test_a_replay_that_runs_out_keeps_what_it_took(tmp_path: Path, frames: Path)
     assert (doc["frames"], doc["asked"], doc["interrupted"]) == (5, 9, True)
 
 
+@pytest.mark.system  # runs the program: not in make test-fast
 def test_bad_output_and_a_missing_camera_are_one_line_and_exit_2(tmp_path: Path, frames: Path) -> None:
     out = tmp_path / "taken"
     out.mkdir()

@@ -224,6 +224,7 @@ def test_picamera_source_without_picamera2_says_how_to_install(monkeypatch: pyte
         PicameraSource(PicameraSection()).open()
 
 
+@pytest.mark.system  # runs the agent: not in make test-fast
 def test_a_picamera2_that_fails_to_import_names_the_numpy_mismatch(tmp_path: Path) -> None:
     """What Pi OS's picamera2 does beside a numpy 2 from PyPI (raspberrypi/picamera2 #1088):
     the agent stops at once with one line and exit status 2, which its unit does not restart."""
