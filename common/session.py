@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import json
 import logging
 import os
@@ -104,6 +105,23 @@ def make_config(
         _insert(conf, "scouting/multicast/enabled", section.multicast_scouting)
         _insert(conf, "transport/link/tx/lease", section.lease_ms)
     return conf
+
+
+def client_of(section: ZenohSection) -> ZenohSection:
+    """How another program on the same machine reaches a process configured by ``section``:
+    a section that listens (the hub as the LAN's router) becomes a client of those endpoints,
+    a wildcard address (0.0.0.0, [::]) read as loopback; any other section is returned as it is.
+    The daemon's ``hub.toml`` thus serves ``inhand-hub job --config hub.toml`` too, which must
+    not try to listen on the daemon's port."""
+    if not section.listen:
+        return section
+    wild = {"0.0.0.0": "127.0.0.1", "[::]": "[::1]"}
+    connect = []
+    for ep in section.listen:
+        proto, _, addr = ep.partition("/")
+        host, _, port = addr.rpartition(":")
+        connect.append(f"{proto}/{wild.get(host, host)}:{port}")
+    return dataclasses.replace(section, mode="client", listen=(), connect=tuple(connect))
 
 
 def _insert(conf: zenoh.Config, key: str, value: object) -> None:

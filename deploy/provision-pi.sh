@@ -3,16 +3,21 @@
 # edge agent: a system user in the 'video' group, a virtual environment under /opt/inhand
 # with the package and ONLY its `edge` extra, the systemd unit and a config.
 #
-#   sudo deploy/provision-pi.sh [--config FILE] [--picamera] [--source DIR]
+#   sudo deploy/provision-pi.sh --config FILE --hub ADDRESS [--picamera] [--source DIR] [--stage DIR]
 #
-#   --config FILE  the agent config to install as /etc/inhand/edge.toml (default
-#                  deploy/edge/pi-camera.toml; an existing /etc/inhand/edge.toml is kept)
+#   --config FILE  the agent config to install as /etc/inhand/edge.toml, one of
+#                  deploy/rigs/<rig>/edge-<sensor>-opencv.toml or -picamera.toml (an existing
+#                  /etc/inhand/edge.toml is kept; the new one goes beside it as edge.toml.new)
+#   --hub ADDRESS  the hub desktop's IP address or host name, written into the config's
+#                  [zenoh] connect in place of the shipped 192.168.1.10
 #   --picamera     a CSI camera: install python3-picamera2 from apt and let the venv see it;
 #                  numpy, scipy and OpenCV then come from apt too (see below)
 #   --source DIR   the inhand source tree to install (default: the tree holding this script)
+#   --stage DIR    only write the config it would install (DIR/edge.toml) and stop (no root
+#                  needed, nothing else changes): to review it first
 #
-# Then edit /etc/inhand/edge.toml (rig, sensor, hub address, exposure), take the reference
-# with nothing touching the sensor, and start the service (the script prints the commands).
+# Then check /etc/inhand/edge.toml (exposure), take the reference with nothing touching the
+# sensor, and start the service (the script prints the commands; docs/bringup.md has the rest).
 set -euo pipefail
 
 PREFIX=/opt/inhand
@@ -24,7 +29,9 @@ UNIT=/etc/systemd/system/inhand-edge.service
 
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 source_dir="$(cd "$here/.." && pwd)"
-config="$here/edge/pi-camera.toml"
+config=""
+hub=""
+stage=""
 picamera=0
 
 die() { echo "provision-pi: $*" >&2; exit 1; }
@@ -32,15 +39,38 @@ die() { echo "provision-pi: $*" >&2; exit 1; }
 while [ $# -gt 0 ]; do
     case "$1" in
         --config) [ $# -ge 2 ] || die "--config needs a file"; config="$2"; shift 2 ;;
+        --hub) [ $# -ge 2 ] || die "--hub needs the hub's address"; hub="$2"; shift 2 ;;
         --source) [ $# -ge 2 ] || die "--source needs a folder"; source_dir="$2"; shift 2 ;;
         --picamera) picamera=1; shift ;;
-        -h|--help) sed -n '2,17p' "$0"; exit 0 ;;
+        --stage) [ $# -ge 2 ] || die "--stage needs a folder"; stage="$2"; shift 2 ;;
+        -h|--help) sed -n '2,23p' "$0"; exit 0 ;;
         *) die "unknown option $1 (see --help)" ;;
     esac
 done
 
-[ "$(id -u)" -eq 0 ] || die "run as root (sudo $0 ...)"
+[ -n "$config" ] || die "--config FILE is needed: deploy/rigs/<rig>/edge-<sensor>-opencv.toml or -picamera.toml"
 [ -f "$config" ] || die "config $config not found"
+[ -n "$hub" ] || die "--hub ADDRESS is needed: the hub desktop's IP address or host name"
+case "$hub" in *[!A-Za-z0-9.:-]*) die "--hub $hub: not an address or host name" ;; esac
+if grep -q '^kind = "picamera"' "$config" && [ "$picamera" -eq 0 ]; then
+    die "$config reads a CSI camera (picamera2): add --picamera"
+fi
+
+# The config, written to $1: the shipped configs connect to the hub at 192.168.1.10; this hub's
+# address goes in its place.
+write_config() {
+    sed "s|/192\\.168\\.1\\.10:7447|/$hub:7447|" "$config" > "$1"
+    grep -q "/$hub:7447" "$1" || die "$config has no [zenoh] connect to 192.168.1.10:7447 to point at $hub"
+}
+
+if [ -n "$stage" ]; then
+    install -d "$stage"
+    write_config "$stage/edge.toml"
+    echo "provision-pi: the config is $stage/edge.toml (nothing installed)"
+    exit 0
+fi
+
+[ "$(id -u)" -eq 0 ] || die "run as root (sudo $0 ...)"
 [ -f "$source_dir/pyproject.toml" ] || die "$source_dir is not the inhand source tree (no pyproject.toml)"
 [ -f "$here/systemd/inhand-edge.service" ] || die "unit file $here/systemd/inhand-edge.service not found"
 
@@ -86,12 +116,14 @@ fi
 
 echo "== config $CONF_DIR, state $STATE_DIR"
 install -d -m 0750 -o root -g "$SERVICE_USER" "$CONF_DIR"
-if [ -e "$CONF_DIR/edge.toml" ]; then
-    echo "keeping the existing $CONF_DIR/edge.toml (new one: $CONF_DIR/edge.toml.new)"
-    install -m 0640 -o root -g "$SERVICE_USER" "$config" "$CONF_DIR/edge.toml.new"
-else
-    install -m 0640 -o root -g "$SERVICE_USER" "$config" "$CONF_DIR/edge.toml"
+target="$CONF_DIR/edge.toml"
+if [ -e "$target" ]; then
+    echo "keeping the existing $target (new one: $target.new)"
+    target="$target.new"
 fi
+write_config "$target.tmp"
+install -m 0640 -o root -g "$SERVICE_USER" "$target.tmp" "$target"
+rm -f "$target.tmp"
 install -d -m 0750 -o "$SERVICE_USER" -g "$SERVICE_USER" "$STATE_DIR"
 
 echo "== systemd unit $UNIT"
@@ -102,7 +134,7 @@ systemctl enable inhand-edge.service
 cat <<NEXT
 
 Done. Next:
-  1. edit $CONF_DIR/edge.toml: rig, sensor, [zenoh] connect (the hub), exposure
+  1. check $CONF_DIR/edge.toml: the exposure for this sensor's LEDs ($hub is its hub)
   2. with nothing touching the sensor and the service stopped (the camera has one owner),
      take its reference pins:
        sudo systemctl stop inhand-edge

@@ -34,7 +34,7 @@ import zenoh
 from inhand.common import keys, wire
 from inhand.common.config import ZenohSection
 from inhand.common.errors import InhandError, UsageError, WireError
-from inhand.common.session import ZenohOptions, add_zenoh_arguments, make_config, open_session
+from inhand.common.session import ZenohOptions, add_zenoh_arguments, client_of, make_config, open_session
 from inhand.hub.jobs import TERMINAL
 
 log = logging.getLogger(__name__)
@@ -195,7 +195,7 @@ def _rig_and_zenoh(args: argparse.Namespace) -> tuple[str, ZenohSection]:
         cfg = load_hub_config(args.config)
         if args.rig and args.rig != cfg.rig.name:
             raise UsageError(f"--rig {args.rig} disagrees with {args.config} (rig {cfg.rig.name})")
-        return cfg.rig.name, cfg.zenoh
+        return cfg.rig.name, client_of(cfg.zenoh)  # the daemon listens; this connects
     if not args.rig:
         raise UsageError("give --config HUB.toml or --rig NAME")
     return keys.check_name(args.rig, "rig"), ZenohSection()

@@ -67,7 +67,7 @@ def test_the_edge_agent_runs_without_the_twin_or_the_hub(tmp_path: Path) -> None
         from inhand.edge import agent, cli
         from inhand.edge.config import load_edge_config
         from inhand.edge.sources import make_source
-        cfg = load_edge_config({str(REPO / "deploy/edge/pi-camera.toml")!r})
+        cfg = load_edge_config({str(REPO / "deploy/rigs/gr2/edge-left-opencv.toml")!r})
         source = make_source(cfg.source, rig=cfg.rig, sensor=cfg.sensor)
         print(type(source).__name__)
         print(sorted({{m.split(".")[0] if not m.startswith("inhand.") else ".".join(m.split(".")[:2])
@@ -138,7 +138,7 @@ def test_a_fresh_venv_with_only_the_edge_extras_runs_the_agent(tmp_path: Path, r
         from inhand.edge import agent, cli
         from inhand.edge.config import load_edge_config
         from inhand.edge.sources import make_source
-        cfg = load_edge_config({str(REPO / "deploy/edge/pi-camera.toml")!r})
+        cfg = load_edge_config({str(REPO / "deploy/rigs/gr2/edge-left-opencv.toml")!r})
         print(type(make_source(cfg.source, rig=cfg.rig, sensor=cfg.sensor)).__name__)
         print(sorted(m for m in ("dynamixel_sdk", "matplotlib") if importlib.util.find_spec(m)))
         print(sorted(m for m in sys.modules if m.startswith(("inhand.twin", "inhand.hub"))))

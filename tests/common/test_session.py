@@ -97,3 +97,16 @@ def test_shipped_zenoh_configs_load() -> None:
         conf = make_config(options=ZenohOptions(config_file=str(f)), env={})
         assert _get(conf, "mode") in ("router", "client", "peer")
         assert _get(conf, "transport/link/tx/lease") == 2000
+
+
+def test_client_of_a_listening_section_connects_to_it_on_loopback() -> None:
+    from inhand.common.config import ZenohSection
+    from inhand.common.session import client_of
+
+    router = ZenohSection(mode="router", listen=("tcp/0.0.0.0:7447", "tls/[::]:7448", "tcp/10.0.0.2:7449"),
+                          lease_ms=3000)
+    c = client_of(router)
+    assert (c.mode, c.listen, c.lease_ms) == ("client", (), 3000)
+    assert c.connect == ("tcp/127.0.0.1:7447", "tls/[::1]:7448", "tcp/10.0.0.2:7449")
+    peer = ZenohSection(mode="peer", connect=("tcp/127.0.0.1:7447",))
+    assert client_of(peer) is peer

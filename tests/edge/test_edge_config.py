@@ -16,7 +16,8 @@ EXAMPLES = {
     "deploy/rigs/m2/edge-thumb.toml": ("m2", "thumb", "synthetic"),
     "deploy/rigs/gr2/edge-left.toml": ("gr2", "left", "synthetic"),
     "deploy/rigs/gr2/edge-right.toml": ("gr2", "right", "synthetic"),
-    "deploy/edge/pi-camera.toml": ("gr2", "left", "opencv"),
+    **{f"deploy/rigs/{rig}/edge-{sensor}-{camera}.toml": (rig, sensor, camera)
+       for rig, sensor in (("m2", "thumb"), ("gr2", "left"), ("gr2", "right")) for camera in ("opencv", "picamera")},
 }
 
 
@@ -43,12 +44,18 @@ def test_twin_edge_configs_render_what_the_twin_draws() -> None:
                 assert getattr(mine, name) == getattr(twin, name), (rig, s, name)
 
 
-def test_pi_camera_example_locks_exposure_and_uses_mjpg() -> None:
-    cfg = load_edge_config(REPO / "deploy/edge/pi-camera.toml")
-    cam = cfg.source.opencv
-    assert (cam.device, cam.backend, cam.fourcc, cam.width, cam.height) == ("/dev/video0", "v4l2", "MJPG", 640, 480)
-    assert cam.exposure is not None and cam.white_balance_k is not None
+@pytest.mark.parametrize("rel", sorted(r for r in EXAMPLES if EXAMPLES[r][2] != "synthetic"))
+def test_real_camera_configs_lock_exposure_and_use_a_saved_reference(rel: str) -> None:
+    cfg = load_edge_config(REPO / rel)
+    if cfg.source.kind == "opencv":
+        cam = cfg.source.opencv
+        assert (cam.device, cam.backend, cam.fourcc, cam.width, cam.height) == ("/dev/video0", "v4l2", "MJPG", 640, 480)
+        assert cam.exposure is not None and cam.white_balance_k is not None
+    else:
+        pc = cfg.source.picamera
+        assert pc.exposure_us is not None and pc.analogue_gain is not None and pc.colour_gains is not None
     assert cfg.reference_file and not cfg.calibrate.at_start
+    assert cfg.zenoh.mode == "client" and cfg.zenoh.connect == ("tcp/192.168.1.10:7447",)  # provision-pi --hub
 
 
 def write(tmp_path: Path, body: str) -> Path:
@@ -156,8 +163,32 @@ def test_provision_script_is_valid_bash_and_installs_only_the_edge_extra() -> No
     assert '"${source_dir}[edge]"' in text
     assert "[hub]" not in text and "[dev]" not in text
     assert "--system-site-packages" in text and "usermod -a -G video" in text
-    assert "deploy/edge/pi-camera.toml" in text or "edge/pi-camera.toml" in text
+    assert '--hub ADDRESS' in text and "--stage DIR" in text
     assert "systemd/inhand-edge.service" in text
     # picamera2 from apt needs the system's numpy: the numeric stack from apt, inhand without deps
     assert "python3-picamera2 python3-numpy python3-scipy python3-opencv" in text
     assert '--no-deps "$source_dir"' in text and '--constraint "$pins"' in text
+
+
+def test_provision_hub_script_installs_the_hub_extra_the_udev_rule_and_the_unit(tmp_path: Path) -> None:
+    import subprocess
+
+    script = REPO / "deploy/provision-hub.sh"
+    assert subprocess.run(["bash", "-n", str(script)], capture_output=True).returncode == 0
+    text = script.read_text()
+    assert '"${source_dir}[hub]"' in text and "usermod -a -G dialout" in text
+    assert "udev/99-inhand-dynamixel.rules" in text and "systemd/inhand-hub.service" in text
+    for rig in ("m2", "gr2"):  # --stage: what it would install, without root
+        out = tmp_path / rig
+        done = subprocess.run(["bash", str(script), "--rig", rig, "--stage", str(out)], capture_output=True, text=True)
+        assert done.returncode == 0, done.stderr
+        from inhand.hub.config import load_hub_config, load_rig_gripper
+
+        cfg = load_hub_config(out / "hub.toml")
+        gcfg = load_rig_gripper(cfg)
+        assert cfg.zenoh.mode == "router" and cfg.zenoh.listen == ("tcp/0.0.0.0:7447",)
+        assert gcfg.bus.port == "/dev/inhand-servo"  # the udev rule's link
+        assert gcfg.calibration == f"/var/lib/inhand/gripper-{rig}.calibration.toml"
+    bad = subprocess.run(["bash", str(script), "--rig", "m3", "--stage", str(tmp_path / "x")],
+                         capture_output=True, text=True)
+    assert bad.returncode == 1 and "no rig 'm3'" in bad.stderr
