@@ -25,7 +25,6 @@ from inhand.hub.collect import CollectError, existing_sets, set_path
 from inhand.hub.config import HubConfig
 from inhand.hub.gripper.base import Gripper, GripperInterrupted
 from inhand.hub.jobs import (
-    RESULTS_FILE,
     VALIDATION_FILE,
     CollectSpec,
     DataRoot,
@@ -35,6 +34,7 @@ from inhand.hub.jobs import (
     ValidateSpec,
 )
 from inhand.hub.manipulation.online import make_targets
+from inhand.hub.manipulation.report import write_run
 from inhand.hub.rig import Rig
 from inhand.hub.tasks import (
     TaskError,
@@ -177,9 +177,7 @@ def _run_manipulate_offline(job: Job, spec: ManipulateSpec, site: JobSite, notif
 
 def _finish_manipulate(job: Job, spec: ManipulateSpec, site: JobSite, result: dict[str, object]) -> None:
     result["job"] = job.id
-    spec.out.mkdir(exist_ok=True)
-    _write_json(spec.out / RESULTS_FILE, result)
-    job.files = (site.root.relative(spec.out / RESULTS_FILE),)
+    job.files = tuple(site.root.relative(p) for p in write_run(result, spec.out))
     err = result.get("mean_error")
     job.message = f"{result['moves']} {result['mode']} moves" + (
         f", mean error {err:.2f} {result['units']}" if isinstance(err, float) else "")

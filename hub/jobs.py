@@ -39,6 +39,7 @@ from inhand.common.errors import InhandError
 from inhand.common.session import StopFlag
 from inhand.hub.collect import set_path
 from inhand.hub.config import HubConfig
+from inhand.hub.manipulation.report import RESULTS_FILE
 from inhand.hub.perception.improved import METHODS
 from inhand.hub.perception.validate import DEFAULT_ITERATIONS
 
@@ -52,7 +53,6 @@ SET_PATTERN = re.compile(r"^set_\d{2,3}\.npz$")
 MAX_SETS_PER_JOB = 100
 TERMINAL = ("done", "failed", "cancelled")
 VALIDATION_FILE = "validation.json"
-RESULTS_FILE = "results.json"
 
 #: The request fields each kind takes (besides rig, kind, client, time_ns).
 PARAMETERS: dict[str, frozenset[str]] = {

@@ -9,25 +9,22 @@ recorded sets, no rig: the same filter and trajectory steer a virtual hand whose
 are moves drawn from the test sets at its true class (:func:`inhand.hub.tasks.manipulate_offline_task`);
 ``--seed`` makes the draw repeatable.
 
-Both write ``DIR/results.json`` (the fields of the daemon's manipulate job, docs/results.md)
-and ``DIR/trajectory.png`` (target, estimate and, where known, the true location per move).
+Both write ``DIR/results.json`` (the fields of the daemon's manipulate job, docs/results.md),
+``DIR/trajectory.png`` (target, estimate and, where known, the true location per move) and
+``DIR/report.md`` (the summary and the figure): :mod:`inhand.hub.manipulation.report`.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 from pathlib import Path
-from typing import cast
 
-import numpy as np
-
-from inhand.common.atomic import write_text_atomic
 from inhand.common.errors import UsageError
 from inhand.common.session import StopFlag, ZenohOptions, add_zenoh_arguments, make_config
 from inhand.hub.config import load_hub_config, load_rig_gripper
 from inhand.hub.manipulation.online import make_targets
+from inhand.hub.manipulation.report import write_run
 from inhand.hub.rig import open_rig
 from inhand.hub.tasks import load_offline, load_training, manipulate_offline_task, manipulate_task
 
@@ -44,39 +41,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--moves", type=int, default=None, help="only the first N moves of the trajectory")
     parser.add_argument("--frames", type=int, default=None,
                         help="frames per decision (default: the config's [manipulate] frames)")
-    parser.add_argument("--out", required=True, help="folder for results.json and trajectory.png")
+    parser.add_argument("--out", required=True, help="folder for results.json, trajectory.png and report.md")
     parser.add_argument("--no-figure", action="store_true", help="write results.json only")
     parser.add_argument("--port", help="servo port override (the twin's /dev/pts/N)")
     parser.add_argument("--protocol", type=int, choices=(1, 2))
     add_zenoh_arguments(parser)
-
-
-def plot_result(result: dict[str, object], path: Path) -> Path:
-    """Target, estimate and (where known) the true location of each move of ``result``."""
-    from matplotlib.figure import Figure
-
-    targets = np.asarray(result["targets"], dtype=np.float64)
-    estimates = np.asarray(result["estimates"], dtype=np.float64)
-    true = np.array([np.nan if v is None else v for v in cast(list[float | None], result["true"])], dtype=np.float64)
-    moves = np.arange(targets.size)
-    fig = Figure(figsize=(8, 3.6), dpi=110)
-    ax = fig.subplots()
-    ax.step(moves, targets, where="post", color="k", lw=1.5, label="target")
-    ax.plot(moves, estimates, lw=1.0, ls="--", label="estimate")
-    if np.isfinite(true).any():
-        ax.plot(moves, true, lw=1.2, label="true")
-    ax.set_xlabel("move")
-    ax.set_ylabel(f"location ({result['units']})")
-    err = result.get("mean_error")
-    title = f"{result['hand']} {result['mode']}, {result['method']}"
-    if isinstance(err, float):
-        title += f": mean |target - true| {err:.2f} {result['units']}"
-    ax.set_title(title)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, loc="best")
-    fig.tight_layout()
-    fig.savefig(path)
-    return path
 
 
 def main(args: argparse.Namespace) -> int:
@@ -108,14 +77,11 @@ def main(args: argparse.Namespace) -> int:
         with StopFlag() as stop, open_rig(cfg, conf, gcfg) as rig:
             result = manipulate_task(rig, method, train, targets, stop=stop.is_set, names=args.train)
         redone = rig.retries.count
-    write_text_atomic(out / "results.json", json.dumps(result, indent=2) + "\n")
     msg = f"{result['moves']} {result['mode']} moves"
     if redone:
         msg += f" ({redone} redone after transient faults, see the log)"
     if "mean_error" in result:
         msg += f", mean error {result['mean_error']:.2f} {result['units']}"
-    wrote = [out / "results.json"]
-    if not args.no_figure and result["moves"]:
-        wrote.append(plot_result(result, out / "trajectory.png"))
+    wrote = write_run(result, out, figure=not args.no_figure)
     print(f"manipulate: {msg}; wrote {', '.join(map(str, wrote))}")
     return 0

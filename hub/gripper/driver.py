@@ -51,6 +51,11 @@ from inhand.hub.gripper.safety import GoalGuard, Watchdog, translate
 
 log = logging.getLogger(__name__)
 
+# Normalised: how far a servo may sit from a class's pose and the hand still count as holding the
+# object at connect. A held pose is within a few ticks (the torque-limited GR2 finger within its
+# yield, ~0.01); the open pose is 0.1 or more away on some servo.
+_RESUME_TOLERANCE = 0.05
+
 __all__ = ["Drive", "Plan", "Reading", "ServoGripper", "StopSignal"]
 
 #: Speed register and its unit (rpm) per protocol.
@@ -209,6 +214,16 @@ class ServoGripper(PlanEngine, Gripper):
         goals = {role: self._servo(role).to_norm(regs[sid]["Goal Position"]) for role, sid in self._ids.items()}
         present = {role: self._servo(role).to_norm(p) for role, p in self._present.items()}
         self._grasp = dict(self._cal.grasp)
+        # A hand released with torque left on (the exit policy "hold") is open, not holding: it
+        # is taken as holding only where some class's pose is, within the class range.
+        here = self._class_of(present)
+        pose = self._pose_at(min(max(here, 0.0), self._cal.classes.n_classes - 1.0))
+        off = max(abs(present[role] - pose[role]) for role in pose)
+        if off > _RESUME_TOLERANCE:
+            self._grasp = None
+            log.info("%s: torque on but the hand is %.3f (normalised) from every class's pose: not holding "
+                     "the object (released?); grasp first", self.hand, off)
+            return
         self._nominal = None
         self._adopt_norm(self._nominal_from(goals, present))
         log.info("%s: torque on and a saved grasp pose: resuming at class %.2f", self.hand,

@@ -313,3 +313,20 @@ def test_exit_policy_on_an_exception(protocol, policy):
         else:
             assert torque == [0, 0]
             assert emu.since(mark, "Goal Position") == []
+
+
+@pytest.mark.parametrize("hand", ["m2", "gr2"])
+def test_a_hand_released_with_torque_on_is_not_taken_as_holding_at_the_next_connect(hand: str) -> None:
+    """The exit policy "hold" leaves torque on: after a grasp the next program resumes the
+    grasp; after a release it must not (the open pose is no class's pose), or it would step an
+    empty hand from a class it is not at."""
+    with twin_rig(hand, 2, speed=6.0) as rig:
+        with make_gripper(rig.config) as g:
+            g.grasp()
+            cal = g.calibration.with_grasp(g.start_pose())
+            held = g.class_position
+        with make_gripper(rig.config, cal) as g:
+            assert g.state().grasped and g.class_position == pytest.approx(held, abs=0.3)
+            g.release()
+        with make_gripper(rig.config, cal) as g:
+            assert not g.state().grasped and g.class_position is None
