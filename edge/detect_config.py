@@ -75,10 +75,10 @@ def load_detection_config(path: str | Path | None) -> DetectionConfig:
 
 def read_image(path: str | Path) -> np.ndarray:
     """An image file as (H, W) grey or (H, W, 3) BGR uint8 (16-bit images are scaled)."""
+    if not Path(path).is_file():  # before OpenCV, which would warn on stderr as well
+        raise ImageError(f"{path}: image file not found")
     image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if image is None:
-        if not Path(path).exists():
-            raise ImageError(f"{path}: image file not found")
         raise ImageError(f"{path}: not an image OpenCV can read")
     if image.dtype == np.uint16:
         image = (image // 256).astype(np.uint8)
