@@ -115,6 +115,11 @@ def sim_contact(rig: str, sensor: str) -> str:
     return f"{ROOT}/{check_name(rig, 'rig')}/sim/contact/{check_name(sensor, 'sensor')}"
 
 
+def truth(rig: str, camera: str) -> str:
+    """A truth camera's measured object pose (:class:`inhand.common.wire.TruthPose`)."""
+    return f"{ROOT}/{check_name(rig, 'rig')}/truth/{check_name(camera, 'camera')}"
+
+
 def sensor_of(key: str) -> str | None:
     """The sensor name in a ``.../sensor/<name>[/...]`` key, or None if it is not one."""
     parts = str(key).split("/")

@@ -491,6 +491,32 @@ class SensorContact(Message):
     pose: float = _f(_Float())
 
 
+@dataclass(frozen=True, eq=False)
+class TruthPose(Message):
+    """The object's pose measured by a truth camera (an overhead camera and an ArUco marker on
+    the cylinder's end face; ``inhand-edge truth``), for evaluation only, like the twin's
+    :class:`WorldState`.
+
+    ``pose``: position along the thumb in mm (M2) or orientation in degrees (GR2), in the
+    hand's frame of the camera's config. ``time_ns``: when the frame was captured.
+    ``centre_x_px``/``centre_y_px``, ``angle_deg``, ``side_px``: the marker as seen (pixels, counter-clockwise
+    degrees on screen).
+    """
+
+    KIND: ClassVar[str] = "truth"
+    rig: str = _f(_NAME)
+    camera: str = _f(_NAME)
+    seq: int = _f(_COUNT)
+    time_ns: int = _f(_NS)
+    pose: float = _f(_Float())
+    units: str = _f(_Str(("mm", "deg")))
+    marker_id: int = _f(_COUNT)
+    centre_x_px: float = _f(_Float())
+    centre_y_px: float = _f(_Float())
+    angle_deg: float = _f(_Float())
+    side_px: float = _f(_Float())
+
+
 _SPECS: dict[type, tuple[tuple[str, Any, bool], ...]] = {}
 
 
@@ -512,7 +538,7 @@ def _specs(cls: type) -> tuple[tuple[str, Any, bool], ...]:
 _KINDS: dict[str, type[Message]] = {
     cls.KIND: cls
     for cls in (PinFrame, Reference, SensorHealth, Epoch, HubState, JobRequest, JobStatus, WorldState,
-                SensorContact)
+                SensorContact, TruthPose)
 }
 
 M = TypeVar("M", bound=Message)

@@ -14,6 +14,7 @@ COMMANDS = [
     Command("detect", "inhand.edge.detect_cmd", "find (and track) the pins in image files; --json for machines"),
     Command("show", "inhand.edge.show_cmd", "draw the pins and their displacements found in an image"),
     Command("marker", "inhand.edge.marker_cmd", "ArUco markers in images: centre and angle of each (ground truth)"),
+    Command("truth", "inhand.edge.truth_agent", "the truth agent: an overhead camera's marker -> the object's pose"),
     Command("autotune", "inhand.edge.autotune", "search detection settings on rest frames of known pin count"),
 ]
 

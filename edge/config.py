@@ -10,7 +10,7 @@ Schema (every key optional unless marked; units in the names: ``_s`` seconds, ``
     frame_timeout_s = 2.0          # no frame for this long = the camera is lost
     max_frame_age_s = 0.25         # a newer-than-this frame or none: older ones are dropped
 
-    [source]    kind = "opencv" | "picamera" | "video" | "images" | "synthetic"
+    [source]    kind = "opencv" | "picamera" | "video" | "images" | "synthetic" | "overhead"
     [source.opencv]     device (index, /dev/videoN or a video file), backend "any"|"v4l2",
                         fourcc ("MJPG"), width, height, fps, exposure, white_balance_k,
                         gray, realtime, max_failures
@@ -21,6 +21,8 @@ Schema (every key optional unless marked; units in the names: ``_s`` seconds, ``
     [source.synthetic]  the twin's camera: fps, seed, [source.synthetic.render]
                         (inhand.twin.camera.SyntheticSection; the render table must match
                         the twin's [sensors.<name>.render])
+    [source.overhead]   the twin's overhead truth camera (a marker on the object's end face;
+                        inhand.twin.overhead.OverheadSection): for ``inhand-edge truth``
     [detect]    inhand.edge.detect.DetectParams
     [track]     inhand.edge.track.TrackParams
     [calibrate] at_start = true, frames = 30
@@ -59,9 +61,10 @@ __all__ = [
     "load_edge_config",
 ]
 
-SOURCE_KINDS = ("opencv", "picamera", "video", "images", "synthetic")
+SOURCE_KINDS = ("opencv", "picamera", "video", "images", "synthetic", "overhead")
 #: The module of the twin's camera, the ``synthetic`` source.
 SYNTHETIC_CAMERA = "inhand.twin.camera"
+OVERHEAD_CAMERA = "inhand.twin.overhead"  # the twin's truth camera: a marker on the object's end
 
 
 @dataclass(frozen=True)
@@ -134,7 +137,7 @@ class ImagesSection:
 class SourceSection:
     """Where frames come from: ``kind`` picks one of the sub-sections (the others are unused)."""
 
-    kind: Literal["opencv", "picamera", "video", "images", "synthetic"] = "opencv"
+    kind: Literal["opencv", "picamera", "video", "images", "synthetic", "overhead"] = "opencv"
     opencv: OpenCVSection = field(default_factory=OpenCVSection)
     picamera: PicameraSection = field(default_factory=PicameraSection)
     video: VideoSection = field(default_factory=VideoSection)
@@ -142,6 +145,8 @@ class SourceSection:
     # The twin's camera reads this table (inhand.twin.camera.SyntheticSection). It is kept as
     # read so that a sensor's own config never imports the twin; load_edge_config checks it.
     synthetic: dict[str, Any] = field(default_factory=dict)
+    # The twin's overhead camera (inhand.twin.overhead.OverheadSection), likewise.
+    overhead: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if self.kind == "video" and not self.video.path:
@@ -151,8 +156,8 @@ class SourceSection:
 
     @property
     def needs_session(self) -> bool:
-        """True when the source itself talks Zenoh (the twin's camera)."""
-        return self.kind == "synthetic"
+        """True when the source itself talks Zenoh (the twin's cameras)."""
+        return self.kind in ("synthetic", "overhead")
 
 
 @dataclass(frozen=True)
@@ -218,23 +223,28 @@ def _resolve(base: Path, value: str) -> str:
     return str((base / value).resolve())
 
 
-def resolve_paths(cfg: EdgeConfig, base: str | Path) -> EdgeConfig:
-    """``cfg`` with its relative file paths made relative to folder ``base``."""
+def resolve_source_paths(src: SourceSection, base: str | Path) -> SourceSection:
+    """``src`` with its relative file paths (a video, an image folder, a device file) made
+    relative to folder ``base``."""
     base = Path(base)
-    src = cfg.source
     device = src.opencv.device
     if isinstance(device, str) and not device.startswith("/dev/") and os.path.exists(base / device):
         device = _resolve(base, device)
-    src = dataclasses.replace(
+    return dataclasses.replace(
         src,
         opencv=dataclasses.replace(src.opencv, device=device),
         video=dataclasses.replace(src.video, path=_resolve(base, src.video.path)),
         images=dataclasses.replace(src.images, folder=_resolve(base, src.images.folder)),
     )
+
+
+def resolve_paths(cfg: EdgeConfig, base: str | Path) -> EdgeConfig:
+    """``cfg`` with its relative file paths made relative to folder ``base``."""
+    base = Path(base)
     return dataclasses.replace(
         cfg,
         reference_file=_resolve(base, cfg.reference_file),
-        source=src,
+        source=resolve_source_paths(cfg.source, base),
         zenoh=dataclasses.replace(cfg.zenoh, config_file=_resolve(base, cfg.zenoh.config_file)),
     )
 
@@ -247,4 +257,12 @@ def load_edge_config(path: str | Path) -> EdgeConfig:
         # table (named by string: the twin is not a dependency of a sensor's Pi).
         section = importlib.import_module(SYNTHETIC_CAMERA).SyntheticSection
         from_dict(section, cfg.source.synthetic, source=str(path), prefix="source.synthetic.")
+    check_plugin_tables(cfg.source, path)
     return resolve_paths(cfg, Path(path).resolve().parent)
+
+
+def check_plugin_tables(source: SourceSection, path: str | Path) -> None:
+    """Check the twin cameras' tables of a config that names them (imported only then)."""
+    if source.kind == "overhead" or source.overhead:
+        section = importlib.import_module(OVERHEAD_CAMERA).OverheadSection
+        from_dict(section, source.overhead, source=str(path), prefix="source.overhead.")

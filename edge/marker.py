@@ -183,7 +183,7 @@ def find_markers(image: np.ndarray, dictionary_name: str = "4X4_50", *, refine: 
     det = _detector(dictionary_name, refine)
     found, ids, _ = det.detectMarkers(gray)
     cells = det.getDictionary().markerSize + 2  # the bits and the black border
-    out = []
+    out: list[MarkerDetection] = []
     if ids is None or len(found) == 0:
         return out
     for quad, mid in zip(found, ids.ravel(), strict=True):

@@ -75,6 +75,14 @@ def report_markdown(runs: list[dict], timings: dict[str, dict], quick: bool) -> 
                       f"{offset:+g} mm along the placement axis from where the training grasps sat{jig}: "
                       "the twin's calibration to the papers' online conditions "
                       "(docs/twin-calibration.md, *Online*; `--online-placement 0` runs it where the training was)."]
+    for r in runs:
+        te = r.get("truth_error")
+        if r.get("truth") == "camera" and r["method"] == "paper":
+            lines += ["", f"{r['hand'].upper()}: scored through the truth camera (an overhead camera, the marker on "
+                      "the cylinder's end, `inhand-edge truth`)" + (
+                          f"; its readings were {_fmt(te['mean'], 3)} {r['units']} from the twin's exact pose on "
+                          f"average, {_fmt(te['max'], 3)} at most, over {te['moves']} moves." if te else
+                          "; no reading had the exact pose beside it.")]
     lines += ["", "Passive error by region (the papers' regions):", ""]
     for r in runs:
         regs = ", ".join(f"{k}: {_fmt(v)} {r['units']}" for k, v in r["passive_regions"].items())
@@ -98,6 +106,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="GR2: put the online grasps MM from the training placement along the palm "
                              f"axis (default: {GR2_ONLINE_PLACEMENT_MM:g}, the twin's calibration to seed 001's "
                              "online figures, docs/twin-calibration.md; 0: where the training was)")
+    parser.add_argument("--truth", choices=("world", "camera"), default="world",
+                        help="score against the twin's exact pose (default) or through the truth camera: the "
+                             "twin renders an overhead camera on a marker on the cylinder's end, inhand-edge truth "
+                             "measures it, and the report says how far that was from the exact pose")
     parser.add_argument("--serial", action="store_true",
                         help="run the hands one after the other in this process (default: each hand "
                              "in its own hub process, both at once)")
@@ -108,7 +120,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def _run_serial(args: argparse.Namespace, out: Path, stop: StopFlag) -> tuple[list[dict], dict[str, dict]]:
     runs: list[dict] = []
     timings: dict[str, dict] = {}
-    for plan in plans(args.quick, args.online_placement):
+    for plan in plans(args.quick, args.online_placement, args.truth):
         if args.hand not in ("both", plan.hand):
             continue
         print(f"demo: {plan.hand.upper()}: {plan.train_sets} training + {plan.test_sets} test set(s), "
@@ -159,6 +171,7 @@ def _run_concurrent(args: argparse.Namespace, out: Path, stop: StopFlag) -> tupl
             cmd.append("--quick")
         if args.online_placement is not None:
             cmd += ["--online-placement", repr(args.online_placement)]
+        cmd += ["--truth", args.truth]
         # own session: a Ctrl-C reaches this process only, which forwards one SIGTERM (a second
         # signal would make a child abandon its clean shutdown)
         children[hand] = subprocess.Popen(cmd, start_new_session=True)

@@ -26,6 +26,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
+import numpy as np
+
 from inhand.common.session import StopFlag
 from inhand.experiments.rig import attach_hub
 from inhand.experiments.runner import training_placement_mm
@@ -80,6 +82,11 @@ class HandPlan:
     # How tightly each online grasp is placed (rms, mm; None: as the twin's training grasps);
     # see GR2_ONLINE_PLACEMENT_SIGMA_MM.
     online_placement_sigma_mm: float | None = None
+    # Where the ground truth comes from: "world", the twin's exact pose; "camera", the truth
+    # camera of ``truth_config`` (the twin renders its overhead camera, inhand-edge truth reads
+    # the marker), scored against the exact pose.
+    truth: Literal["world", "camera"] = "world"
+    truth_config: str = ""
 
 
 #: The GR2's online grasps sit this far (mm, + away from the palm) from where its training
@@ -121,10 +128,11 @@ def gr2_online_placement_mm(diameter_mm: float, at_reference_mm: float = GR2_ONL
     return at_reference_mm * diameter_mm / GR2_ONLINE_REFERENCE_MM
 
 
-def plans(quick: bool, online_placement_mm: float | None = None) -> list[HandPlan]:
+def plans(quick: bool, online_placement_mm: float | None = None,
+          truth: Literal["world", "camera"] = "world") -> list[HandPlan]:
     """The demo's two experiments: seed 000 (M2/TacThumb) and seed 001 (GR2/TacTips); the GR2's
     online grasps at ``online_placement_mm`` from its training placement (None: the calibrated
-    :data:`GR2_ONLINE_PLACEMENT_MM`)."""
+    :data:`GR2_ONLINE_PLACEMENT_MM`); ``truth`` as :attr:`HandPlan.truth`."""
     m2 = HandPlan(
         hand="m2", twin="deploy/rigs/m2/twin.toml", edges=("deploy/rigs/m2/edge-thumb.toml",),
         # two training sets: the improved model's calibration needs held-out sets
@@ -134,6 +142,7 @@ def plans(quick: bool, online_placement_mm: float | None = None) -> list[HandPla
         # seed 000: e ~ 0.1 mm over 5-20 mm, online errors typically below 1 mm
         paper={"passive_5_20mm": 0.1, "active_online": 1.0},
         paper_note="passive ~{passive_5_20mm} mm (5-20 mm), online < {active_online} mm",
+        truth=truth, truth_config="deploy/rigs/m2/truth-twin.toml",
     )
     gr2 = HandPlan(
         hand="gr2", twin="deploy/rigs/gr2/twin.toml",
@@ -150,6 +159,7 @@ def plans(quick: bool, online_placement_mm: float | None = None) -> list[HandPla
         paper_note="passive {passive_5}°, online {active_5}° (5 sets); {passive_10}° / {active_10}° (10 sets)",
         online_placement_mm=GR2_ONLINE_PLACEMENT_MM if online_placement_mm is None else online_placement_mm,
         online_placement_sigma_mm=GR2_ONLINE_PLACEMENT_SIGMA_MM,
+        truth=truth, truth_config="deploy/rigs/gr2/truth-twin.toml",
     )
     return [m2, gr2]
 
@@ -164,7 +174,19 @@ def _configure(plan: HandPlan) -> HubConfig:
         m = (dataclasses.replace(m, hold=plan.moves) if m.trajectory == "stepped"
              else dataclasses.replace(m, moves=plan.moves))
         cfg = dataclasses.replace(cfg, manipulate=m)
+    if plan.truth != cfg.truth.source:
+        cfg = dataclasses.replace(cfg, truth=dataclasses.replace(cfg.truth, source=plan.truth))
     return cfg
+
+
+def truth_error(run: ManipulationRun) -> dict[str, float] | None:
+    """Mean and max |truth - exact| over a run's moves, where a truth camera's reading has the
+    twin's exact pose beside it (``run.extras["exact"]``); None otherwise."""
+    exact = run.extras.get("exact")
+    if not isinstance(exact, list):
+        return None
+    d = [abs(float(c) - e) for c, e in zip(run.true, exact, strict=False) if e is not None and np.isfinite(c)]
+    return {"mean": float(np.mean(d)), "max": float(np.max(d)), "moves": len(d)} if d else None
 
 
 def fit(name: str, train: FeatureSet) -> LocationMethod:
@@ -229,7 +251,8 @@ def run_hand(plan: HandPlan, out: Path, stop: StopFlag | None = None) -> dict[st
     t0 = time.monotonic()
     timings: dict[str, float] = {}
     online: dict[str, ManipulationRun] = {}
-    with TwinRig(plan.twin, plan.edges, hand_out / "logs") as rig:
+    cameras = (plan.truth_config,) if plan.truth == "camera" else ()
+    with TwinRig(plan.twin, plan.edges, hand_out / "logs", truth_configs=cameras) as rig:
         with contextlib.ExitStack() as stack:
             ctx = attach_hub(rig, cfg, stack)
             timings["bring_up_s"] = time.monotonic() - t0
@@ -250,7 +273,7 @@ def run_hand(plan: HandPlan, out: Path, stop: StopFlag | None = None) -> dict[st
     targets = make_targets(cfg)[:plan.run_moves]
     n = train.n_classes
     t = time.monotonic()
-    with TwinRig(online_toml, plan.edges, hand_out / "logs" / "online") as rig:
+    with TwinRig(online_toml, plan.edges, hand_out / "logs" / "online", truth_configs=cameras) as rig:
         with contextlib.ExitStack() as stack:
             ctx = attach_hub(rig, cfg, stack)
             # both pipelines' runs from one grasp, one after the other (seed 001's successive
@@ -306,6 +329,9 @@ def run_hand(plan: HandPlan, out: Path, stop: StopFlag | None = None) -> dict[st
             "active_mean_error": on["mean_error"], "active_first30_error": on["first30_error"],
             "active_last30_error": on["last30_error"], "active_estimate_error": on["estimate_error"],
             "moves": int(online[name].targets.size),
+            # "camera": the online and passive errors are against the truth camera's readings;
+            # truth_error says how far those were from the twin's exact pose
+            "truth": plan.truth, "truth_error": truth_error(online[name]),
             # steps of this hand's run redone after transient faults (the same for both
             # pipelines: they share the sessions), by session
             "retries": retries,

@@ -34,6 +34,7 @@ from inhand.hub.manipulation.loop import FilterConfig, ManipulationRun
 from inhand.hub.perception.improved import LocationMethod
 from inhand.hub.rig import Rig, open_rig
 from inhand.hub.tasks import collect_task, steer
+from inhand.hub.truth import WorldTruth
 from inhand.twin.rig import REPO, TwinRig
 
 log = logging.getLogger(__name__)
@@ -217,7 +218,8 @@ class RigSession:
                            stop=self.stop.is_set if self.stop is not None else None)
             # where this run's grasp held the object (the twin's truth): what sets the papers'
             # error of a condition (docs/twin-calibration.md, *Online*)
-            w = ctx.truth.latest() if ctx.truth is not None else None
+            truth = ctx.exact if ctx.exact is not None else ctx.truth  # the twin's world
+            w = truth.latest() if isinstance(truth, WorldTruth) else None
             if w is not None:
                 run.extras["placement_mm"] = float(w.placement_mm)
             return run

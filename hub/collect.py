@@ -81,6 +81,7 @@ def collect_set(ctx: Rig, *, progress: Progress | None = None,
     values = cfg.class_values(n)
     k = cfg.collect.frames_per_class
     rows: dict[str, list[np.ndarray]] = {"pins": [], "seen": [], "cap": [], "epoch": [], "cls": [], "true": []}
+    fields = ctx.truth.FIELDS if ctx.truth is not None else WorldTruth.FIELDS
     order = range(n - 1, -1, -1) if descending else range(n)
     before = ctx.retries.count
     should_stop = stop.is_set if stop is not None else None
@@ -101,13 +102,13 @@ def collect_set(ctx: Rig, *, progress: Progress | None = None,
         pins, seen, cap, epoch = redo(f"class {c}", lambda c=c, move=move: step(c, move),  # type: ignore[misc]
                                       gripper=g, retries=ctx.retries, fusion=ctx.fusion,
                                       alive_timeout_s=cfg.collect.online_timeout_s, should_stop=should_stop)
-        truth = ctx.truth.row() if ctx.truth is not None else None
+        truth = ctx.truth.settled_row() if ctx.truth is not None else None
         rows["pins"].append(pins)
         rows["seen"].append(seen)
         rows["cap"].append(cap)
         rows["epoch"].append(np.full(k, epoch, np.int64))
         rows["cls"].append(np.full(k, c, np.int32))
-        rows["true"].append(np.tile(np.array(truth if truth else (np.nan,) * 4), (k, 1)))
+        rows["true"].append(np.tile(np.array(truth if truth else (np.nan,) * len(fields)), (k, 1)))
         if progress is not None:
             progress.advance(note=f"class {c + 1}/{n}")
     # the set is done: hold the hand deliberately, so that writing it and whatever the hub
@@ -116,6 +117,9 @@ def collect_set(ctx: Rig, *, progress: Progress | None = None,
     classes = np.concatenate(rows["cls"])
     true = np.concatenate(rows["true"])
     has_truth = bool(np.isfinite(true).all())
+    if ctx.truth is not None and not has_truth:
+        log.warning("set: the truth (%s) was missing at %d of %d classes; the set records nominal class values "
+                    "only", cfg.truth.source, int(np.count_nonzero(~np.isfinite(true).all(axis=1))) // k, n)
     return Dataset.create(
         pins=np.concatenate(rows["pins"]), reference=ctx.reference, labels=values[classes],
         classes=classes, class_values=values, sensors=ctx.sensor_specs, units=cfg.object.units,
@@ -124,7 +128,7 @@ def collect_set(ctx: Rig, *, progress: Progress | None = None,
         rig=cfg.rig.name, frames_per_move=k,
         label_name="position along the thumb" if cfg.object.units == "mm" else "orientation",
         true_pose=true if has_truth else None,
-        true_pose_fields=WorldTruth.FIELDS if has_truth else (),
+        true_pose_fields=fields if has_truth else (),
         label_field="pose" if has_truth else None,
         extra={"direction": "down" if descending else "up", "retries": ctx.retries.count - before},
     )

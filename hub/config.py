@@ -8,6 +8,7 @@
     [zenoh]       inhand.common.config.ZenohSection
     [object]      name, diameter_mm, label_lo, label_hi, units   # what the classes span
     [collect]     frames_per_class, settle_s, gather_timeout_s, online_timeout_s, ground_truth
+    [truth]       source ("world": the twin's exact pose; "camera": a truth camera), camera, wait_s
     [perception]  method, bins
     [manipulate]  trajectory, hold, moves, fill, estimator, max_step, motion_kernel,
                   on_sensor_lost, sensor_return_timeout_s
@@ -63,6 +64,22 @@ class CollectSection:
 
 
 @dataclass(frozen=True)
+class TruthSection:
+    """Where the ground truth comes from (evaluation only; ``collect.ground_truth`` turns it
+    off): ``"world"``, the twin's exact pose; ``"camera"``, the truth camera ``camera``
+    (``inhand-edge truth``: an overhead camera and a marker on the object), waiting up to
+    ``wait_s`` after a move for a frame captured after it settled. With a camera on the twin
+    the exact pose is recorded beside it, to score the camera."""
+
+    source: Literal["world", "camera"] = "world"
+    camera: str = "overhead"
+    wait_s: float = setting(1.0, lo=0.05, hi=30.0)
+
+    def __post_init__(self) -> None:
+        check_name(self.camera, "camera")
+
+
+@dataclass(frozen=True)
 class PerceptionSection:
     method: str = "paper"
     bins: int = setting(100, lo=2, hi=10000)
@@ -106,6 +123,7 @@ class HubConfig:
     zenoh: ZenohSection = field(default_factory=ZenohSection)
     object: ObjectSection = field(default_factory=ObjectSection)
     collect: CollectSection = field(default_factory=CollectSection)
+    truth: TruthSection = field(default_factory=TruthSection)
     perception: PerceptionSection = field(default_factory=PerceptionSection)
     manipulate: ManipulateSection = field(default_factory=ManipulateSection)
 

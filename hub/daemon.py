@@ -66,8 +66,8 @@ from inhand.hub.jobs import (
     check_parameters,
     plan_job,
 )
-from inhand.hub.rig import Rig, saved_calibration
-from inhand.hub.truth import WorldTruth
+from inhand.hub.rig import Rig, rig_truth, saved_calibration
+from inhand.hub.truth import Truth, WorldTruth
 
 log = logging.getLogger(__name__)
 
@@ -116,7 +116,8 @@ class HubDaemon:
         self._closing = threading.Event()
         self._decls: list[Any] = []
         self.fusion: SensorFusion | None = None
-        self.truth: WorldTruth | None = None
+        self.truth: Truth | None = None
+        self.exact: WorldTruth | None = None
         self._worker: threading.Thread | None = None
         self._service: threading.Thread | None = None
 
@@ -129,7 +130,7 @@ class HubDaemon:
                                             congestion_control=zenoh.CongestionControl.BLOCK)
         self.fusion = SensorFusion(s, self.rig, self.cfg.sensors,
                                    on_liveliness=lambda _s, _a: self._wake.set())
-        self.truth = WorldTruth(s, self.rig) if self.cfg.collect.ground_truth else None
+        self.truth, self.exact = rig_truth(self.cfg, s)
         self._worker = threading.Thread(target=self._work, name="hub-jobs", daemon=True)
         self._worker.start()
         self._service = threading.Thread(target=self._serve, name="hub-requests", daemon=True)
@@ -179,8 +180,9 @@ class HubDaemon:
             self.publish_state(final=True)
         if self.fusion is not None:
             self.fusion.close()
-        if self.truth is not None:
-            self.truth.close()
+        for t in (self.truth, self.exact):
+            if t is not None:
+                t.close()
         for pub in (self._state_pub, self._job_pub):
             with contextlib.suppress(Exception):
                 pub.undeclare()
@@ -249,7 +251,7 @@ class HubDaemon:
             if job is None:
                 continue
             assert self.fusion is not None
-            rig = JobSite(Rig(self.cfg, self.gripper, self.fusion, self.truth, {}), self.root,
+            rig = JobSite(Rig(self.cfg, self.gripper, self.fusion, self.truth, {}, exact=self.exact), self.root,
                           on_belief=self._on_belief, frames=self.frames)
             with self._lock:
                 self._belief = (np.zeros(0, np.float32), None, None)

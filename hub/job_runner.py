@@ -99,7 +99,7 @@ def _context(site: JobSite, cfg: HubConfig) -> Rig:
     """A job's view of the rig, with rest pins fetched now (an agent may have recalibrated)."""
     refs = site.rig.fusion.fetch_references(timeout=site.reference_timeout_s)
     return Rig(cfg, site.rig.gripper, site.rig.fusion, site.rig.truth,
-                      {s: r.pins.astype(np.float64) for s, r in refs.items()})
+               {s: r.pins.astype(np.float64) for s, r in refs.items()}, exact=site.rig.exact)
 
 
 def _write_json(path: Path, data: object) -> None:

@@ -39,6 +39,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--method", default=None, help="location method (default: the config's)")
     parser.add_argument("--trajectory-csv", help="targets from a CSV column 'target' instead")
     parser.add_argument("--moves", type=int, default=None, help="only the first N moves of the trajectory")
+    parser.add_argument("--class-values", choices=("nominal", "measured"), default="nominal",
+                        help="online: each class at its nominal location (default, as the papers) or at the mean "
+                             "true location of its training frames (sets recorded with the twin's or a truth "
+                             "camera's truth)")
     parser.add_argument("--frames", type=int, default=None,
                         help="frames per decision (default: the config's [manipulate] frames)")
     parser.add_argument("--out", required=True, help="folder for results.json, trajectory.png and report.md")
@@ -70,7 +74,7 @@ def main(args: argparse.Namespace) -> int:
         redone = 0
     else:
         targets = make_targets(cfg, args.trajectory_csv)[:args.moves]
-        train = load_training(cfg, [Path(p) for p in args.train])  # before the bus is opened
+        train = load_training(cfg, [Path(p) for p in args.train], args.class_values)  # before the bus is opened
         gcfg = load_rig_gripper(cfg).with_overrides(port=args.port, protocol=args.protocol)
         conf = make_config(cfg.zenoh, ZenohOptions.from_args(args))
         out.mkdir(parents=True, exist_ok=True)

@@ -34,11 +34,11 @@ from inhand.hub.gripper.base import Gripper, GripperConfig
 from inhand.hub.gripper.calibration import Calibration, calibration_path, load_calibration
 from inhand.hub.gripper.motion import StopSignal
 from inhand.hub.transient import Retries
-from inhand.hub.truth import WorldTruth
+from inhand.hub.truth import Truth, WorldTruth, open_truth
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Rig", "attach_sensors", "open_rig", "saved_calibration"]
+__all__ = ["Rig", "attach_sensors", "open_rig", "rig_truth", "saved_calibration"]
 
 
 @dataclass
@@ -48,9 +48,10 @@ class Rig:
     cfg: HubConfig
     gripper: Gripper
     fusion: SensorFusion
-    truth: WorldTruth | None
+    truth: Truth | None
     references: dict[str, np.ndarray]  # sensor -> (N, 2) px rest pins
     retries: Retries = field(default_factory=Retries)  # steps redone after transient faults
+    exact: WorldTruth | None = None  # the twin's pose beside a truth camera, to score it
 
     @property
     def reference(self) -> np.ndarray:
@@ -85,8 +86,16 @@ def attach_sensors(cfg: HubConfig, session: zenoh.Session, gripper: Gripper) -> 
     except BaseException:
         fusion.close()
         raise
-    truth = WorldTruth(session, cfg.rig.name) if cfg.collect.ground_truth else None
-    return Rig(cfg, gripper, fusion, truth, {s: r.pins.astype(np.float64) for s, r in refs.items()})
+    truth, exact = rig_truth(cfg, session)
+    return Rig(cfg, gripper, fusion, truth, {s: r.pins.astype(np.float64) for s, r in refs.items()}, exact=exact)
+
+
+def rig_truth(cfg: HubConfig, session: zenoh.Session) -> tuple[Truth | None, WorldTruth | None]:
+    """The configured truth (``[truth]``; none with ``collect.ground_truth = false``)."""
+    if not cfg.collect.ground_truth:
+        return None, None
+    t = cfg.truth
+    return open_truth(session, cfg.rig.name, t.source, t.camera, t.wait_s)
 
 
 @contextlib.contextmanager
@@ -104,4 +113,6 @@ def open_rig(cfg: HubConfig, zenoh_config: zenoh.Config, gcfg: GripperConfig, *,
         stack.callback(rig.fusion.close)
         if rig.truth is not None:
             stack.callback(rig.truth.close)
+        if rig.exact is not None:
+            stack.callback(rig.exact.close)
         yield rig

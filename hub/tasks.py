@@ -124,15 +124,25 @@ def collect_task(rig: Rig, out: Path, sets: int, *, resume: bool = False, stop: 
     return files
 
 
-def load_training(cfg: HubConfig, train: Sequence[Path]) -> FeatureSet:
+def load_training(cfg: HubConfig, train: Sequence[Path], class_values: str = "nominal") -> FeatureSet:
     """The training sets for a manipulation on the rig of ``cfg``: sets of another rig, other
     sensors or units are refused (:class:`TaskError`, naming the file) before anything of the
-    rig is touched."""
+    rig is touched. ``class_values = "measured"``: each class at the mean true location of its
+    training frames (:func:`measured_class_values`; the sets must hold a truth: the twin's or
+    a truth camera's), as seed 001 measured its classes by video."""
     fs, datasets = load_feature_sets(train)
     check_rig(datasets, train, hand=cfg.rig.hand, sensors=cfg.sensors, units=cfg.object.units)
     if datasets[0].sensor_names != cfg.sensors:
         raise TaskError(f"the training sets are of sensors {list(datasets[0].sensor_names)}, this rig "
                         f"has {list(cfg.sensors)}")
+    if class_values == "measured":
+        bare = [str(p) for p, d in zip(train, datasets, strict=True) if d.true_pose is None or d.label_field is None]
+        if bare:
+            raise TaskError(f"--class-values measured needs sets recorded with a truth (the twin's pose or a truth "
+                            f"camera's); {', '.join(bare)} hold(s) nominal class values only")
+        fs = replace(fs, class_values=measured_class_values(fs))
+    elif class_values != "nominal":
+        raise TaskError(f"class values must be 'nominal' or 'measured', got {class_values!r}")
     warn_one_way(fs)
     return fs
 
@@ -161,7 +171,26 @@ def manipulate_task(rig: Rig, method: str, train: FeatureSet, targets: np.ndarra
                          on_move=on_move)
     return {"mode": "online", "hand": cfg.rig.hand, "object": cfg.object.name, "method": method,
             "training_sets": len(names), "train": [str(p) for p in names], **run_summary(run),
+            **truth_summary(rig, run),
             "sensor_outages": [o.as_dict() for o in outages], **rig.retries.as_dict()}
+
+
+def truth_summary(rig: Rig, run: ManipulationRun) -> dict[str, object]:
+    """Where the run's truth came from (``truth``: "world", "camera" or "none"); with a truth
+    camera on the twin, the twin's exact pose after each move (``exact``) and how far the
+    camera's was from it (``truth_error``: mean and max |camera - exact|, label units)."""
+    if rig.truth is None:
+        return {"truth": "none"}
+    out: dict[str, object] = {"truth": rig.cfg.truth.source}
+    exact = run.extras.get("exact", [])
+    assert isinstance(exact, list)
+    pairs = [(c, e) for c, e in zip(run.true, exact, strict=False) if e is not None and np.isfinite(c)]
+    if exact and any(e is not None for e in exact):
+        out["exact"] = [None if e is None else round(float(e), 4) for e in exact]
+    if pairs:
+        d = np.abs(np.array([c - e for c, e in pairs]))
+        out["truth_error"] = {"mean": float(d.mean()), "max": float(d.max()), "moves": len(pairs)}
+    return out
 
 
 def steer(rig: Rig, model: LocationMethod, targets: np.ndarray, class_values: np.ndarray, filt: FilterConfig, *,
@@ -176,6 +205,8 @@ def steer(rig: Rig, model: LocationMethod, targets: np.ndarray, class_values: np
     env = RigEnvironment(rig, cfg.manipulate.frames or cfg.collect.frames_per_class, should_stop=stop)
     run = manipulate(env, model, targets, class_values, filt, units=cfg.object.units, on_move=on_move,
                      should_stop=stop)
+    if env.exact:  # a truth camera on the twin; the first reading is the start's, before move 1
+        run.extras["exact"] = env.exact[1:]
     return run, list(env.outages)
 
 

@@ -112,12 +112,14 @@ def render_marker(view: MarkerView, rng: np.random.Generator | None = None) -> n
         r2 = ((xx - hw) ** 2 + (yy - hh) ** 2) / (hw ** 2 + hh ** 2)
         out *= 1.0 - look.vignetting * r2
     if look.blur_sigma > 0:
-        out = cv2.GaussianBlur(out, (0, 0), look.blur_sigma)
+        out = np.asarray(cv2.GaussianBlur(out, (0, 0), look.blur_sigma), np.float64)
     if rng is not None and look.noise_sigma > 0:
         out = out + rng.normal(0.0, look.noise_sigma, out.shape)
     frame = np.clip(np.rint(out), 0, 255).astype(np.uint8)
     if look.jpeg_quality:
         ok, buf = cv2.imencode(".jpg", frame, [cv2.IMWRITE_JPEG_QUALITY, look.jpeg_quality])
         assert ok
-        frame = cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE)
+        decoded = cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE)
+        assert decoded is not None
+        frame = np.asarray(decoded, np.uint8)
     return frame

@@ -75,9 +75,11 @@ class TwinRig:
     """``with TwinRig(twin_toml, [edge_toml, ...], logdir) as rig: rig.port, rig.endpoint``."""
 
     def __init__(self, twin_config: str | Path, edge_configs: Sequence[str | Path], logdir: str | Path,
-                 *, start_timeout_s: float = 30.0, twin_args: Sequence[str] = ()) -> None:
+                 *, start_timeout_s: float = 30.0, twin_args: Sequence[str] = (),
+                 truth_configs: Sequence[str | Path] = ()) -> None:
         self.twin_config = Path(twin_config)
         self.edge_configs = [Path(p) for p in edge_configs]
+        self.truth_configs = [Path(p) for p in truth_configs]  # inhand-edge truth: overhead cameras
         self.logdir = Path(logdir)
         self.start_timeout_s = start_timeout_s
         self.twin_args = list(twin_args)
@@ -128,8 +130,11 @@ class TwinRig:
         for cfg in self.edge_configs:
             self._spawn(f"edge-{cfg.stem}", ["inhand.edge.cli", "run", "--config", str(cfg),
                                              "--mode", "client", "--connect", self.endpoint])
-        log.info("twin rig up: servo bus %s, zenoh %s, %d edge agent(s)", self.port, self.endpoint,
-                 len(self.edge_configs))
+        for cfg in self.truth_configs:
+            self._spawn(f"truth-{cfg.stem}", ["inhand.edge.cli", "truth", "--config", str(cfg),
+                                              "--mode", "client", "--connect", self.endpoint])
+        log.info("twin rig up: servo bus %s, zenoh %s, %d edge agent(s), %d truth camera(s)", self.port,
+                 self.endpoint, len(self.edge_configs), len(self.truth_configs))
         return self
 
     def _tail(self, name: str, lines: int = 15) -> str:

@@ -12,7 +12,7 @@ from collections.abc import Callable
 
 import zenoh
 
-from inhand.edge.config import SYNTHETIC_CAMERA, SourceSection
+from inhand.edge.config import OVERHEAD_CAMERA, SYNTHETIC_CAMERA, SourceSection
 from inhand.edge.sources.base import (
     EndOfStream,
     Frame,
@@ -46,7 +46,8 @@ def _cls(module: str, name: str) -> Callable[..., FrameSource]:
 def make_source(
     cfg: SourceSection, *, rig: str, sensor: str, session: zenoh.Session | None = None
 ) -> FrameSource:
-    """The (unopened) source of ``cfg.kind``; ``session`` is needed by ``synthetic`` only."""
+    """The (unopened) source of ``cfg.kind``; ``session`` is needed by the twin's cameras
+    (``synthetic``, ``overhead``) only."""
     name = f"{cfg.kind}-{sensor}"
     if cfg.kind == "opencv":
         return _cls("inhand.edge.sources.opencv_camera", "OpenCVCamera")(cfg.opencv, name)
@@ -60,4 +61,8 @@ def make_source(
         if session is None:
             raise SourceError("the synthetic source needs the agent's zenoh session")
         return _cls(SYNTHETIC_CAMERA, "SyntheticCamera")(cfg.synthetic, session, rig, sensor, name)
+    if cfg.kind == "overhead":
+        if session is None:
+            raise SourceError("the overhead camera needs the agent's zenoh session")
+        return _cls(OVERHEAD_CAMERA, "OverheadCamera")(cfg.overhead, session, rig, name)
     raise SourceError(f"unknown source kind {cfg.kind!r}")

@@ -69,6 +69,7 @@ class RigEnvironment:
         self._pos = int(round(state.class_position))
         self.moves = 0
         self.outages: list[SensorOutage] = []
+        self.exact: list[float | None] = []  # the twin's pose at each truth reading, with a truth camera
 
     def _redo(self, what: str, step: Callable[[], T]) -> T:
         ctx = self.ctx
@@ -141,10 +142,11 @@ class RigEnvironment:
     def true_location(self) -> float | None:
         if self.ctx.truth is None:
             return None
-        # the world publishes a change within milliseconds of the servos stopping
-        time.sleep(0.02)
-        w = self.ctx.truth.latest()
-        return None if w is None else float(w.pose)
+        pose = self.ctx.truth.settled_pose()
+        if self.ctx.exact is not None:  # a truth camera on the twin: the exact pose beside it
+            w = self.ctx.exact.latest()
+            self.exact.append(None if w is None else float(w.pose))
+        return pose
 
 
 def make_targets(cfg: HubConfig, csv: str | None = None, *, lo: float | None = None,

@@ -53,6 +53,8 @@ def examples() -> list[wire.Message]:
                         servo_positions=np.array([1000, 2000], np.float32)),
         wire.SensorContact(rig="gr2", sensor="left", world_seq=3, time_ns=4, width=640, height=480,
                            pins=np.ones((331, 2), np.float32), pose=-12.0),
+        wire.TruthPose(rig="gr2", camera="overhead", seq=8, time_ns=9, pose=-3.25, units="deg", marker_id=7,
+                       centre_x_px=320.5, centre_y_px=240.25, angle_deg=-3.25, side_px=99.5),
     ]
 
 
