@@ -32,6 +32,7 @@ from inhand.common.wire_fields import (
     _NS,
     _SIZE,
     MAX_CLASSES,
+    MAX_LIST,
     MAX_MAP,
     MAX_PAYLOAD,
     MAX_PINS,
@@ -50,6 +51,7 @@ from inhand.common.wire_fields import (
 SCHEMA_VERSION = 1
 
 __all__ = [
+    "MAX_LIST",
     "MAX_PAYLOAD",
     "MAX_PINS",
     "MAX_REQUEST",
