@@ -94,7 +94,8 @@ def gripper_config(hand: str, port: str, protocol: int, **sections: dict[str, ob
 
 @contextlib.contextmanager
 def twin_rig(hand: str, protocol: int, *, diameter_mm: float | None = None, slip: bool = False,
-             speed: float = 4.0, tick_s: float = 0.004, **sections: dict[str, object]) -> Iterator[Rig]:
+             speed: float = 4.0, tick_s: float = 0.004, plant: dict[str, object] | None = None,
+             **sections: dict[str, object]) -> Iterator[Rig]:
     """The twin's hand (from deploy/rigs/<hand>/twin.toml) on an emulated bus, servos open.
 
     The emulator runs ``speed`` times faster than real time. The bus waits 100 ms for a reply
@@ -104,15 +105,16 @@ def twin_rig(hand: str, protocol: int, *, diameter_mm: float | None = None, slip
     twin = load_twin_config(REPO / "deploy" / "rigs" / hand / "twin.toml")
     d = diameter_mm or twin.object.diameter_mm
     params = twin.plant if slip else dataclasses.replace(twin.plant, slip=SlipParams(0, 0, 0, 0))
-    plant: M2Plant | Gr2Plant = M2Plant(params, d) if hand == "m2" else Gr2Plant(params, d)
-    opened = plant.open_positions()
-    ids = tuple(plant.servo_ids)
+    params = dataclasses.replace(params, **(plant or {}))  # e.g. another roll per step
+    model: M2Plant | Gr2Plant = M2Plant(params, d) if hand == "m2" else Gr2Plant(params, d)
+    opened = model.open_positions()
+    ids = tuple(model.servo_ids)
     cfg = EmulatorConfig(protocol=protocol, ids=ids, initial_positions=tuple(opened[i] for i in ids),  # type: ignore[arg-type]
                          return_delay_time=0, speed=speed, tick_s=tick_s)
-    emu = RecordingEmulator(cfg, external_load=plant.external_load, on_tick=plant.on_tick)
+    emu = RecordingEmulator(cfg, external_load=model.external_load, on_tick=model.on_tick)
     sections.setdefault("bus", {"timeout_ms": 100.0})
     with emu:
-        yield Rig(emu, plant, gripper_config(hand, emu.port_path, protocol, **sections))
+        yield Rig(emu, model, gripper_config(hand, emu.port_path, protocol, **sections))
 
 
 def wait_for(predicate: Callable[[], bool], within_s: float = 5.0, every_s: float = 0.01) -> bool:

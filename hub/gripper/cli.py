@@ -7,6 +7,7 @@
     inhand-hub gripper --config deploy/rigs/m2/gripper.toml status --json
     inhand-hub gripper --config deploy/rigs/m2/gripper.toml home
     inhand-hub gripper --config deploy/rigs/m2/gripper.toml release
+    inhand-hub gripper --config deploy/rigs/m2/gripper.toml measure --truth /etc/inhand/hub.toml
 
 ``--port`` overrides the config's serial port (the twin prints its /dev/pts/N: pass that),
 ``--protocol`` the firmware protocol, ``--calibration`` the calibration file, ``--exit-policy``
@@ -15,20 +16,27 @@ what happens to the torque when the program ends ("hold" or "release"), also on 
 ``grasp`` saves the start pose into the calibration file, so later runs (``step``, ``home``,
 ``status``) continue from it while the servos keep their torque on. ``ping`` talks to the bus
 directly (no calibration needed) and reports each servo's model, firmware, baud rate, Return
-Delay Time and hardware status. Exit status: 0 done, 1 a servo missing (ping), 2 an error,
+Delay Time and hardware status. ``measure`` finds the hand's class map on the hand itself (the
+M2's step that rolls the object ``--per-class`` mm, the GR2's range of orientations), bounded
+by the servos' own limits rather than the configured range, and saves it with those limits
+(:mod:`inhand.hub.gripper.measure`); it reads the object's pose from the truth of the hub config
+given with ``--truth`` (a truth camera, or the twin), or, for the M2 without one, asks for a
+ruler reading. Exit status: 0 done, 1 a servo missing (ping), 2 an error,
 128 + signal when stopped by SIGTERM/SIGINT (after the exit policy was applied).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 
 from inhand.common.errors import UsageError
-from inhand.common.session import StopFlag
+from inhand.common.session import StopFlag, ZenohOptions, add_zenoh_arguments, make_config, open_session
 from inhand.hub.dynamixel.bus import ServoBus
 from inhand.hub.dynamixel.control_table import baud_from_register
 from inhand.hub.dynamixel.errors import ServoError, ServoHardwareError
@@ -47,10 +55,12 @@ from inhand.hub.gripper.calibration import (
     save_calibration,
 )
 from inhand.hub.gripper.driver import ServoGripper
+from inhand.hub.gripper.hand import get_hand
+from inhand.hub.gripper.measure import ReadPose, measure
 
 log = logging.getLogger(__name__)
 
-ACTIONS = ("ping", "status", "calibrate", "grasp", "step", "home", "release")
+ACTIONS = ("ping", "status", "calibrate", "measure", "grasp", "step", "home", "release")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -68,6 +78,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         ("ping", "find the servos; model, firmware, baud, return delay, hardware status"),
         ("status", "positions, loads, class position, errors"),
         ("calibrate", "find limits, directions and the grasp pose (object in the hand); save"),
+        ("measure", "find the class map on the hand (M2 step, GR2 range) within the servos' own limits; save"),
         ("grasp", "close on the object until contact; save the start pose"),
         ("step", "move N classes (split into moves of at most motion.max_steps_per_move)"),
         ("home", "back to the start pose"),
@@ -76,6 +87,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         p = sub.add_parser(name, help=text, parents=[late])
         if name == "step":
             p.add_argument("n", type=int, metavar="N")
+        if name == "measure":
+            p.add_argument("--truth", metavar="HUB.toml",
+                           help="read the object's pose from this hub config's truth ([truth]: a truth camera, or "
+                                "the twin's world) over its Zenoh section (and the options below)")
+            p.add_argument("--per-class", type=float, default=0.5, metavar="MM",
+                           help="M2: the roll per class to set the step for (default 0.5 mm, seed 000)")
+            p.add_argument("--trial", type=int, default=10, metavar="N",
+                           help="M2: classes rolled with the present step to measure it (default 10)")
+            add_zenoh_arguments(p)
 
 
 def _calibration_path(args: argparse.Namespace, cfg: GripperConfig) -> Path:
@@ -140,6 +160,11 @@ def _run(gripper: ServoGripper, args: argparse.Namespace, path: Path) -> int:
         cal = calibrate(gripper)
         save_calibration(cal, path)
         _print_state(gripper.state(), args, calibration=str(path))
+    elif action == "measure":
+        with _pose_reader(args, gripper.config) as read_pose:
+            cal, report = measure(gripper, read_pose, per_class=args.per_class, trial=args.trial)
+        save_calibration(cal, path)
+        _print_state(gripper.state(), args, calibration=str(path), measured=report)
     elif action == "grasp":
         gripper.grasp()
         save_calibration(gripper.calibration.with_grasp(gripper.start_pose()), path)
@@ -160,6 +185,43 @@ def _run(gripper: ServoGripper, args: argparse.Namespace, path: Path) -> int:
     else:  # argparse keeps this out
         raise UsageError(f"unknown action {action!r}; one of {', '.join(ACTIONS)}")
     return 0
+
+
+@contextlib.contextmanager
+def _pose_reader(args: argparse.Namespace, gcfg: GripperConfig) -> Iterator[ReadPose]:
+    """The object's pose from ``--truth``'s hub config, else (a person at a terminal) a ruler."""
+    if not args.truth:
+        if not sys.stdin.isatty():
+            raise UsageError("measure needs --truth HUB.toml (a truth camera, or the twin) or a person at a "
+                             "terminal to read a ruler")
+
+        def ask() -> float | None:
+            text = input(f"{gcfg.hand}: the object's position on a ruler along its path ({get_hand(gcfg.hand).units}), "
+                         "then Enter: ").strip()
+            try:
+                return float(text)
+            except ValueError:
+                return None
+
+        yield ask
+        return
+    from inhand.hub.config import load_hub_config
+    from inhand.hub.truth import open_truth
+
+    cfg = load_hub_config(args.truth)
+    if cfg.rig.hand != gcfg.hand:
+        raise UsageError(f"--truth {args.truth} is the {cfg.rig.hand}'s hub config, this is the {gcfg.hand}")
+    t = cfg.truth
+    # this process owns the rig while it measures (the daemon is stopped): as collect does, it is
+    # the hub on the network, and the truth camera connects to it
+    with open_session(make_config(cfg.zenoh, ZenohOptions.from_args(args))) as session:
+        truth, exact = open_truth(session, cfg.rig.name, t.source, t.camera, t.wait_s)
+        try:
+            yield truth.settled_pose
+        finally:
+            truth.close()
+            if exact is not None:
+                exact.close()
 
 
 def main(args: argparse.Namespace) -> int:

@@ -24,7 +24,7 @@ import abc
 import importlib
 import logging
 import threading
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from importlib import metadata
 from typing import Any, ClassVar
 
@@ -86,6 +86,15 @@ class Hand(abc.ABC):
     def grasp_class(self, n_classes: int) -> int:
         """The location class the hand is at right after a grasp (manipulation starts there)."""
         return 0
+
+    def measure(self, gripper: Any, read_pose: Callable[[], float | None], **options: Any,
+                ) -> tuple[ClassMap, dict[str, Any]]:
+        """Find this hand's class map on the hand (``inhand-hub gripper measure``): move the
+        grasped object with ``gripper`` (hard limits: the servos' own), read its pose with
+        ``read_pose`` (label units, None: unreadable); return the class map and a report.
+        :func:`inhand.hub.gripper.measure.measure` calls it. Not every hand has one."""
+        raise NotImplementedError(f"the {self.name} has no measure step: set its class map in the gripper "
+                                  "config by hand")
 
 
 _lock = threading.Lock()

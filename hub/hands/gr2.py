@@ -27,10 +27,13 @@ orientation.
 
 from __future__ import annotations
 
+import dataclasses
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
+
+import numpy as np
 
 from inhand.common.config import setting
 from inhand.hub.gripper.driver import ServoGripper
@@ -169,6 +172,72 @@ class Gr2Hand(Hand):
     def grasp_class(self, n_classes: int) -> int:
         # the fingers close on the object in the middle of its range of orientations
         return n_classes // 2
+
+    def measure(self, gripper: Any, read_pose: Callable[[], float | None], *, increment: float | None = None,
+                margin: float = 0.02, **_: Any) -> tuple[Gr2Classes, dict[str, Any]]:
+        """The usable range: turn the object from the grasp one small step at a time, each way,
+        until it stops turning (the fingertips' travel: two steps that each turn it less than a
+        quarter of the first steps' turn), a servo's own limit or a fault ends the walk; the
+        range is where it still turned, ``margin`` (a fraction) inside. Needs a truth source:
+        turning by eye is not a measurement."""
+        from inhand.hub.gripper.base import GripperError
+        from inhand.hub.gripper.measure import MeasureError
+
+        cal = gripper.calibration
+        old = cal.classes
+        assert isinstance(old, Gr2Classes)
+        n = old.n_classes
+        inc = increment or old.increment
+        ends: dict[int, tuple[float, float, str]] = {}
+        base = read_pose()
+        if base is None:
+            raise MeasureError("the gr2 is measured by watching the object turn: no pose was read (give "
+                               "--truth HUB.toml: a truth camera, or the twin); by hand, step it to its ends "
+                               "and read `status` (docs/hardware.md)")
+        for way in (-1, 1):
+            # a walking map of n classes from the grasp outward, one increment apart
+            span = (n - 1) * inc
+            walk = Gr2Classes(n, range_lo=-span if way < 0 else 0.0, range_hi=0.0 if way < 0 else span)
+            gripper.set_calibration(dataclasses.replace(cal, classes=walk), keep_grasp=True)
+            home = n - 1 if way < 0 else 0
+            gripper.move_to_class(home)
+            last, slow, why = read_pose(), 0, "no end within the walk"
+            first_turns: list[float] = []
+            d_good, last_good_pose = 0.0, base
+            for k in range(1, n):
+                try:
+                    gripper.move_to_class(home + way * k)
+                except GripperError as exc:  # a servo's own limit, an overload: the end of the hand's reach
+                    why = f"stopped by the hand: {exc}"
+                    break
+                pose = read_pose()
+                if pose is None or last is None:
+                    why = "the pose could not be read"
+                    break
+                turn = abs(pose - last)
+                if len(first_turns) < 3:
+                    first_turns.append(turn)
+                expect = float(np.median(first_turns))
+                if expect <= 0:
+                    raise MeasureError("the object did not turn at all in the first steps: is it held?")
+                slow = slow + 1 if turn < 0.25 * expect else 0
+                if slow >= 2:
+                    why = "the object stopped turning"
+                    break
+                if slow == 0:
+                    d_good, last_good_pose = way * k * inc, pose
+                last = pose
+            ends[way] = (d_good, last_good_pose, why)
+            gripper.set_calibration(cal, keep_grasp=True)
+            gripper.home()
+        lo, hi = ends[-1][0] * (1 - margin), ends[1][0] * (1 - margin)
+        if not lo < 0 < hi:
+            raise MeasureError(f"no range on one side of the grasp (motor space {lo:.4f}..{hi:.4f}): "
+                               f"{ends[-1][2]}; {ends[1][2]}")
+        new = Gr2Classes(n, range_lo=lo, range_hi=hi)
+        return new, {"range_lo": round(lo, 5), "range_hi": round(hi, 5),
+                     "pose_lo": round(ends[-1][1], 3), "pose_hi": round(ends[1][1], 3), "pose_grasp": round(base, 3),
+                     "end_lo": ends[-1][2], "end_hi": ends[1][2]}
 
 
 HAND = register_hand(Gr2Hand())

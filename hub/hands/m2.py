@@ -23,7 +23,7 @@ position-controlled at ``torque.max`` (OpenHand 0.4) while the object rolls.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -156,6 +156,48 @@ class M2Hand(Hand):
     def check_classes(self, classes: ClassMap) -> None:
         if not isinstance(classes, M2Classes) or classes.step_antagonist <= 0 or classes.step_agonist <= 0:
             raise ValueError("classes: the m2 needs step_antagonist and step_agonist > 0")
+
+    def measure(self, gripper: Any, read_pose: Callable[[], float | None], *, per_class: float = 0.5,
+                trial: int = 10, **_: Any) -> tuple[M2Classes, dict[str, Any]]:
+        """The step that rolls the object ``per_class`` mm: roll ``trial`` classes with the
+        present step, read how far the object went, scale both servos' steps by the same factor
+        (their 2:1 ratio kept), and check that all classes fit in the servos' own limits."""
+        from inhand.hub.gripper.measure import MeasureError  # the gripper package imports the hands
+
+        cal = gripper.calibration
+        old = cal.classes
+        assert isinstance(old, M2Classes)
+        n = old.n_classes
+        if not 1 <= trial < n:
+            raise MeasureError(f"the trial must be 1..{n - 1} classes, got {trial}")
+        gripper.move_to_class(0)
+        start = read_pose()
+        gripper.move_to_class(trial)
+        end = read_pose()
+        gripper.move_to_class(0)
+        if start is None or end is None:
+            raise MeasureError("no pose was read at the start or the end of the trial roll: is the truth source "
+                               "publishing (or the ruler readable)?")
+        rolled = (end - start) / trial
+        if rolled <= 0.05 * per_class:
+            raise MeasureError(f"the object rolled {end - start:+.3f} mm over {trial} classes: it slipped, or it "
+                               "rolls the other way (check the servos' reversed), or the reading is wrong")
+        scale = per_class / rolled
+        new = M2Classes(n, step_antagonist=old.step_antagonist * scale, step_agonist=old.step_agonist * scale)
+        grasp = gripper.start_pose()
+        ant, ago = cal.servos["antagonist"], cal.servos["agonist"]
+        reach = {"antagonist": grasp["antagonist"] - ant.to_norm(ant.max_ticks if ant.reversed else ant.min_ticks),
+                 "agonist": ago.to_norm(ago.min_ticks if ago.reversed else ago.max_ticks) - grasp["agonist"]}
+        need = {"antagonist": (n - 1) * new.step_antagonist, "agonist": (n - 1) * new.step_agonist}
+        short = [r for r in need if need[r] > reach[r] + 1e-9]
+        if short:
+            raise MeasureError(
+                f"{n} classes of {per_class:g} mm need {', '.join(f'{r} {need[r]:.3f}' for r in short)} normalised "
+                f"from the grasp, but the servos' own limits leave {', '.join(f'{reach[r]:.3f}' for r in short)}: "
+                "grasp nearer the thumb's tip, widen the servos' limit registers, or use fewer classes")
+        return new, {"rolled_mm_per_class": round(rolled, 4), "scale": round(scale, 4),
+                     "step_antagonist": round(new.step_antagonist, 6), "step_agonist": round(new.step_agonist, 6),
+                     "span_mm": round(per_class * (n - 1), 3)}
 
 
 HAND = register_hand(M2Hand())

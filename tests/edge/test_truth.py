@@ -69,6 +69,14 @@ def test_the_shipped_twin_configs_load_and_their_calibration_is_the_scenes(rig: 
     assert cfg.intrinsics is not None and cfg.intrinsics.fx == scene.fx
 
 
+@pytest.mark.parametrize("rig", ["m2", "gr2"])
+def test_the_shipped_hardware_configs_load(rig: str) -> None:
+    cfg = load_truth_config(REPO / f"deploy/rigs/{rig}/truth-camera.toml")
+    assert cfg.source.kind == "opencv" and cfg.intrinsics is not None and cfg.marker.id == 7
+    assert cfg.hand.measure == ("position" if rig == "m2" else "angle")
+    assert cfg.zenoh.mode == "client" and cfg.zenoh.connect == ("tcp/127.0.0.1:7447",)
+
+
 @pytest.mark.parametrize(("rig", "poses"), [("gr2", np.linspace(-34.4, 32.3, 25)), ("m2", np.linspace(0, 19.5, 25))])
 def test_the_twins_overhead_camera_is_measured_back_to_the_pose_it_drew(rig: str, poses: np.ndarray) -> None:
     """The camera path on its own: frames the twin's overhead camera renders (blur, noise,
