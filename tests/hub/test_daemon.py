@@ -374,3 +374,41 @@ def test_the_systemd_unit_runs_the_daemon_with_a_data_root_and_stops_it_with_sig
     args = build_parser("inhand-hub", "", COMMANDS, "run").parse_args(argv[1:])
     assert (args.command, args.config, args.data_root) == ("run", "/etc/inhand/hub.toml", "/var/lib/inhand/hub")
     assert "inhand/hub" in kv["StateDirectory"][0]
+
+
+def test_the_daemon_moves_within_the_saved_calibration_not_the_configs_range(tmp_path: Path) -> None:
+    """A calibration file whose agonist stops short of the object (narrower than the config's
+    range): the daemon's grasp must stop at that limit and say so; with the config's range it
+    would close on the object (the module's daemon does, above)."""
+    import dataclasses as dc
+
+    from inhand.hub.gripper.base import load_gripper_config
+    from inhand.hub.gripper.calibration import Calibration, save_calibration
+
+    hub_toml = m2_twin_hub_config(tmp_path)
+    grip = tmp_path / "gripper.toml"
+    cal_path = tmp_path / "narrow.calibration.toml"
+    grip.write_text(grip.read_text().replace('calibration = ""', f'calibration = "{cal_path}"'))
+    base = Calibration.from_config(load_gripper_config(grip))
+    ago = base.servos["agonist"]
+    save_calibration(base.with_servos({**base.servos, "agonist": dc.replace(ago, max_ticks=700)}), cal_path)
+    root = tmp_path / "data"
+    root.mkdir()
+    with TwinRig(M2 / "twin.toml", [M2 / "edge-thumb.toml"], tmp_path / "logs") as rig:
+        conf = make_config(ZenohSection(mode="client", connect=(rig.endpoint,)), env={})
+        with open_session(conf) as session:
+            h = Hub(rig, session, hub_toml, root, tmp_path / "logs")
+            sub = session.declare_subscriber(keys.hub_state(RIG), lambda s: h.states.append(
+                wire.decode(s.payload.to_bytes(), wire.HubState)))
+            try:
+                h.start_daemon()
+                (j,) = h.ask(kind="grasp")
+                last = wait_for(session, RIG, j.job_id, timeout=60)
+                assert last.state == "failed" and "without meeting the object" in last.message, last.message
+                assert h.stop_daemon() == 0, h.tail()
+            finally:
+                sub.undeclare()
+                if h.proc is not None and h.proc.poll() is None:
+                    h.proc.kill()
+                    h.proc.wait()
+    assert h.log is not None and f"calibration from {cal_path}" in h.log.read_text()
