@@ -29,7 +29,7 @@ from typing import Literal
 import numpy as np
 
 from inhand.common.session import StopFlag
-from inhand.experiments.rig import attach_hub
+from inhand.experiments.rig import attach_hub, calibrate_twin_hand
 from inhand.experiments.runner import training_placement_mm
 from inhand.hub.config import HubConfig, load_hub_config
 from inhand.hub.dataset import load_feature_sets
@@ -253,8 +253,10 @@ def run_hand(plan: HandPlan, out: Path, stop: StopFlag | None = None) -> dict[st
     online: dict[str, ManipulationRun] = {}
     cameras = (plan.truth_config,) if plan.truth == "camera" else ()
     with TwinRig(plan.twin, plan.edges, hand_out / "logs", truth_configs=cameras) as rig:
+        # the hand's calibration found on its bus, as a lab's first step; both sessions use it
+        calibration = calibrate_twin_hand(rig, cfg, hand_out / "gripper.calibration.toml")
         with contextlib.ExitStack() as stack:
-            ctx = attach_hub(rig, cfg, stack)
+            ctx = attach_hub(rig, cfg, stack, calibration)
             timings["bring_up_s"] = time.monotonic() - t0
             grasp(ctx, stop.is_set if stop else _never, what="grasp")
             t = time.monotonic()
@@ -275,7 +277,7 @@ def run_hand(plan: HandPlan, out: Path, stop: StopFlag | None = None) -> dict[st
     t = time.monotonic()
     with TwinRig(online_toml, plan.edges, hand_out / "logs" / "online", truth_configs=cameras) as rig:
         with contextlib.ExitStack() as stack:
-            ctx = attach_hub(rig, cfg, stack)
+            ctx = attach_hub(rig, cfg, stack, calibration)
             # both pipelines' runs from one grasp, one after the other (seed 001's successive
             # runs; the experiments' default): the same placement, so the two compare paired
             grasp(ctx, stop.is_set if stop else _never, what="online grasp", release=True)

@@ -30,11 +30,13 @@ from inhand.common.session import StopFlag
 from inhand.hub import transient
 from inhand.hub.config import HubConfig, load_hub_config, load_rig_gripper
 from inhand.hub.fusion import SensorLostError
+from inhand.hub.gripper import make_gripper
+from inhand.hub.gripper.calibrate import calibrate
+from inhand.hub.gripper.calibration import save_calibration
 from inhand.hub.manipulation.loop import FilterConfig, ManipulationRun
 from inhand.hub.perception.improved import LocationMethod
 from inhand.hub.rig import Rig, open_rig
 from inhand.hub.tasks import collect_task, steer
-from inhand.hub.truth import WorldTruth
 from inhand.twin.rig import REPO, TwinRig
 
 log = logging.getLogger(__name__)
@@ -92,12 +94,27 @@ def hub_config(path: Path, *, frames: int | None = None, moves: int | None = Non
     return cfg
 
 
-def attach_hub(rig: TwinRig, cfg: HubConfig, stack: contextlib.ExitStack) -> Rig:
+def attach_hub(rig: TwinRig, cfg: HubConfig, stack: contextlib.ExitStack, calibration: Path | None = None) -> Rig:
     """The hub's side of a running ``rig``: its Zenoh session, the real gripper driver on the
-    emulated bus and the sensors (and the twin's truth), all closed by ``stack``. The twin's
-    hand is the config's: a calibration saved for a real hand is not its."""
+    emulated bus and the sensors (and the twin's truth), all closed by ``stack``. The hand's
+    calibration: the file ``calibration`` (see :func:`calibrate_twin_hand`), else the config's
+    (a calibration saved for a real hand is not the twin's)."""
     gcfg = rig.gripper_config(load_rig_gripper(cfg))
-    return stack.enter_context(open_rig(cfg, rig.zenoh_config(), gcfg, calibration=None))
+    if calibration is None:
+        return stack.enter_context(open_rig(cfg, rig.zenoh_config(), gcfg, calibration=None))
+    gcfg = dataclasses.replace(gcfg, calibration=str(calibration))
+    return stack.enter_context(open_rig(cfg, rig.zenoh_config(), gcfg))  # the saved file
+
+
+def calibrate_twin_hand(rig: TwinRig, cfg: HubConfig, path: Path) -> Path:
+    """What a lab does before its first run (``inhand-hub gripper calibrate``): find the hand's
+    limits, directions and grasp on its bus, save them to ``path``, and open the hand again."""
+    gcfg = rig.gripper_config(load_rig_gripper(cfg))
+    with make_gripper(gcfg, None) as g:
+        cal = calibrate(g)
+        g.release()
+    save_calibration(cal, path)
+    return path
 
 
 class RigSession:
@@ -219,9 +236,9 @@ class RigSession:
             # where this run's grasp held the object (the twin's truth): what sets the papers'
             # error of a condition (docs/twin-calibration.md, *Online*)
             truth = ctx.exact if ctx.exact is not None else ctx.truth  # the twin's world
-            w = truth.latest() if isinstance(truth, WorldTruth) else None
-            if w is not None:
-                run.extras["placement_mm"] = float(w.placement_mm)
+            placement = getattr(truth.latest() if truth is not None else None, "placement_mm", None)
+            if placement is not None:  # (a truth camera does not see it)
+                run.extras["placement_mm"] = float(placement)
             return run
 
         run = self.attempt_run(label, start_class, regrasp, one)

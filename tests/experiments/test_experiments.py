@@ -227,7 +227,7 @@ def test_successive_online_runs_keep_the_grasp_and_a_retry_regrasps(tmp_path: Pa
     rs = rig.RigSession(rig.hub_config(rig.RIGS / "m2" / "hub.toml"), TWINS[25.0], tmp_path)
     world = SimpleNamespace(latest=lambda: SimpleNamespace(placement_mm=-1.3))  # the twin's truth
     rs.ctx = SimpleNamespace(gripper=Hand(), fusion=SimpleNamespace(wait_alive=lambda t: None),  # type: ignore[assignment]
-                             truth=world)
+                             truth=world, exact=None)
     outcomes = iter(["run", GatherError("thumb: no frames", ["thumb"], {"thumb": 0}), "run", "run", "run"])
 
     def fake_steer(*a: object, **k: object) -> tuple[SimpleNamespace, list[object]]:

@@ -71,7 +71,7 @@ def test_bad_messages_on_the_truth_key_are_counted_and_the_reader_goes_on(tmp_pa
                               side_px=120.0)
         other = dataclasses.replace(good, camera="side")
         deadline = time.monotonic() + 10
-        while truth.latest() is None:
+        while truth.latest() is None or truth.refused < 2:  # the first puts may precede the link
             for payload in (b"\x00garbage", wire.encode(other), wire.encode(good)):
                 cam.put(key, payload)
             assert time.monotonic() < deadline, "nothing arrived"
