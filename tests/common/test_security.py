@@ -34,7 +34,7 @@ pytestmark = pytest.mark.system  # processes, Zenoh sessions or a pty: not in ma
 SCRIPT = REPO / "deploy" / "make-certs.sh"
 TLS_CONF = REPO / "deploy" / "zenoh" / "tls"
 RIG = "gr2"
-DEVICES = ("hub", "gr2/left", "gr2/right")
+DEVICES = ("hub", "gr2/left", "gr2/right", "gr2/overhead")
 # Nothing may be lost on the way, or "nothing arrived" would prove nothing (bursts overflow a
 # DROP queue over TLS).
 BLOCK = zenoh.CongestionControl.BLOCK
@@ -203,8 +203,8 @@ def test_make_certs_is_bash_n_clean_and_makes_a_ca_and_device_certificates(pki: 
     sans = openssl("x509", "-in", str(pki.lab / "hub.pem"), "-noout", "-ext", "subjectAltName")
     assert "DNS:localhost" in sans and "IP Address:127.0.0.1" in sans
     users = dict(line.split(":", 1) for line in (pki.lab / "usrpwd.txt").read_text().split())
-    assert users == {s: pki.password(s) for s in ("hub", "edge-gr2-left", "edge-gr2-right")}
-    assert len(set(users.values())) == 3 and all(len(p) == 48 for p in users.values())
+    assert users == {s: pki.password(s) for s in ("hub", "edge-gr2-left", "edge-gr2-right", "edge-gr2-overhead")}
+    assert len(set(users.values())) == 4 and all(len(p) == 48 for p in users.values())
     # another run's CA signs nothing of this one
     rogue = subprocess.run(["openssl", "verify", "-CAfile", ca, str(pki.rogue / "edge-gr2-left.pem")],
                            capture_output=True, text=True, timeout=30)
@@ -387,6 +387,26 @@ def test_an_edge_may_publish_only_under_its_own_sensor_and_never_hub_keys(
         seen.close()
 
 
+def test_the_truth_camera_may_publish_its_truth_and_nothing_else(
+    router: tuple[zenoh.Session, int], connect: Callable[..., zenoh.Session],
+) -> None:
+    hub, port = router
+    seen = Seen(hub)
+    try:
+        cam = connect(port, "edge-gr2-overhead")
+        time.sleep(0.3)
+        for i in range(10):
+            cam.put(keys.pins(RIG, "left"), frame("left", i), congestion_control=BLOCK)  # a sensor's key: denied
+            cam.put(keys.hub_state(RIG), b"state", congestion_control=BLOCK)
+            cam.put(keys.truth(RIG, "left"), b"another camera", congestion_control=BLOCK)
+        cam.put(keys.truth(RIG, "overhead"), b"pose", congestion_control=BLOCK)
+        seen.wait_for(keys.truth(RIG, "overhead"), b"pose")
+        time.sleep(0.2)
+        assert seen.received_keys() == [keys.truth(RIG, "overhead")]
+    finally:
+        seen.close()
+
+
 def test_one_devices_certificate_with_anothers_password_may_do_nothing(
     pki: Pki, router: tuple[zenoh.Session, int], connect: Callable[..., zenoh.Session],
 ) -> None:
@@ -473,7 +493,7 @@ def test_every_edge_policy_of_the_shipped_acl_is_confined_to_its_own_sensor() ->
         assert {k: v for k, v in subjects[subject].items() if v is not None} == {
             "id": subject, "cert_common_names": [f"edge:{rig}:{sensor}"], "usernames": [f"edge-{rig}-{sensor}"]}
         allowed_in = {f"inhand/{rig}/sensor/{sensor}/**", f"inhand/{rig}/hub/epoch",
-                      f"inhand/{rig}/sim/contact/{sensor}"}
+                      f"inhand/{rig}/sim/contact/{sensor}", f"inhand/{rig}/truth/{sensor}"}  # a truth camera's
         for rule in (rules[r] for r in policy["rules"]):
             if "ingress" in rule["flows"]:
                 assert rule["flows"] == ["ingress"] and set(rule["key_exprs"]) <= allowed_in, (subject, rule)
@@ -485,4 +505,4 @@ def test_every_edge_policy_of_the_shipped_acl_is_confined_to_its_own_sensor() ->
                 if rule["messages"] != ["declare_subscriber"]:
                     assert all(k.startswith(f"inhand/{rig}/") for k in rule["key_exprs"]), (subject, rule)
         edges += 1
-    assert edges == 3  # gr2/left, gr2/right, m2/thumb
+    assert edges == 5  # gr2/left, gr2/right, m2/thumb, and the truth cameras gr2/overhead, m2/overhead
