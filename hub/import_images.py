@@ -37,10 +37,10 @@ from typing import Literal
 import numpy as np
 
 from inhand.common.config import load
-from inhand.common.errors import InhandError
+from inhand.common.errors import InhandError, UsageError
 from inhand.edge.detect import DetectParams, PinDetector
 from inhand.edge.track import PinTracker, ReferencePinsError, TrackParams, reference_from_frames
-from inhand.hub.dataset import Dataset, Sensor, save_dataset
+from inhand.hub.dataset import Dataset, DatasetError, Sensor, load_dataset, save_dataset
 
 log = logging.getLogger(__name__)
 
@@ -125,6 +125,30 @@ def bin_labels(labels: np.ndarray, n_classes: int | None) -> tuple[np.ndarray, n
     return classes, 0.5 * (edges[1:] + edges[:-1])
 
 
+def bin_into(labels: np.ndarray, class_values: np.ndarray, *, clip: bool = False,
+             where: str = "labels") -> tuple[np.ndarray, int]:
+    """Class index (S,) of each of ``labels`` (S,) in an existing set of location classes
+    ``class_values`` (C,) (a training set's): the class whose bin holds it, the bins split
+    halfway between neighbouring values and reaching half a bin beyond the ends. A label
+    outside is an :class:`ImageImportError` saying how many and the range, unless ``clip``:
+    then it goes to the end class. Returns the classes and how many were clipped."""
+    v = np.asarray(class_values, dtype=np.float64)
+    labels = np.asarray(labels, dtype=np.float64)
+    if v.size == 1:
+        return np.zeros(labels.size, np.int32), 0
+    inner = 0.5 * (v[1:] + v[:-1])
+    lo, hi = v[0] - (inner[0] - v[0]), v[-1] + (v[-1] - inner[-1])
+    outside = (labels < lo - 1e-9) | (labels > hi + 1e-9)
+    n_out = int(outside.sum())
+    if n_out and not clip:
+        first = int(np.argmax(outside))
+        raise ImageImportError(
+            f"{where}: {n_out} of {labels.size} labels lie outside the training classes' range "
+            f"{lo:g}..{hi:g} (the first: row {first + 2}, {labels[first]:g}); import them with --clip-labels "
+            "to put them in the end classes, or leave those images out")
+    return np.clip(np.searchsorted(inner, labels, side="right"), 0, v.size - 1).astype(np.int32), n_out
+
+
 def track_frames(centres: Sequence[np.ndarray], reference: np.ndarray, tracking: Tracking = "chain",
                  track_params: TrackParams | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Pins (S, N, 2) float32 px in reference order and seen (S, N) bool for detections
@@ -193,10 +217,16 @@ def import_images(
     sensor: str = "tactip",
     hand: str = "",
     object_name: str = "",
+    classes_from: Dataset | None = None,
+    clip_labels: bool = False,
+    pins: int | None = None,
 ) -> Dataset:
     """Detect and track the pins of every image named in ``labels_csv``; a :class:`Dataset`.
 
     Each image is its own move (epoch = row number). Labels are in ``units`` ("mm"/"deg").
+    ``classes_from``: a training set to import into, its location classes (:func:`bin_into`,
+    ``clip_labels``), reference pins and pin order and sensor name, so that the features of the
+    two line up (a published val/test split). ``pins``: the pin count the reference must have.
     """
     import cv2
 
@@ -204,7 +234,17 @@ def import_images(
     if not images.is_dir():
         raise ImageImportError(f"{images}: images folder not found")
     names, labels, others = read_labels(labels_csv, label_column, image_column)
-    classes, class_values = bin_labels(labels, n_classes)
+    clipped = 0
+    if classes_from is not None:
+        check_classes_from(classes_from, label_column, units, pins)
+        classes, clipped = bin_into(labels, classes_from.class_values, clip=clip_labels, where=str(labels_csv))
+        class_values = classes_from.class_values
+        sensor = classes_from.sensor_names[0]
+        if clipped:
+            log.warning("%d of %d labels were outside the training range: put in the end classes", clipped,
+                        labels.size)
+    else:
+        classes, class_values = bin_labels(labels, n_classes)
     detector = PinDetector(detect_params)
 
     def read(path: Path, row: int | None) -> np.ndarray:
@@ -221,25 +261,50 @@ def import_images(
     log.info("detected pins in %d images: median %d, min %d, max %d",
              len(names), np.median(counts), counts.min(), counts.max())
     try:
-        if reference_image is not None:
+        if classes_from is not None:
+            reference = classes_from.reference.astype(np.float64)  # the training set's pins, in its order
+        elif reference_image is not None:
             rest = detector.detect(read(Path(reference_image), None))
             reference = reference_from_frames([rest], track_params)
         else:
             reference = reference_from_frames(centres, track_params)
     except ReferencePinsError as exc:
         raise ImageImportError(f"cannot find reference pins: {exc}") from exc
-    pins, seen = track_frames(centres, reference, tracking, track_params)
+    if pins is not None and reference.shape[0] != pins:
+        raise ImageImportError(f"the reference has {reference.shape[0]} pins, --pins says {pins}: check the "
+                               "detection settings (--config [detect]) on these images (inhand-edge autotune)")
+    tracked, seen = track_frames(centres, reference, tracking, track_params)
     log.info("tracked %d pins: %.2f%% seen over all frames", reference.shape[0], 100 * seen.mean())
     return Dataset.create(
-        pins, reference, labels, classes, class_values, (Sensor(sensor, int(reference.shape[0])),), units,
+        tracked, reference, labels, classes, class_values, (Sensor(sensor, int(reference.shape[0])),), units,
         seen=seen, label_name=label_column, hand=hand, object=object_name,
         true_pose=np.stack([labels, *others.values()], axis=1),
         true_pose_fields=(label_column, *others.keys()), label_field=label_column,
         frames_per_move=1,
         extra={"source_images": str(images), "labels_csv": str(labels_csv), "image_names": names,
-               "tracking": tracking, "reference": "image " + str(reference_image) if reference_image
-               else "per-pin median of the set", "classes": n_classes},
+               "tracking": tracking, "reference": _reference_note(classes_from, reference_image),
+               "classes": n_classes if classes_from is None else int(class_values.size),
+               **({} if classes_from is None else {"classes_from": classes_from.sha256, "clipped_labels": clipped})},
     )
+
+
+def _reference_note(classes_from: Dataset | None, reference_image: str | Path | None) -> str:
+    if classes_from is not None:
+        return f"the training set's ({classes_from.sha256[:12]})"
+    return f"image {reference_image}" if reference_image else "per-pin median of the set"
+
+
+def check_classes_from(train: Dataset, label_column: str, units: str, pins: int | None, where: str = "") -> None:
+    """Refuse a ``--classes-from`` set this import cannot line up with, saying why."""
+    what = f"--classes-from {where}" if where else "--classes-from"
+    if len(train.sensors) != 1:
+        raise ImageImportError(f"{what}: it has {len(train.sensors)} sensors; an image import is of one")
+    if train.units != units:
+        raise ImageImportError(f"{what}: its labels are in {train.units}, --units says {units}")
+    if train.label_name and train.label_name != label_column:
+        raise ImageImportError(f"{what}: its label is {train.label_name!r}, --label-column says {label_column!r}")
+    if pins is not None and train.pin_counts[0] != pins:
+        raise ImageImportError(f"{what}: it has {train.pin_counts[0]} pins, --pins says {pins}")
 
 
 def relabel(dataset: Dataset, field_name: str, units: str, n_classes: int | None = None) -> Dataset:
@@ -265,6 +330,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--image-column", default=None, help="column naming the images (default: the first)")
     parser.add_argument("--classes", type=int, default=None, metavar="N",
                         help="bin the label into N equal-width classes (default: one per distinct value)")
+    parser.add_argument("--classes-from", type=Path, default=None, metavar="TRAIN.npz",
+                        help="import into this (training) dataset's location classes, reference pins and pin "
+                             "order: a published val/test split beside its train split")
+    parser.add_argument("--clip-labels", action="store_true",
+                        help="with --classes-from: put labels outside the training range in the end classes "
+                             "(counted) instead of refusing them")
+    parser.add_argument("--pins", type=int, default=None, metavar="N",
+                        help="the sensor's pin count: the reference (and a --classes-from set) must have N")
     parser.add_argument("--reference", type=Path, default=None, metavar="IMAGE",
                         help="an image of the sensor at rest (default: per-pin median of the set)")
     parser.add_argument("--tracking", choices=("chain", "independent", "sequential"), default="chain")
@@ -278,11 +351,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     cfg = ImportConfig() if args.config is None else load(ImportConfig, args.config)
     detect_params, track_params = cfg.detect, cfg.track
+    train = None
+    if args.classes_from is not None:  # checked before any image is read
+        if args.classes is not None:
+            raise UsageError("--classes and --classes-from: the classes come from the one or the other")
+        if args.reference is not None:
+            raise UsageError("--reference and --classes-from: the reference pins come from the training set")
+        try:
+            train = load_dataset(args.classes_from)
+        except DatasetError as exc:
+            raise ImageImportError(f"--classes-from: {exc}") from None
+        check_classes_from(train, args.label_column, args.units, args.pins, str(args.classes_from))
+    elif args.clip_labels:
+        raise UsageError("--clip-labels is for --classes-from")
     ds = import_images(args.images, args.labels, args.label_column, args.units,
                        image_column=args.image_column, n_classes=args.classes,
                        reference_image=args.reference, tracking=args.tracking,
                        detect_params=detect_params, track_params=track_params,
-                       sensor=args.sensor, hand=args.hand, object_name=args.object)
+                       sensor=args.sensor, hand=args.hand, object_name=args.object,
+                       classes_from=train, clip_labels=args.clip_labels, pins=args.pins)
     digest = save_dataset(ds, args.out)
     print(f"{args.out}: {ds.n_frames} frames, {ds.pin_counts[0]} pins, {ds.n_classes} classes, "
           f"{100 * ds.seen.mean():.2f}% pins seen, sha256 {digest[:12]}")

@@ -62,6 +62,20 @@ def real_data() -> Path:
     return REAL_DATA
 
 
+FRANKA_DATA = next(
+    (p / "data" / "tactip-331-franka" for p in _SHARED if (p / "data" / "tactip-331-franka").is_dir()),
+    _SHARED[0] / "data" / "tactip-331-franka",
+)
+
+
+@pytest.fixture(scope="session")
+def franka_data() -> Path:
+    """The 331-pin TacTip's published splits (train/, val/, test/); skip with a reason when absent."""
+    if not (FRANKA_DATA / "train" / "targets.csv").is_file():
+        pytest.skip(f"real 331-pin TacTip data not found at {FRANKA_DATA} (set INHAND_SHARED)")
+    return FRANKA_DATA
+
+
 @pytest.fixture(scope="session")
 def python() -> str:
     return sys.executable
