@@ -64,6 +64,9 @@ class DetectParams:
     ellipse, more for a pin brighter in its middle; arcs, crescents and merged pins fill
     less), the ratio of its minor to major second moment is at least ``min_inertia``, and
     (``reject_edge``) it does not touch the edge of the region of interest or of the frame.
+    ``min_area_ratio``: a blob is a pin only if its area is at least this fraction of the
+    median area of the frame's other pins (the pins of one sensor are of a size; fragments of
+    glare on a rim are far smaller); 0: off.
     """
 
     roi: Literal["auto", "circle", "none"] = "auto"
@@ -80,6 +83,7 @@ class DetectParams:
     max_area: int = setting(600, lo=1, hi=1000000)
     min_fill: float = setting(0.6, lo=0.0, hi=1.0)
     min_inertia: float = setting(0.3, lo=0.0, hi=1.0)
+    min_area_ratio: float = setting(0.0, lo=0.0, hi=1.0)
     reject_edge: bool = True
 
     def __post_init__(self) -> None:
@@ -424,6 +428,8 @@ class PinDetector:
             # merged pins fill less of theirs.
             ok &= area >= p.min_fill * 4 * np.pi * np.sqrt(det)
             ok &= (half_tr - root) >= p.min_inertia * (half_tr + root)
+        if p.min_area_ratio > 0 and ok.any():
+            ok &= area >= p.min_area_ratio * float(np.median(area[ok]))
         keep = np.flatnonzero(ok)
         centres = np.empty((keep.size, 2), np.float32)
         centres[:, 0] = mx[keep]

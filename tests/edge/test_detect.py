@@ -9,6 +9,7 @@ without a bright surround and glints, recall and precision >= 99.5 %, median cen
 from __future__ import annotations
 
 import csv
+import dataclasses
 from collections import Counter
 from pathlib import Path
 
@@ -272,3 +273,17 @@ def test_real_frames_127_pins_and_no_rim_blobs(real_data: Path) -> None:
         assert to_rim[xy[:, 1], xy[:, 0]].min() >= 4.0
     assert counts[127] >= 970, counts
     assert set(counts) <= {126, 127, 128}, counts
+
+
+def test_min_area_ratio_drops_blobs_far_smaller_than_the_frames_pins() -> None:
+    """Glare fragments on a rim are far smaller than the pins of their own frame."""
+    img = np.zeros((200, 200), np.uint8)
+    pins = [(x, y) for x in range(30, 180, 30) for y in range(30, 180, 30)]
+    for x, y in pins:
+        cv2.circle(img, (x, y), 6, 255, -1)  # ~113 px2
+    for x, y in ((12, 100), (100, 190), (190, 12)):
+        cv2.circle(img, (x, y), 1, 255, -1)  # ~5 px2 fragments
+    params = DetectParams(roi="none", flatten="none", threshold="fixed", level=100, reject_edge=False)
+    assert len(PinDetector(params).detect(img)) == len(pins) + 3
+    kept = PinDetector(dataclasses.replace(params, min_area_ratio=0.3)).detect(img)
+    assert len(kept) == len(pins) and np.all(kept.areas > 50)
