@@ -21,7 +21,9 @@ matches each frame to the rest pins, the frames become nodes of a nearest-neighb
 those rough deflections (plus the rest layout itself), and each frame is then tracked from its
 parent in the graph's minimum spanning tree, so identities propagate through small steps.
 ``independent`` matches every frame to the rest pins on its own; ``sequential`` tracks frame
-to frame in CSV order (a continuous recording).
+to frame in CSV order (a continuous recording); ``aligned`` takes every frame on its own too,
+but first lays the rest pins on it by the skin's slide, turn and spread and then grows the
+matches from the sure ones (:mod:`inhand.edge.track_free`: for taps that move the whole skin).
 """
 
 from __future__ import annotations
@@ -39,12 +41,13 @@ import numpy as np
 from inhand.common.config import load
 from inhand.common.errors import InhandError, UsageError
 from inhand.edge.detect import DetectParams, PinDetector
-from inhand.edge.track import PinTracker, ReferencePinsError, TrackParams, reference_from_frames
+from inhand.edge.track import PinTracker, ReferencePinsError, TrackParams, pitch_of, reference_from_frames
+from inhand.edge.track_free import track_free
 from inhand.hub.dataset import Dataset, DatasetError, Sensor, load_dataset, save_dataset
 
 log = logging.getLogger(__name__)
 
-Tracking = Literal["chain", "independent", "sequential"]
+Tracking = Literal["chain", "independent", "sequential", "aligned"]
 NEIGHBOURS = 10
 CHAIN_PASSES = 2
 
@@ -157,6 +160,12 @@ def track_frames(centres: Sequence[np.ndarray], reference: np.ndarray, tracking:
     n, s = ref.shape[0], len(centres)
     pins = np.zeros((s, n, 2), np.float32)
     seen = np.zeros((s, n), bool)
+    if tracking == "aligned":  # every frame on its own, the skin's slide, turn and spread first
+        pitch = pitch_of(ref)
+        for i, c in enumerate(centres):
+            match, where = track_free(ref, c, pitch)
+            pins[i], seen[i] = where, match >= 0
+        return pins, seen
     tracker = PinTracker(ref, track_params)
     for i, c in enumerate(centres):
         if tracking != "sequential":
@@ -340,7 +349,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the sensor's pin count: the reference (and a --classes-from set) must have N")
     parser.add_argument("--reference", type=Path, default=None, metavar="IMAGE",
                         help="an image of the sensor at rest (default: per-pin median of the set)")
-    parser.add_argument("--tracking", choices=("chain", "independent", "sequential"), default="chain")
+    parser.add_argument("--tracking", choices=("chain", "independent", "sequential", "aligned"), default="chain",
+                        help="how pins get their identities (module docstring); aligned: for taps that slide, "
+                             "turn or spread the whole skin")
     parser.add_argument("--config", type=Path, default=None,
                         help="TOML file with [detect] and [track] sections (edge settings)")
     parser.add_argument("--sensor", default="tactip", help="sensor name stored in the dataset")
