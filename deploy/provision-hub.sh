@@ -43,7 +43,7 @@ while [ $# -gt 0 ]; do
         --certs) [ $# -ge 2 ] || die "--certs needs the folder make-certs.sh wrote"; certs="$2"; shift 2 ;;
         --source) [ $# -ge 2 ] || die "--source needs a folder"; source_dir="$2"; shift 2 ;;
         --stage) [ $# -ge 2 ] || die "--stage needs a folder"; stage="$2"; shift 2 ;;
-        -h|--help) sed -n '2,22p' "$0"; exit 0 ;;
+        -h|--help) sed -n '2,21p' "$0"; exit 0 ;;
         *) die "unknown option $1 (see --help)" ;;
     esac
 done
@@ -68,6 +68,9 @@ write_configs() {
         sed -e '/^listen = \["tcp\/0\.0\.0\.0:7447"\]/d' -e '/^mode = "router"/d' \
             -e "s|^\[zenoh\]$|[zenoh]\nconfig_file = \"$CONF_DIR/zenoh/hub-router.json5\"   # TLS: mode and listen are the file's|" \
             "$rig_dir/hub-lan.toml" > "$out/hub.toml"
+        if grep -q '^listen = \|^mode = "router"' "$out/hub.toml" || ! grep -q '^config_file = ' "$out/hub.toml"; then
+            die "$rig_dir/hub-lan.toml: its [zenoh] section is not the shipped one; set config_file by hand"
+        fi
     else
         cp "$rig_dir/hub-lan.toml" "$out/hub.toml"
     fi

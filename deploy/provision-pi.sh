@@ -8,7 +8,7 @@
 #   --config FILE  the agent config to install as /etc/inhand/edge.toml, one of
 #                  deploy/rigs/<rig>/edge-<sensor>-opencv.toml or -picamera.toml (an existing
 #                  /etc/inhand/edge.toml is kept; the new one goes beside it as edge.toml.new)
-#   --hub ADDRESS  the hub desktop's IP address or host name, written into the config's
+#   --hub ADDRESS  the hub desktop's IPv4 address or host name, written into the config's
 #                  [zenoh] connect in place of the shipped 192.168.1.10
 #   --picamera     a CSI camera: install python3-picamera2 from apt and let the venv see it;
 #                  numpy, scipy and OpenCV then come from apt too (see below)
@@ -43,7 +43,7 @@ while [ $# -gt 0 ]; do
         --source) [ $# -ge 2 ] || die "--source needs a folder"; source_dir="$2"; shift 2 ;;
         --picamera) picamera=1; shift ;;
         --stage) [ $# -ge 2 ] || die "--stage needs a folder"; stage="$2"; shift 2 ;;
-        -h|--help) sed -n '2,23p' "$0"; exit 0 ;;
+        -h|--help) sed -n '2,20p' "$0"; exit 0 ;;
         *) die "unknown option $1 (see --help)" ;;
     esac
 done
@@ -51,7 +51,7 @@ done
 [ -n "$config" ] || die "--config FILE is needed: deploy/rigs/<rig>/edge-<sensor>-opencv.toml or -picamera.toml"
 [ -f "$config" ] || die "config $config not found"
 [ -n "$hub" ] || die "--hub ADDRESS is needed: the hub desktop's IP address or host name"
-case "$hub" in *[!A-Za-z0-9.:-]*) die "--hub $hub: not an address or host name" ;; esac
+case "$hub" in *[!A-Za-z0-9.-]*) die "--hub $hub: give an IPv4 address or a host name" ;; esac
 if grep -q '^kind = "picamera"' "$config" && [ "$picamera" -eq 0 ]; then
     die "$config reads a CSI camera (picamera2): add --picamera"
 fi

@@ -113,12 +113,27 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_zenoh_arguments(parser)
 
 
+def load_capture_config(path: str | Path) -> EdgeConfig:
+    """A pin agent's config, or a truth camera's (``inhand-edge truth``: its source, rig and
+    camera name stand in for the sensor's), so that either camera's raw frames can be saved."""
+    from inhand.common.config import read_toml
+
+    data = read_toml(path)
+    if "sensor" in data or not ({"camera", "marker", "hand"} & set(data)):
+        return load_edge_config(path)
+    from inhand.edge.truth_config import load_truth_config
+
+    tc = load_truth_config(path)
+    return EdgeConfig(rig=tc.rig, sensor=tc.camera, frame_timeout_s=tc.frame_timeout_s,
+                      max_frame_age_s=tc.max_frame_age_s, source=tc.source, zenoh=tc.zenoh)
+
+
 def main(args: argparse.Namespace) -> int:
     if args.frames < 1:
         raise UsageError(f"--frames must be at least 1, got {args.frames}")
     if not args.interval_s >= 0:
         raise UsageError(f"--interval-s must be >= 0, got {args.interval_s}")
-    cfg = load_edge_config(args.config)
+    cfg = load_capture_config(args.config)
     out = Path(args.out).expanduser()
     check_out(out)
     with StopFlag() as stop:

@@ -38,7 +38,7 @@ from inhand.common.config import ZenohSection, load, setting
 from inhand.common.errors import ConfigError
 from inhand.common.keys import check_name
 from inhand.edge.config import SourceSection, check_plugin_tables, resolve_source_paths
-from inhand.edge.marker import DICTIONARIES, pose_from_corners
+from inhand.edge.marker import DICTIONARIES, dictionary, pose_from_corners
 
 __all__ = ["HandFrame", "Intrinsics", "MarkerSection", "TruthConfig", "load_truth_config", "pose_in_hand"]
 
@@ -77,6 +77,9 @@ class MarkerSection:
     def __post_init__(self) -> None:
         if self.dictionary.upper() not in DICTIONARIES:
             raise ValueError(f"unknown ArUco dictionary {self.dictionary!r}; one of {', '.join(DICTIONARIES)}")
+        size = dictionary(self.dictionary).bytesList.shape[0]
+        if self.id >= size:
+            raise ValueError(f"id {self.id}: the {self.dictionary} dictionary has ids 0..{size - 1}")
 
 
 @dataclass(frozen=True)

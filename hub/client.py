@@ -201,6 +201,14 @@ def _rig_and_zenoh(args: argparse.Namespace) -> tuple[str, ZenohSection]:
     return keys.check_name(args.rig, "rig"), ZenohSection()
 
 
+def _is_router_file(path: str) -> bool:
+    """Whether the Zenoh json5 file ``path`` configures a router (unreadable: not ours to say)."""
+    try:
+        return json.loads(zenoh.Config.from_file(path).get_json("mode")) == "router"
+    except Exception:  # zenoh's errors for a missing or bad file: make_config says what is wrong
+        return False
+
+
 def _build(args: argparse.Namespace, rig: str) -> wire.JobRequest:
     base: dict[str, object] = {"rig": rig, "kind": args.action, "client": _client_name(), "time_ns": time.time_ns()}
     if args.action in ("status", "cancel", "watch"):
@@ -233,7 +241,14 @@ def _show(st: wire.JobStatus, as_json: bool) -> None:
 def main(args: argparse.Namespace) -> int:
     rig, section = _rig_and_zenoh(args)
     req = _build(args, rig)
-    conf = make_config(section, ZenohOptions.from_args(args))
+    options = ZenohOptions.from_args(args)
+    if section.config_file and not options.config_file and _is_router_file(section.config_file):
+        raise UsageError(f"{args.config} names the daemon's router file {section.config_file}: a client of it "
+                         "needs its own, e.g. --zenoh-config /etc/inhand/zenoh/hub-client.json5")
+    if section.mode == "router" and not options.mode and not options.connect:
+        raise UsageError(f"{args.config}: the daemon's [zenoh] section is a router with no listen endpoint; "
+                         "give --connect ENDPOINT (the daemon's)")
+    conf = make_config(section, options)
     with open_session(conf) as session:
         if args.action == "watch":
             last = wait_for(session, rig, args.job_id, timeout=args.wait_timeout,

@@ -63,6 +63,8 @@ def main(args: argparse.Namespace) -> int:
         cfg = dataclasses.replace(cfg, manipulate=dataclasses.replace(cfg.manipulate, frames=args.frames))
     if args.offline != bool(args.test):
         raise UsageError("--offline needs --test SETS..., and --test is only for --offline")
+    if args.offline and args.class_values != "nominal":
+        raise UsageError("--class-values is for online runs: offline, the virtual hand's classes are the test sets'")
     out = Path(args.out)
     if args.offline:
         train, test = load_offline(args.train, args.test)

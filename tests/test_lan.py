@@ -155,3 +155,17 @@ def test_shipped_lan_configs_connect_with_the_tls_set(tmp_path: Path) -> None:
     clients["gr2:job"] = make_config(client_of(hub_cfg.zenoh),
                                      ZenohOptions(config_file=f"{stage}/zenoh/hub-client.json5"), env={})
     check_connect(make_config(hub_cfg.zenoh, env={}), clients)
+
+
+def test_the_job_client_refuses_the_daemons_tls_router_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """With TLS the hub's TOML names the router's file: ``job --config hub.toml`` alone would
+    open a second router on the daemon's port; it says to give the client's file instead."""
+    from inhand.hub.cli import main as hub_main
+
+    hub = (REPO / "deploy/rigs/gr2/hub-lan.toml").read_text()
+    hub = re.sub(r"^listen = .*$", "", hub, flags=re.M).replace('mode = "router"\n', "")
+    hub = hub.replace("[zenoh]\n", f'[zenoh]\nconfig_file = "{REPO / "deploy/zenoh/tls/hub-router.json5"}"\n')
+    (tmp_path / "hub.toml").write_text(hub.replace('gripper = "gripper.toml"',
+                                                   f'gripper = "{REPO / "deploy/rigs/gr2/gripper.toml"}"'))
+    assert hub_main(["job", "status", "--config", str(tmp_path / "hub.toml")]) == 2
+    assert "needs its own, e.g. --zenoh-config /etc/inhand/zenoh/hub-client.json5" in capsys.readouterr().err

@@ -162,7 +162,8 @@ def _run(gripper: ServoGripper, args: argparse.Namespace, path: Path) -> int:
         _print_state(gripper.state(), args, calibration=str(path))
     elif action == "measure":
         with _pose_reader(args, gripper.config) as read_pose:
-            cal, report = measure(gripper, read_pose, per_class=args.per_class, trial=args.trial)
+            cal, report = measure(gripper, read_pose, per_class=args.per_class, trial=args.trial,
+                                  by_hand=not args.truth)
         save_calibration(cal, path)
         _print_state(gripper.state(), args, calibration=str(path), measured=report)
     elif action == "grasp":
@@ -234,6 +235,9 @@ def main(args: argparse.Namespace) -> int:
     if path.is_file() and args.action != "calibrate":
         cal = load_calibration(path)
         log.info("calibration from %s", path)
+    if args.action == "measure" and cal is None:
+        raise UsageError(f"measure starts from the hand's calibration ({path} not found): run "
+                         "`inhand-hub gripper ... calibrate` first")
     with StopFlag() as stop:
         gripper = make_gripper(cfg, cal, stop=stop)
         try:

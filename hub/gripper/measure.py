@@ -6,9 +6,11 @@ must be found by moving it and watching the object: with a truth source (a truth
 the twin's world) or, for the M2, a person reading a ruler. Each hand says how
 (:meth:`inhand.hub.gripper.hand.Hand.measure`); this module gives it the room to move:
 
-- the hard limits become the servos' own position limits (their limit registers), not the
-  configured range, so a hand can be measured out to what its servos allow; the calibration
-  saved afterwards keeps those limits;
+- while it measures, the hard limits are the servos' own position limits (their limit
+  registers), not the configured range, so a hand can be measured out to what its servos
+  allow; the calibration saved afterwards keeps the limits it had, widened only as far as the
+  measured classes need (every goal of a move between neighbouring classes), never beyond the
+  servos' own;
 - the hand is grasped first (if it is not), and brought back to the start pose at the end.
 
 Every move still goes through the goal guard, the per-move bound, the watchdog and the fault
@@ -29,7 +31,7 @@ from inhand.hub.gripper.hand import get_hand
 
 log = logging.getLogger(__name__)
 
-__all__ = ["MeasureError", "ReadPose", "measure", "servo_limited"]
+__all__ = ["MeasureError", "ReadPose", "measure", "needed_limits", "servo_limited"]
 
 #: The object's pose now (mm along the thumb, degrees of orientation: the hand's label units),
 #: or None when it cannot be read.
@@ -51,12 +53,34 @@ def servo_limited(cal: Calibration, limits: dict[str, tuple[int, int]]) -> Calib
     return cal.with_servos(servos)
 
 
+def needed_limits(gripper: ServoGripper, cal: Calibration, before: Calibration) -> Calibration:
+    """``cal`` with each servo's hard limits those of ``before`` widened to every position goal
+    a move between neighbouring classes of ``cal`` sends (``cal``'s own limits, the servos',
+    bound them; a torque-limited goal is clamped to the limits by the guard)."""
+    gripper.set_calibration(cal, keep_grasp=True)
+    n = cal.classes.n_classes
+    lo = {r: s.min_ticks for r, s in before.servos.items()}
+    hi = {r: s.max_ticks for r, s in before.servos.items()}
+    for c in range(n):
+        for c_from in (c - 1, c + 1):
+            if 0 <= c_from < n:
+                plan = gripper._plan_segment(c_from, c)
+                goals = gripper._goal_ticks(plan)
+                for d in plan.drives:
+                    if d.mode == "position":  # a torque-limited goal is clamped to the limits anyway
+                        lo[d.role], hi[d.role] = min(lo[d.role], goals[d.role]), max(hi[d.role], goals[d.role])
+    servos = {r: dataclasses.replace(s, min_ticks=max(s.min_ticks, lo[r]), max_ticks=min(s.max_ticks, hi[r]))
+              for r, s in cal.servos.items()}
+    return cal.with_servos(servos)
+
+
 def measure(gripper: ServoGripper, read_pose: ReadPose, **options: Any) -> tuple[Calibration, dict[str, Any]]:
     """Measure the class map of ``gripper``'s hand with ``read_pose`` (hand-specific
     ``options``, e.g. the M2's ``per_class``); returns the new calibration (also installed in
     ``gripper``, the hand back at its start pose) and a report of what was found."""
     hand = get_hand(gripper.hand)
-    wide = servo_limited(gripper.calibration, gripper.servo_position_limits())
+    narrow = gripper.calibration
+    wide = servo_limited(narrow, gripper.servo_position_limits())
     keep = gripper.state().grasped
     gripper.set_calibration(wide, keep_grasp=keep)
     if not keep:
@@ -69,7 +93,7 @@ def measure(gripper: ServoGripper, read_pose: ReadPose, **options: Any) -> tuple
     except BaseException:
         gripper.set_calibration(wide, keep_grasp=True)  # the class map walked with is not kept
         raise
-    cal = dataclasses.replace(wide, classes=classes, source="bus")
+    cal = needed_limits(gripper, dataclasses.replace(wide, classes=classes, source="bus"), narrow)
     gripper.set_calibration(cal, keep_grasp=True)
     gripper.home()
     log.info("measured the %s: %s", gripper.hand, report)

@@ -174,7 +174,7 @@ class Gr2Hand(Hand):
         return n_classes // 2
 
     def measure(self, gripper: Any, read_pose: Callable[[], float | None], *, increment: float | None = None,
-                margin: float = 0.02, **_: Any) -> tuple[Gr2Classes, dict[str, Any]]:
+                margin: float = 0.02, by_hand: bool = False, **_: Any) -> tuple[Gr2Classes, dict[str, Any]]:
         """The usable range: turn the object from the grasp one small step at a time, each way,
         until it stops turning (the fingertips' travel: two steps that each turn it less than a
         quarter of the first steps' turn), a servo's own limit or a fault ends the walk; the
@@ -183,6 +183,10 @@ class Gr2Hand(Hand):
         from inhand.hub.gripper.base import GripperError
         from inhand.hub.gripper.measure import MeasureError
 
+        if by_hand:
+            raise MeasureError("the gr2's range is found by watching the object turn, some 40 readings: give "
+                               "--truth HUB.toml (a truth camera, or the twin); by hand, step it to its ends and "
+                               "read `status` (docs/hardware.md)")
         cal = gripper.calibration
         old = cal.classes
         assert isinstance(old, Gr2Classes)

@@ -68,8 +68,18 @@ def _report(result: Mapping[str, object], figure: bool) -> str:
         v = result.get(key)
         if isinstance(v, float):
             rows.append((label, f"{v:.3f} {units}"))
+    truth = result.get("truth")
+    if truth is not None:
+        rows.append(("truth", {"world": "the twin's exact pose", "camera": "the truth camera",
+                               "none": "none"}.get(str(truth), str(truth))))
+    te = result.get("truth_error")
+    if isinstance(te, dict):
+        rows.append(("truth camera - exact pose", f"{te['mean']:.4f} {units} mean, {te['max']:.4f} max "
+                                                  f"({te['moves']} moves)"))
     if "mean_error" not in result:
-        rows.append(("error", "no truth for this run (no truth source on the rig): targets and estimates only"))
+        why = ("no truth source on the rig" if truth in (None, "none")
+               else "the truth was missing at some moves (see `true`)")
+        rows.append(("error", f"not scored ({why}): targets and estimates only"))
     outages = result.get("sensor_outages")
     if isinstance(outages, list):
         rows.append(("sensor outages", len(outages)))

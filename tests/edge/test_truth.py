@@ -119,9 +119,18 @@ def test_bad_truth_configs_name_the_problem(tmp_path: Path) -> None:
         (('dictionary = "4X4_50"\nid = 7', 'dictionary = "3X3_9"\nid = 7'), "unknown ArUco dictionary"),
         (("[hand]\nmeasure = \"angle\"", "[hand]\nmeasure = \"tilt\""), "measure"),
         (("distortion = []", "distortion = [0.1, 0.2]"), "distortion must have"),
+        (('dictionary = "4X4_50"\nid = 7', 'dictionary = "4X4_50"\nid = 50'), "has ids 0..49"),
     ):
         assert change[0] in good, change
         p = tmp_path / "truth.toml"
         p.write_text(good.replace(*change))
         with pytest.raises(ConfigError, match=message):
             load_truth_config(p)
+
+
+def test_capture_takes_a_truth_cameras_config() -> None:
+    from inhand.edge.capture import load_capture_config
+
+    cfg = load_capture_config(REPO / "deploy/rigs/gr2/truth-camera.toml")
+    assert (cfg.rig, cfg.sensor, cfg.source.kind) == ("gr2", "overhead", "opencv")
+    assert load_capture_config(REPO / "deploy/rigs/gr2/edge-left.toml").sensor == "left"

@@ -32,8 +32,9 @@ def test_the_m2_step_is_scaled_to_roll_half_a_millimetre_a_class() -> None:
         assert isinstance(cal.classes, M2Classes)
         assert cal.classes.step_antagonist == pytest.approx(0.0125, rel=0.05)
         assert cal.classes.step_agonist / cal.classes.step_antagonist == pytest.approx(0.5)  # the 2:1 kept
-        # the servos' own limits (the emulator's registers: the whole turn), not the config's range
-        assert cal.servos["antagonist"].min_ticks < round(0.05 * 4095)
+        # the measured classes fit the configured range: the saved limits stay the config's (the
+        # servos' own, the whole turn here, bounded only the measuring)
+        assert (cal.servos["antagonist"].min_ticks, cal.servos["antagonist"].max_ticks) == (205, 2457)
         # with what was measured, 20 classes roll 10 mm
         start = read()
         g.move_to_class(20)
@@ -68,6 +69,12 @@ def test_the_command_reads_the_twins_world_and_saves_what_it_measured(tmp_path: 
     m2 = REPO / "deploy" / "rigs" / "m2"
     with TwinRig(m2 / "twin.toml", [], tmp_path / "logs") as twin:
         cal = tmp_path / "cal.toml"
+        base = [sys.executable, "-m", "inhand.hub.cli", "gripper", "--config", str(m2 / "gripper.toml"), "--port",
+                twin.port, "--calibration", str(cal)]
+        refused = subprocess.run([*base, "measure", "--truth", str(m2 / "hub.toml")], cwd=REPO, capture_output=True,
+                                 text=True, timeout=60)
+        assert refused.returncode == 2 and "run `inhand-hub gripper ... calibrate` first" in refused.stderr
+        assert subprocess.run([*base, "calibrate"], cwd=REPO, capture_output=True, timeout=60).returncode == 0
         done = subprocess.run(
             [sys.executable, "-m", "inhand.hub.cli", "gripper", "--config", str(m2 / "gripper.toml"), "--port",
              twin.port, "--calibration", str(cal), "measure", "--truth", str(m2 / "hub.toml"),
@@ -80,3 +87,15 @@ def test_the_command_reads_the_twins_world_and_saves_what_it_measured(tmp_path: 
     # the shipped twin rolls 0.5 mm a class: the step stays what it was, within the reading's noise
     assert saved.classes.step_antagonist == pytest.approx(0.01, rel=0.05)
     assert '"measured"' in done.stdout and dataclasses.is_dataclass(saved)
+
+
+def test_the_saved_limits_widen_only_as_far_as_the_measured_classes_need() -> None:
+    """An M2 rolling 0.25 mm a step needs twice the step: 39 of them take the antagonist below
+    the configured range (a < 0) but not below its servo's own limit."""
+    with twin_rig("m2", 2, speed=8.0, plant={"mm_per_step": 0.25}) as rig, make_gripper(rig.config) as g:
+        cal, report = measure(g, lambda: rig.plant.state().pose, per_class=0.5, trial=10)
+        ant = cal.servos["antagonist"]
+        lowest = ant.to_ticks(g.start_pose()["antagonist"] - 39 * cal.classes.step_antagonist)  # type: ignore[attr-defined]
+        assert 0 <= ant.min_ticks < 205 and abs(ant.min_ticks - lowest) <= 1, (ant.min_ticks, lowest)
+        assert ant.max_ticks == 2457  # nothing needed above: the config's
+        g.move_to_class(39)  # and the hand goes there
