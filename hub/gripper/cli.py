@@ -32,6 +32,7 @@ import contextlib
 import json
 import logging
 import sys
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -60,6 +61,7 @@ from inhand.hub.gripper.measure import ReadPose, measure
 
 log = logging.getLogger(__name__)
 
+FIRST_TRUTH_S = 5.0  # s: measure waits this long for the truth source's first reading
 ACTIONS = ("ping", "status", "calibrate", "measure", "grasp", "step", "home", "release")
 
 
@@ -218,6 +220,12 @@ def _pose_reader(args: argparse.Namespace, gcfg: GripperConfig) -> Iterator[Read
     with open_session(make_config(cfg.zenoh, ZenohOptions.from_args(args))) as session:
         truth, exact = open_truth(session, cfg.rig.name, t.source, t.camera, t.wait_s)
         try:
+            deadline = time.monotonic() + FIRST_TRUTH_S  # the subscription's first sample
+            while truth.latest() is None:
+                if time.monotonic() > deadline:
+                    raise UsageError(f"--truth {args.truth}: no {t.source} truth arrived within {FIRST_TRUTH_S:g} s "
+                                     "(is the truth camera, or the twin, running and on this network?)")
+                time.sleep(0.05)
             yield truth.settled_pose
         finally:
             truth.close()

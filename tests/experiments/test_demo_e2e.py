@@ -63,4 +63,6 @@ def test_quick_demo_writes_both_hands_results_report_and_figures(tmp_path: Path)
             assert (out / hand / fig).stat().st_size > 1000
         assert not (out / hand / "part.json").exists()  # merged into results.json
         assert sorted(p.name for p in (out / hand / "train").glob("set_*.npz"))
+        # the hand was calibrated on its bus first, and both sessions used that file
+        assert 'source = "bus"' in (out / hand / "gripper.calibration.toml").read_text()
     assert "demo: done in" in proc.stdout
