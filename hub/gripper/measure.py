@@ -25,7 +25,7 @@ from collections.abc import Callable
 from typing import Any
 
 from inhand.hub.gripper.base import CalibrationError
-from inhand.hub.gripper.calibration import Calibration
+from inhand.hub.gripper.calibration import TICKS_MAX, Calibration
 from inhand.hub.gripper.driver import ServoGripper
 from inhand.hub.gripper.hand import get_hand
 
@@ -55,8 +55,9 @@ def servo_limited(cal: Calibration, limits: dict[str, tuple[int, int]]) -> Calib
 
 def needed_limits(gripper: ServoGripper, cal: Calibration, before: Calibration) -> Calibration:
     """``cal`` with each servo's hard limits those of ``before`` widened to every position goal
-    a move between neighbouring classes of ``cal`` sends (``cal``'s own limits, the servos',
-    bound them; a torque-limited goal is clamped to the limits by the guard)."""
+    a move between neighbouring classes of ``cal`` sends, plus a margin where it widens
+    (``cal``'s own limits, the servos', bound them; a torque-limited goal is clamped to the
+    limits by the guard)."""
     gripper.set_calibration(cal, keep_grasp=True)
     n = cal.classes.n_classes
     lo = {r: s.min_ticks for r, s in before.servos.items()}
@@ -69,8 +70,15 @@ def needed_limits(gripper: ServoGripper, cal: Calibration, before: Calibration) 
                 for d in plan.drives:
                     if d.mode == "position":  # a torque-limited goal is clamped to the limits anyway
                         lo[d.role], hi[d.role] = min(lo[d.role], goals[d.role]), max(hi[d.role], goals[d.role])
-    servos = {r: dataclasses.replace(s, min_ticks=max(s.min_ticks, lo[r]), max_ticks=min(s.max_ticks, hi[r]))
-              for r, s in cal.servos.items()}
+    servos = {}
+    for r, s in cal.servos.items():
+        b = before.servos[r]
+        # a later grasp sits a little elsewhere: where the classes need more than before, a
+        # margin of 2 % of the servo's normalised range beyond them
+        margin = round(0.02 * TICKS_MAX * abs(s.hi - s.lo))
+        low = lo[r] - margin if lo[r] < b.min_ticks else lo[r]
+        high = hi[r] + margin if hi[r] > b.max_ticks else hi[r]
+        servos[r] = dataclasses.replace(s, min_ticks=max(s.min_ticks, low), max_ticks=min(s.max_ticks, high))
     return cal.with_servos(servos)
 
 

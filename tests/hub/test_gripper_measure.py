@@ -96,6 +96,7 @@ def test_the_saved_limits_widen_only_as_far_as_the_measured_classes_need() -> No
         cal, report = measure(g, lambda: rig.plant.state().pose, per_class=0.5, trial=10)
         ant = cal.servos["antagonist"]
         lowest = ant.to_ticks(g.start_pose()["antagonist"] - 39 * cal.classes.step_antagonist)  # type: ignore[attr-defined]
-        assert 0 <= ant.min_ticks < 205 and abs(ant.min_ticks - lowest) <= 1, (ant.min_ticks, lowest)
+        margin = round(0.02 * 4095 * (ant.hi - ant.lo))  # for a later grasp a little elsewhere
+        assert 0 <= ant.min_ticks < 205 and abs(ant.min_ticks - max(0, lowest - margin)) <= 1, (ant.min_ticks, lowest)
         assert ant.max_ticks == 2457  # nothing needed above: the config's
         g.move_to_class(39)  # and the hand goes there
