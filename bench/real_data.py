@@ -16,7 +16,7 @@ papers', and the improved method's calibration (ECE; NLL in nats) beside the pap
 import and fit per set (clock: ``time.perf_counter``, this process).
 
     .venv/bin/python -m bench.real_data [--iterations 300] [--tracking chain|aligned] [--sets 127,331]
-        [--min-area-ratio 0.3]
+        [--min-area-ratio 0.3] [--variants lda+interp,gauss+interp]
 
 Prints one table, then one JSON object on the last line. The data: ../shared/data (or
 $INHAND_SHARED/data).
@@ -44,6 +44,8 @@ REPO = Path(__file__).resolve().parents[1]
 LABELS_331 = {"pose_z": "mm", "pose_Rx": "deg", "pose_Ry": "deg"}
 LABELS_127 = {"pose_2": "mm", "pose_6": "deg"}
 METHODS = ("paper", "improved")
+# Where pose_z's error lies: the 331-pin set's tap depth in bands, mm (printed per method).
+DEPTH_BANDS = {"0.5-2 mm": (0.5, 2.0), "2-4 mm": (2.0, 4.0), "4-6 mm": (4.0, 6.1)}
 
 
 def _data() -> Path:
@@ -60,18 +62,20 @@ def _subset(fs: FeatureSet, rows: np.ndarray) -> FeatureSet:
                       directions=fs.directions[rows])
 
 
-def _score(train: FeatureSet, tests: dict[str, FeatureSet], iterations: int) -> dict[str, dict[str, dict[str, float]]]:
+def _score(train: FeatureSet, tests: dict[str, FeatureSet], iterations: int, methods: tuple[str, ...] = METHODS,
+           regions: dict[str, tuple[float, float]] | None = None) -> dict[str, dict[str, dict[str, float]]]:
     out: dict[str, dict[str, dict[str, float]]] = {}
-    for name in METHODS:
+    for name in methods:
         t0 = time.perf_counter()
         m = make_method(name).fit(train.X, train.classes, train.n_classes, class_values=train.class_values,
                                   groups=train.groups, moves=train.moves, directions=train.directions)
         fit_s = time.perf_counter() - t0
         out[name] = {}
         for split, test in tests.items():
-            r = monte_carlo(m, test, iterations=iterations, frames=1, seed=1)
+            r = monte_carlo(m, test, iterations=iterations, frames=1, seed=1, regions=regions)
             out[name][split] = {"mean_error": r.mean_error, "ece": r.calibration.ece, "nll": r.calibration.nll,
-                                "accuracy": r.calibration.accuracy, "fit_s": fit_s}
+                                "accuracy": r.calibration.accuracy, "fit_s": fit_s,
+                                **{f"region {k}": v.error for k, v in r.regions.items()}}
     return out
 
 
@@ -84,7 +88,8 @@ def _into(ds: Dataset, train: Dataset, label: str, units: str) -> Dataset:
                    label_name=label, label_field=label, extra={**ds.extra, "clipped_labels": clipped})
 
 
-def _franka(root: Path, iterations: int, tracking: str, detect: DetectParams) -> dict[str, object]:
+def _franka(root: Path, iterations: int, tracking: str, detect: DetectParams,
+            variants: tuple[str, ...] = ()) -> dict[str, object]:
     d = root / "tactip-331-franka"
     res: dict[str, object] = {}
     t0 = time.perf_counter()  # one import per split; the other labels are the same frames relabelled
@@ -98,7 +103,9 @@ def _franka(root: Path, iterations: int, tracking: str, detect: DetectParams) ->
     for label, units in LABELS_331.items():
         train = train0 if label == first else relabel(train0, label, units, 40)
         splits = {s: (ds if label == first else _into(ds, train, label, units)) for s, ds in splits0.items()}
-        scores = _score(train.feature_set(), {s: ds.feature_set() for s, ds in splits.items()}, iterations)
+        depth = label == "pose_z"
+        scores = _score(train.feature_set(), {s: ds.feature_set() for s, ds in splits.items()}, iterations,
+                        METHODS + (variants if depth else ()), DEPTH_BANDS if depth else None)
         res[label] = {"units": units, "pins": int(train.pin_counts[0]), "seen": float(train.seen.mean()),
                       "clipped": {s: int(ds.extra.get("clipped_labels", 0)) for s, ds in splits.items()},
                       "import_s": import_s, "scores": scores}
@@ -133,7 +140,13 @@ def main() -> None:
     ap.add_argument("--sets", default="127,331", help="which sets: 127, 331 or both (default)")
     ap.add_argument("--min-area-ratio", type=float, default=0.0,
                     help="[detect] min_area_ratio for the 331-pin set (its rim's glare fragments; default 0: off)")
+    ap.add_argument("--variants", default="",
+                    help="also these research variants on the 331-pin pose_z, with its error by depth band, e.g. "
+                         "lda+interp,gauss+interp (inhand.experiments.ablations)")
     args = ap.parse_args()
+    variants = tuple(v for v in args.variants.split(",") if v)
+    if variants:
+        import inhand.experiments.ablations  # noqa: F401  (registers the variants)
     root = _data()
     which = set(args.sets.split(","))
     sets: dict[str, dict[str, object]] = {}
@@ -141,7 +154,7 @@ def main() -> None:
         sets["tactip-127-surface2d"] = _surface(root, args.iterations, args.tracking, DetectParams())
     if "331" in which:
         sets["tactip-331-franka"] = _franka(root, args.iterations, args.tracking,
-                                            DetectParams(min_area_ratio=args.min_area_ratio))
+                                            DetectParams(min_area_ratio=args.min_area_ratio), variants)
     print(f"{'set':22s} {'label':8s} {'split':5s} {'paper':>9s} {'improved':>9s} {'ratio':>6s} "
           f"{'ECE p/i':>11s} {'NLL p/i':>13s} {'pins':>5s} {'seen':>6s}")
     ratios = {}
@@ -155,6 +168,14 @@ def main() -> None:
                 print(f"{set_name:22s} {label:8s} {split:5s} {p['mean_error']:7.3f}{r['units']:>2s} "
                       f"{i['mean_error']:7.3f}{r['units']:>2s} {ratio:6.2f} {p['ece']:5.3f}/{i['ece']:5.3f} "
                       f"{p['nll']:6.2f}/{i['nll']:6.2f} {r['pins']:5d} {100 * r['seen']:5.1f}%")
+    franka = sets.get("tactip-331-franka", {}).get("pose_z")
+    if isinstance(franka, dict):
+        print(f"\ntactip-331-franka pose_z by depth band, val (mm): {'method':18s} {'all':>7s} "
+              + " ".join(f"{b:>9s}" for b in DEPTH_BANDS))
+        for name, per_split in franka["scores"].items():
+            v = per_split["val"]
+            print(f"{'':47s} {name:18s} {v['mean_error']:7.3f} "
+                  + " ".join(f"{v['region ' + b]:9.3f}" for b in DEPTH_BANDS))
     test_ratios = {k: v for k, v in ratios.items() if k.endswith("/test")}
     summary = {
         "iterations": args.iterations, "tracking": args.tracking, "frames_per_decision": 1,

@@ -20,6 +20,7 @@ Conventions (image pixels, x right, y down, pixel centres at integers as in Open
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -96,7 +97,9 @@ def top_edge_angle(corners: np.ndarray) -> float:
     return _wrap(math.degrees(math.atan2(-u[1], u[0])))
 
 
+@functools.lru_cache(maxsize=16)
 def _detector(name: str, refine: bool) -> cv2.aruco.ArucoDetector:
+    """The detector of a dictionary (made once: the truth agent calls it every frame)."""
     params = cv2.aruco.DetectorParameters()
     # OpenCV's own sub-pixel refinement first; find_markers refines again on the outline.
     params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX if refine else cv2.aruco.CORNER_REFINE_NONE

@@ -36,7 +36,7 @@ from inhand.twin.render import FrameRenderer, RenderParams
 
 log = logging.getLogger(__name__)
 
-__all__ = ["SyntheticCamera", "SyntheticSection"]
+__all__ = ["SyntheticCamera", "SyntheticSection", "WorldFedCamera"]
 
 _POLL_S = 0.005  # while no contact has arrived yet
 
@@ -52,33 +52,19 @@ class SyntheticSection:
     render: RenderParams = field(default_factory=RenderParams)
 
 
-class SyntheticCamera(FrameSource):
-    """Renders ``SensorContact`` messages of ``rig``/``sensor`` received on ``session``."""
+class WorldFedCamera(FrameSource):
+    """A twin camera that renders, at ``fps``, the newest message the twin world puts on
+    ``key`` (a ``RingChannel`` of one: nothing runs in Zenoh's callback thread). Subclasses
+    decode with :meth:`_newest` and render in :meth:`read` after :meth:`_next_scene`."""
 
-    kind = "synthetic"
-
-    def __init__(self, cfg: SyntheticSection | Mapping[str, Any], session: zenoh.Session, rig: str,
-                 sensor: str, name: str | None = None) -> None:
+    def __init__(self, session: zenoh.Session, key: str, fps: float, name: str) -> None:
         super().__init__()
-        # An edge config holds the table as read (inhand.edge.config.SourceSection.synthetic).
-        self.cfg = cfg if isinstance(cfg, SyntheticSection) else from_dict(
-            SyntheticSection, cfg, source="[source.synthetic]", prefix="source.synthetic.")
-        self.session = session
-        self.rig, self.sensor = rig, sensor
-        self.key = keys.sim_contact(rig, sensor)
-        self.name = name or f"synthetic-{sensor}"
+        self.session, self.key, self.name = session, key, name
         self._sub: zenoh.Subscriber | None = None
-        self._renderer: FrameRenderer | None = None
-        self._period = 1.0 / self.cfg.fps
+        self._period = 1.0 / fps
         self._next_t = 0.0
         self._index = 0
         self._bad = OncePerKind(log)
-        self.last_contact: SensorContact | None = None
-        self.last_truth: np.ndarray | None = None  # (N, 2) float32 px of the last frame
-
-    def describe(self) -> str:
-        r = self.cfg.render
-        return f"synthetic {self.key} {r.width}x{r.height} @ {self.cfg.fps:g} fps"
 
     @property
     def is_open(self) -> bool:
@@ -91,16 +77,83 @@ class SyntheticCamera(FrameSource):
     def open(self) -> None:
         if self._sub is not None:
             return
-        self._renderer = FrameRenderer(self.cfg.render, self.cfg.seed)
         try:
             self._sub = self.session.declare_subscriber(self.key, zenoh.handlers.RingChannel(1))
         except Exception as exc:  # a closed session
             raise SourceError(f"{self.name}: cannot subscribe to {self.key}: {exc}") from None
         self._next_t = time.monotonic()
         self._index = 0
-        log.debug("%s: rendering %s at %g fps", self.name, self.key, self.cfg.fps)
 
-    def _newest_contact(self) -> SensorContact | None:
+    def _newest(self) -> Any:
+        """The newest message received (or the last one kept), None before any."""
+        raise NotImplementedError
+
+    def _next_scene(self, timeout: float, waiting_for: str) -> tuple[Any, int]:
+        """Wait for the next frame's slot and return the scene to draw and its capture time
+        (ns: when the scene was sampled, before rendering, as an exposure precedes readout);
+        :class:`FrameTimeout` when the slot or a first message is more than ``timeout`` away."""
+        if self._sub is None:
+            raise SourceError(f"{self.name}: read() before open()")
+        start = time.monotonic()
+        delay = self._next_t - start
+        if delay > timeout:
+            time.sleep(max(timeout, 0.0))
+            raise FrameTimeout(f"{self.name}: next frame due in {delay:.3f} s")
+        if delay > 0:
+            time.sleep(delay)
+        scene = self._newest()
+        while scene is None:
+            if time.monotonic() - start >= timeout:
+                raise FrameTimeout(
+                    f"{self.name}: no {waiting_for} received on {self.key} yet: is the twin "
+                    "world running (inhand-hub twin --config ...) and on the same Zenoh network?"
+                )
+            time.sleep(_POLL_S)
+            scene = self._newest()
+        self._next_t = max(self._next_t + self._period, time.monotonic())
+        return scene, time.time_ns()
+
+    def _frame(self, image: np.ndarray, capture_ns: int, max_age: float | None) -> Frame:
+        frame = Frame(image, capture_ns, self._index)
+        self._index += 1
+        check_age(frame, max_age, self.name)
+        return frame
+
+    def close(self) -> None:
+        sub, self._sub = self._sub, None
+        if sub is not None:
+            try:
+                sub.undeclare()
+            except Exception as exc:  # the session may be closing already
+                log.debug("%s: undeclare failed: %s", self.name, exc)
+
+
+class SyntheticCamera(WorldFedCamera):
+    """Renders ``SensorContact`` messages of ``rig``/``sensor`` received on ``session``."""
+
+    kind = "synthetic"
+
+    def __init__(self, cfg: SyntheticSection | Mapping[str, Any], session: zenoh.Session, rig: str,
+                 sensor: str, name: str | None = None) -> None:
+        # An edge config holds the table as read (inhand.edge.config.SourceSection.synthetic).
+        self.cfg = cfg if isinstance(cfg, SyntheticSection) else from_dict(
+            SyntheticSection, cfg, source="[source.synthetic]", prefix="source.synthetic.")
+        super().__init__(session, keys.sim_contact(rig, sensor), self.cfg.fps, name or f"synthetic-{sensor}")
+        self.rig, self.sensor = rig, sensor
+        self._renderer: FrameRenderer | None = None
+        self.last_contact: SensorContact | None = None
+        self.last_truth: np.ndarray | None = None  # (N, 2) float32 px of the last frame
+
+    def describe(self) -> str:
+        r = self.cfg.render
+        return f"synthetic {self.key} {r.width}x{r.height} @ {self.cfg.fps:g} fps"
+
+    def open(self) -> None:
+        if self._sub is None:
+            self._renderer = FrameRenderer(self.cfg.render, self.cfg.seed)
+        super().open()
+
+    def _newest(self) -> SensorContact | None:
         assert self._sub is not None
         sample = self._sub.try_recv()
         if sample is None:
@@ -124,39 +177,9 @@ class SyntheticCamera(FrameSource):
         return msg
 
     def read(self, timeout: float = 1.0, max_age: float | None = None) -> Frame:
-        if self._sub is None or self._renderer is None:
-            raise SourceError(f"{self.name}: read() before open()")
-        start = time.monotonic()
-        delay = self._next_t - start
-        if delay > timeout:
-            time.sleep(max(timeout, 0.0))
-            raise FrameTimeout(f"{self.name}: next frame due in {delay:.3f} s")
-        if delay > 0:
-            time.sleep(delay)
-        contact = self._newest_contact()
-        while contact is None:
-            if time.monotonic() - start >= timeout:
-                raise FrameTimeout(
-                    f"{self.name}: no SensorContact received on {self.key} yet: is the twin "
-                    "world running (inhand-hub twin --config ...) and on the same Zenoh network?"
-                )
-            time.sleep(_POLL_S)
-            contact = self._newest_contact()
-        now = time.monotonic()
-        self._next_t = max(self._next_t + self._period, now)
-        capture_ns = time.time_ns()
+        contact, capture_ns = self._next_scene(timeout, "SensorContact")
+        assert self._renderer is not None
         rendered = self._renderer.render(contact.pins)
         self.last_contact = contact
         self.last_truth = rendered.truth
-        frame = Frame(rendered.image, capture_ns, self._index)
-        self._index += 1
-        check_age(frame, max_age, self.name)
-        return frame
-
-    def close(self) -> None:
-        sub, self._sub = self._sub, None
-        if sub is not None:
-            try:
-                sub.undeclare()
-            except Exception as exc:  # the session may be closing already
-                log.debug("%s: undeclare failed: %s", self.name, exc)
+        return self._frame(rendered.image, capture_ns, max_age)

@@ -13,6 +13,7 @@ counter-clockwise on screen.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -55,16 +56,18 @@ class MarkerView:
     look: MarkerLook = field(default_factory=MarkerLook)
 
 
-def _bitmap(look: MarkerLook) -> np.ndarray:
-    """The marker (black square with its bits) and its white face, 0/1 floats, one cell per
-    pixel: ``(S, S)`` with the marker's square at cells m..m+n-1."""
-    d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, f"DICT_{look.dictionary.upper()}"))
-    cells = d.markerSize + 2  # the bits and the black border
-    marker = cv2.aruco.generateImageMarker(d, look.marker_id, cells) > 127
-    m = int(math.ceil(look.face_margin * cells))
+@functools.lru_cache(maxsize=8)
+def _bitmap(dictionary: str, marker_id: int, face_margin: float) -> tuple[np.ndarray, int]:
+    """The marker (black square with its bits) on its white face, 0/1 floats, one cell per
+    pixel, and the marker's side in cells (bits and black border). Made once per marker: the
+    overhead camera draws it every frame (do not write to the array)."""
+    d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, f"DICT_{dictionary.upper()}"))
+    cells = d.markerSize + 2
+    marker = cv2.aruco.generateImageMarker(d, marker_id, cells) > 127
+    m = int(math.ceil(face_margin * cells))
     face = np.ones((cells + 2 * m, cells + 2 * m), np.float32)
     face[m:m + cells, m:m + cells] = marker
-    return face
+    return face, cells
 
 
 def render_marker(view: MarkerView, rng: np.random.Generator | None = None) -> np.ndarray:
@@ -72,8 +75,7 @@ def render_marker(view: MarkerView, rng: np.random.Generator | None = None) -> n
     the noise (None: no noise)."""
     look = view.look
     k = look.supersample
-    face = _bitmap(look)
-    cells = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, f"DICT_{look.dictionary.upper()}")).markerSize + 2
+    face, cells = _bitmap(look.dictionary, look.marker_id, look.face_margin)
     n = face.shape[0]
     scale = view.side_px * k / cells  # hi-res px per cell
     # Each cell as r x r bitmap pixels, so that the linear warp's ramp at an edge is at most

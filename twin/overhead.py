@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import logging
 import math
-import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Literal
@@ -33,16 +32,15 @@ import zenoh
 from inhand.common import keys
 from inhand.common.config import from_dict, setting
 from inhand.common.errors import WireError
-from inhand.common.logs import OncePerKind
 from inhand.common.wire import WorldState, decode
-from inhand.edge.sources.base import Frame, FrameSource, FrameTimeout, SourceError, check_age
+from inhand.edge.sources.base import Frame
+from inhand.twin.camera import WorldFedCamera
 from inhand.twin.marker_scene import MarkerLook, MarkerView, render_marker
 
 log = logging.getLogger(__name__)
 
 __all__ = ["OverheadCamera", "OverheadSection", "marker_view"]
 
-_POLL_S = 0.005
 
 
 @dataclass(frozen=True)
@@ -83,46 +81,24 @@ def marker_view(cfg: OverheadSection, pose: float, object_mm: float) -> MarkerVi
     return MarkerView((ox + d * math.cos(th), oy - d * math.sin(th)), cfg.zero_deg + roll, side, cfg.look)
 
 
-class OverheadCamera(FrameSource):
+class OverheadCamera(WorldFedCamera):
     """Renders the marker at the pose of the ``WorldState`` messages of ``rig`` on ``session``."""
 
     kind = "overhead"
 
     def __init__(self, cfg: OverheadSection | Mapping[str, Any], session: zenoh.Session, rig: str,
                  name: str | None = None) -> None:
-        super().__init__()
         self.cfg = cfg if isinstance(cfg, OverheadSection) else from_dict(
             OverheadSection, cfg, source="[source.overhead]", prefix="source.overhead.")
-        self.session = session
+        super().__init__(session, keys.sim_world(rig), self.cfg.fps, name or "overhead")
         self.rig = rig
-        self.key = keys.sim_world(rig)
-        self.name = name or "overhead"
-        self._sub: zenoh.Subscriber | None = None
         self._rng = np.random.default_rng(self.cfg.seed)
-        self._period = 1.0 / self.cfg.fps
-        self._next_t = 0.0
-        self._index = 0
-        self._bad = OncePerKind(log)
         self.last_world: WorldState | None = None
         self.last_view: MarkerView | None = None  # the truth of the last frame
 
     def describe(self) -> str:
         lk = self.cfg.look
         return f"overhead {self.key} {lk.width}x{lk.height} @ {self.cfg.fps:g} fps ({self.cfg.measure})"
-
-    @property
-    def is_open(self) -> bool:
-        return self._sub is not None
-
-    def open(self) -> None:
-        if self._sub is not None:
-            return
-        try:
-            self._sub = self.session.declare_subscriber(self.key, zenoh.handlers.RingChannel(1))
-        except Exception as exc:  # a closed session
-            raise SourceError(f"{self.name}: cannot subscribe to {self.key}: {exc}") from None
-        self._next_t = time.monotonic()
-        self._index = 0
 
     def _newest(self) -> WorldState | None:
         assert self._sub is not None
@@ -140,36 +116,8 @@ class OverheadCamera(FrameSource):
         return msg
 
     def read(self, timeout: float = 1.0, max_age: float | None = None) -> Frame:
-        if self._sub is None:
-            raise SourceError(f"{self.name}: read() before open()")
-        start = time.monotonic()
-        delay = self._next_t - start
-        if delay > timeout:
-            time.sleep(max(timeout, 0.0))
-            raise FrameTimeout(f"{self.name}: next frame due in {delay:.3f} s")
-        if delay > 0:
-            time.sleep(delay)
-        world = self._newest()
-        while world is None:
-            if time.monotonic() - start >= timeout:
-                raise FrameTimeout(f"{self.name}: no WorldState received on {self.key} yet: is the twin "
-                                   "running (inhand-hub twin --config ...) and on the same Zenoh network?")
-            time.sleep(_POLL_S)
-            world = self._newest()
-        self._next_t = max(self._next_t + self._period, time.monotonic())
-        capture_ns = time.time_ns()
+        world, capture_ns = self._next_scene(timeout, "WorldState")
         view = marker_view(self.cfg, world.pose, world.object_mm)
         image = render_marker(view, self._rng)
         self.last_world, self.last_view = world, view
-        frame = Frame(image, capture_ns, self._index)
-        self._index += 1
-        check_age(frame, max_age, self.name)
-        return frame
-
-    def close(self) -> None:
-        sub, self._sub = self._sub, None
-        if sub is not None:
-            try:
-                sub.undeclare()
-            except Exception as exc:  # the session may be closing already
-                log.debug("%s: undeclare failed: %s", self.name, exc)
+        return self._frame(image, capture_ns, max_age)

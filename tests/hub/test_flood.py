@@ -237,7 +237,7 @@ def test_synthetic_camera_survives_contacts_of_another_image_size() -> None:
         reconnects, state = s.agent.stats.reconnects, s.agent.stats.camera
         lost = s.agent.stats.message
     assert reconnects == 0 and state == "ok", (
-        "twin/camera.py SyntheticCamera._newest_contact raises SourceError on any "
+        "twin/camera.py SyntheticCamera._newest raises SourceError on any "
         "well-formed SensorContact whose width/height differ from its render size, so a "
         f"stream of them from anyone makes the agent drop and reopen the camera with backoff "
         f"(reconnects {reconnects}, camera {state!r}: {lost!r}). Count and drop such a "
