@@ -11,6 +11,7 @@ Layout (``<rig>`` and ``<sensor>`` are validated names)::
     inhand/<rig>/hub/state                   HubState
     inhand/<rig>/hub/jobs                    queryable: JobRequest -> JobStatus replies
     inhand/<rig>/hub/job                     JobStatus stream (progress of the daemon's jobs)
+    inhand/<rig>/hub/servos                  ServoStates stream (the daemon's last servo reading)
     inhand/<rig>/hub                         liveliness token of the hub daemon
     inhand/<rig>/sim/world                   WorldState (twin only)
     inhand/<rig>/sim/contact/<sensor>        SensorContact (twin only)
@@ -101,6 +102,10 @@ def hub_jobs(rig: str) -> str:
 
 def hub_job_status(rig: str) -> str:
     return f"{ROOT}/{check_name(rig, 'rig')}/hub/job"
+
+
+def hub_servos(rig: str) -> str:
+    return f"{ROOT}/{check_name(rig, 'rig')}/hub/servos"
 
 
 def hub_token(rig: str) -> str:

@@ -65,6 +65,7 @@ __all__ = [
     "Reference",
     "SensorContact",
     "SensorHealth",
+    "ServoStates",
     "TruthPose",
     "WireError",
     "WorldState",
@@ -286,6 +287,45 @@ class JobStatus(Message):
 
 
 @dataclass(frozen=True, eq=False)
+class ServoStates(Message):
+    """The hand's servos as the hub daemon last read them (``keys.hub_servos``), for viewers.
+
+    One entry per servo role, in the hand's order: ``position`` ticks, ``norm`` the normalised
+    position (0..1), ``load`` a signed fraction of full torque; ``ok`` is 0 where that servo
+    could not be read (its values are then 0 and ``errors`` says why). ``time_ns``: when they
+    were read. ``fresh`` is False while a job drives the hand: the daemon does not read the bus
+    then (a read would wait for the move's lock), so these are the last values read before it.
+    """
+
+    KIND: ClassVar[str] = "servos"
+    rig: str = _f(_NAME)
+    time_ns: int = _f(_NS)
+    hand: str = _f(_NAME)
+    roles: tuple[str, ...] = _f(_StrList(max_items=16))
+    position: np.ndarray = _f(_Array("<f4", 0, max_rows=16))
+    norm: np.ndarray = _f(_Array("<f4", 0, max_rows=16))
+    load: np.ndarray = _f(_Array("<f4", 0, max_rows=16))
+    ok: np.ndarray = _f(_Array("u1", 0, max_rows=16))
+    errors: tuple[str, ...] = _f(_StrList(max_items=16, max_len=MAX_STR), ())
+    grasped: bool = _f(_Bool(), False)
+    class_position: float | None = _f(_Float(optional=True), None)
+    measured_class: float | None = _f(_Float(optional=True), None)
+    faulted: bool = _f(_Bool(), False)
+    fresh: bool = _f(_Bool(), True)
+
+    def _check(self) -> None:
+        n = len(self.roles)
+        for name in ("position", "norm", "load", "ok"):
+            got = getattr(self, name).shape[0]
+            if got != n:
+                raise WireError(f"ServoStates: {name} has {got} entries for {n} servos")
+        if self.errors and len(self.errors) != n:
+            raise WireError(f"ServoStates: errors has {len(self.errors)} entries for {n} servos")
+        if np.abs(self.load).max(initial=0.0) > 2.0:
+            raise WireError("ServoStates: a load is outside -2..2 (fractions of full torque)")
+
+
+@dataclass(frozen=True, eq=False)
 class WorldState(Message):
     """The digital twin's ground truth: the object's pose in the hand (never seen by the hub's
     perception, only by evaluation).
@@ -379,7 +419,7 @@ def _specs(cls: type) -> tuple[tuple[str, Any, bool], ...]:
 _KINDS: dict[str, type[Message]] = {
     cls.KIND: cls
     for cls in (PinFrame, Reference, SensorHealth, Epoch, HubState, JobRequest, JobStatus, WorldState,
-                SensorContact, TruthPose)
+                SensorContact, TruthPose, ServoStates)
 }
 
 M = TypeVar("M", bound=Message)

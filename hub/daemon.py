@@ -6,6 +6,10 @@ subscriptions (:class:`inhand.hub.fusion.SensorFusion`), on one Zenoh session fo
 - publishes its state (:class:`inhand.common.wire.HubState`: what it does, the epoch, the job and its
   progress, the posterior, estimate and target of a manipulation, each sensor's liveliness)
   on ``keys.hub_state`` at ``--state-hz`` and at once on every change;
+- publishes the servos (:class:`inhand.common.wire.ServoStates`: positions, loads) on
+  ``keys.hub_servos`` at ``--state-hz``, read from the bus only while no job drives the hand (a
+  read then would queue behind the job's move for the driver's lock); during such a job the last
+  reading is republished, marked not fresh;
 - declares the liveliness token ``keys.hub_token`` (clients see the daemon come and go);
 - serves jobs on the queryable ``keys.hub_jobs``: a :class:`inhand.common.wire.JobRequest` gets one
   :class:`inhand.common.wire.JobStatus` reply per job asked about (accepted, or refused with the
@@ -111,6 +115,7 @@ class HubDaemon:
         self._queries: queue.Queue[Any] = queue.Queue(MAX_PENDING_QUERIES)
         self._belief: tuple[np.ndarray, float | None, float | None] = (np.zeros(0, np.float32), None, None)
         self._error = ""
+        self._servos: wire.ServoStates | None = None
         self._n = 0
         self._boot = time.strftime("%Y%m%d-%H%M%S")
         self._closing = threading.Event()
@@ -128,6 +133,8 @@ class HubDaemon:
                                               congestion_control=zenoh.CongestionControl.DROP)
         self._job_pub = s.declare_publisher(keys.hub_job_status(self.rig),
                                             congestion_control=zenoh.CongestionControl.BLOCK)
+        self._servo_pub = s.declare_publisher(keys.hub_servos(self.rig),
+                                              congestion_control=zenoh.CongestionControl.DROP)
         self.fusion = SensorFusion(s, self.rig, self.cfg.sensors,
                                    on_liveliness=lambda _s, _a: self._wake.set())
         self.truth, self.exact = rig_truth(self.cfg, s)
@@ -156,6 +163,8 @@ class HubDaemon:
             now = time.monotonic()
             if changed or now >= next_put:
                 self.publish_state()
+            if now >= next_put:
+                self.publish_servos(read=job is None or not moves_hand(job))
                 next_put = now + period
 
     def close(self) -> None:
@@ -183,7 +192,7 @@ class HubDaemon:
         for t in (self.truth, self.exact):
             if t is not None:
                 t.close()
-        for pub in (self._state_pub, self._job_pub):
+        for pub in (self._state_pub, self._job_pub, self._servo_pub):
             with contextlib.suppress(Exception):
                 pub.undeclare()
         log.info("hub daemon stopped: %d request(s), %d refused %s", self.requests, self.refused,
@@ -223,6 +232,40 @@ class HubDaemon:
 
     def publish_state(self, final: bool = False) -> None:
         self._state_pub.put(wire.encode(self.hub_state(final)))
+
+    def servo_states(self, read: bool = True) -> wire.ServoStates | None:
+        """The servos now (``read``), or the last reading marked not fresh; None before the
+        first reading or when the bus cannot be read (logged once per kind)."""
+        if not read:
+            last = self._servos
+            return None if last is None else dataclasses.replace(last, fresh=False)
+        try:
+            st = self.gripper.state()
+        except Exception as exc:  # a status read must never stop the daemon; the jobs report bus errors
+            self.problems("servo read", "cannot read the servos for their published state: %s", exc)
+            return None
+        servos = list(st.servos.values())
+
+        def col(attr: str) -> np.ndarray:
+            return np.array([float(getattr(v, attr) or 0.0) for v in servos], np.float32)
+
+        def finite(x: float | None) -> float | None:
+            return x if x is not None and np.isfinite(x) else None
+
+        msg = wire.ServoStates(
+            rig=self.rig, time_ns=time.time_ns(), hand=self.cfg.rig.hand, roles=tuple(st.servos),
+            position=col("position"), norm=col("norm"), load=np.clip(col("load"), -2.0, 2.0),
+            ok=np.array([v.position is not None and v.norm is not None and not v.error for v in servos], np.uint8),
+            errors=tuple(v.error[:wire.MAX_STR] for v in servos), grasped=st.grasped,
+            class_position=finite(st.class_position), measured_class=finite(st.measured_class),
+            faulted=st.faulted, fresh=True)
+        self._servos = msg
+        return msg
+
+    def publish_servos(self, read: bool = True) -> None:
+        msg = self.servo_states(read)
+        if msg is not None:
+            self._servo_pub.put(wire.encode(msg))
 
     def _on_belief(self, posterior: np.ndarray, estimate: float, target: float) -> None:
         with self._lock:

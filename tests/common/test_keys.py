@@ -12,6 +12,7 @@ def test_keys_are_built_from_names() -> None:
     assert keys.sensor_token("m2", "thumb") == "inhand/m2/sensor/thumb"
     assert keys.all_pins("gr2") == "inhand/gr2/sensor/*/pins"
     assert keys.hub_epoch("gr2") == "inhand/gr2/hub/epoch"
+    assert keys.hub_servos("gr2") == "inhand/gr2/hub/servos"
     assert keys.sim_contact("gr2", "right") == "inhand/gr2/sim/contact/right"
 
 

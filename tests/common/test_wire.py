@@ -55,6 +55,13 @@ def examples() -> list[wire.Message]:
                            pins=np.ones((331, 2), np.float32), pose=-12.0),
         wire.TruthPose(rig="gr2", camera="overhead", seq=8, time_ns=9, pose=-3.25, units="deg", marker_id=7,
                        centre_x_px=320.5, centre_y_px=240.25, angle_deg=-3.25, side_px=99.5),
+        wire.ServoStates(rig="gr2", time_ns=10, hand="gr2", roles=("left", "right"),
+                         position=np.array([1800, 2300], np.float32), norm=np.array([0.4, 0.6], np.float32),
+                         load=np.array([-0.12, 0.3], np.float32), ok=np.array([1, 0], np.uint8),
+                         errors=("", "no status packet"), grasped=True, class_position=19.0,
+                         measured_class=18.7, fresh=False),
+        wire.ServoStates(rig="m2", time_ns=1, hand="m2", roles=(), position=np.zeros(0), norm=np.zeros(0),
+                         load=np.zeros(0), ok=np.zeros(0, np.uint8)),
     ]
 
 

@@ -51,6 +51,7 @@ class Hub:
     log: Path | None = None
     states: list[wire.HubState] = field(default_factory=list)
     statuses: list[wire.JobStatus] = field(default_factory=list)
+    servos: list[wire.ServoStates] = field(default_factory=list)
     lock: threading.Lock = field(default_factory=threading.Lock)
     started: int = 0
 
@@ -122,8 +123,14 @@ def hub(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Hub]:
                 with h.lock:
                     h.statuses.append(msg)
 
+            def on_servos(sample: zenoh.Sample) -> None:
+                msg = wire.decode(sample.payload.to_bytes(), wire.ServoStates)
+                with h.lock:
+                    h.servos.append(msg)
+
             subs = [session.declare_subscriber(keys.hub_state(RIG), on_state),
-                    session.declare_subscriber(keys.hub_job_status(RIG), on_status)]
+                    session.declare_subscriber(keys.hub_job_status(RIG), on_status),
+                    session.declare_subscriber(keys.hub_servos(RIG), on_servos)]
             try:
                 h.start_daemon()
                 yield h
@@ -143,6 +150,22 @@ def test_daemon_announces_itself_and_its_sensors(hub: Hub) -> None:
     assert st.rig == RIG and st.units == "mm" and st.sensors == {"thumb": "ok"} and st.job == ""
     (reply,) = hub.ask(kind="status")
     assert reply.state == "idle" and reply.message == "no jobs yet"
+
+
+def test_daemon_publishes_its_servos_read_from_the_bus_while_idle(hub: Hub) -> None:
+    t_end = time.monotonic() + 10
+    while time.monotonic() < t_end:
+        with hub.lock:
+            fresh = [s for s in hub.servos if s.fresh]
+        if len(fresh) >= 2:
+            break
+        time.sleep(0.1)
+    assert len(fresh) >= 2, hub.servos[-3:]
+    last = fresh[-1]
+    assert last.rig == RIG and last.hand == "m2" and last.roles == ("antagonist", "agonist")
+    assert last.ok.tolist() == [1, 1] and last.errors == ("", "")
+    assert all(0 < p < 4096 for p in last.position) and all(0.0 <= n <= 1.0 for n in last.norm)
+    assert fresh[-1].time_ns > fresh[-2].time_ns
 
 
 def _req(**kw: object) -> bytes:
@@ -213,6 +236,11 @@ def test_collect_job_reports_progress_from_0_to_1_and_writes_a_set_that_verifies
     assert any(s.state == "collecting" and 0.0 < s.progress < 1.0 for s in states)
     assert states[-1].progress == 1.0 and states[-1].state == "idle"
     assert [s.epoch for s in states] == sorted(s.epoch for s in states) and states[-1].epoch >= 40
+    # while the job drove the hand the daemon left the bus alone: the last reading, not fresh
+    # (a republished reading keeps the time it was read)
+    with hub.lock:
+        held = [s for s in hub.servos if not s.fresh]
+    assert held and all(s.time_ns <= seen[-1].time_ns for s in held), [(s.fresh, s.time_ns) for s in hub.servos[-5:]]
 
     ds = load_dataset(hub.root / "train-a" / "set_01.npz")
     assert ds.n_classes == 40 and ds.frames_per_move == 2 and ds.n_frames == 80
