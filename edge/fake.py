@@ -1,8 +1,9 @@
 """Publish plausible moving PinFrames without a camera: the "fake edge publisher".
 
 It behaves like an edge agent on the network (liveliness token, epoch stamping, the same keys
-and QoS) but its pins come from a hexagonal rest layout deformed by a contact that sweeps back
-and forth, plus detection noise. Use it to bring up a hub, to test the network, and in tests.
+and QoS, its reference pins and health on the agent's queryables) but its pins come from a
+hexagonal rest layout deformed by a contact that sweeps back and forth, plus detection noise.
+Use it to bring up a hub, to test the network, and in tests.
 
 Example::
 
@@ -15,8 +16,10 @@ from __future__ import annotations
 import argparse
 import logging
 import math
+import queue
 import threading
 import time
+from collections.abc import Callable
 
 import numpy as np
 import zenoh
@@ -106,8 +109,24 @@ def run_fake(
         except WireError as exc:
             log.warning("ignoring bad epoch message: %s", exc)
 
+    # queries are answered from the publishing loop between frames (never in Zenoh's callback);
+    # a flood of them beyond the queue is dropped
+    queries: queue.Queue[tuple[str, zenoh.Query]] = queue.Queue(maxsize=32)
+
+    def on_query(what: str) -> Callable[[zenoh.Query], None]:
+        def put(query: zenoh.Query) -> None:
+            try:
+                queries.put_nowait((what, query))
+            except queue.Full:
+                query.drop()
+        return put
+
+    reference = wire.Reference(rig=rig, sensor=sensor, time_ns=time.time_ns(), width=width, height=height,
+                               pins=gen.rest, frames=1)
     token = session.liveliness().declare_token(keys.sensor_token(rig, sensor))
     sub = session.declare_subscriber(keys.hub_epoch(rig), on_epoch)
+    served = [session.declare_queryable(keys.reference(rig, sensor), on_query("reference")),
+              session.declare_queryable(keys.health(rig, sensor), on_query("health"))]
     pub = session.declare_publisher(
         keys.pins(rig, sensor),
         congestion_control=zenoh.CongestionControl.DROP,
@@ -119,8 +138,30 @@ def run_fake(
     next_t = t0
     seq = 0
     log.info("fake sensor %s/%s: %d pins at %.1f Hz", rig, sensor, n_pins, rate_hz)
+    def answer() -> None:
+        while True:
+            try:
+                what, query = queries.get_nowait()
+            except queue.Empty:
+                return
+            try:
+                if what == "reference":
+                    query.reply(keys.reference(rig, sensor), wire.encode(reference))
+                else:
+                    up = time.monotonic() - t0
+                    query.reply(keys.health(rig, sensor), wire.encode(wire.SensorHealth(
+                        rig=rig, sensor=sensor, time_ns=time.time_ns(), camera="ok",
+                        fps=seq / up if up > 0 else 0.0, proc_ms_mean=0.0, proc_ms_p99=0.0,
+                        pins_seen=n_pins, pins_total=n_pins, frames=seq, drops=0, uptime_s=up,
+                        message="fake edge publisher")))
+            except Exception as exc:  # the asker left: nothing to do
+                log.debug("fake sensor: could not answer a %s query: %s", what, exc)
+            finally:
+                query.drop()
+
     try:
         while not (stop is not None and stop.is_set()):
+            answer()
             now = time.monotonic()
             if duration_s is not None and now - t0 >= duration_s:
                 break
@@ -140,6 +181,9 @@ def run_fake(
             pub.put(wire.encode(msg))
             seq += 1
     finally:
+        for q in served:
+            q.undeclare()
+        answer()
         pub.undeclare()
         sub.undeclare()
         token.undeclare()

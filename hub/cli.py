@@ -8,6 +8,8 @@ from inhand.common.cli import Command, run
 
 COMMANDS = [
     Command("monitor", "inhand.hub.monitor", "per-sensor rate, latency, drops and bad messages"),
+    Command("view", "inhand.hub.view.view_cmd",
+            "a live web page of a rig: pins, belief, job, servos (read-only, loopback by default)"),
     Command("twin", "inhand.twin.run", "run the digital twin: emulated servo bus + simulated world"),
     Command("collect", "inhand.hub.collect_cmd", "training runs: step through the classes, K frames per sensor each"),
     Command("manipulate", "inhand.hub.manipulate_cmd", "move the object along a trajectory by touch alone"),
