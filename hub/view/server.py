@@ -33,6 +33,10 @@ log = logging.getLogger(__name__)
 
 HEARTBEAT_S = 5.0  # an SSE comment this often: a vanished browser is noticed by the failed write
 SOCKET_TIMEOUT_S = 10.0
+# An event stream's kernel send buffer (Linux doubles it): about a second of two 331-pin sensors
+# at 20 frames/s. Fixed, not autotuned (which grows to megabytes), so a browser that stops
+# reading fills it soon, its write times out and it is dropped, and the kernel holds little for it.
+STREAM_SNDBUF = 128 * 1024
 STATIC = {  # path -> (file in static/, content type)
     "/": ("index.html", "text/html; charset=utf-8"),
     "/index.html": ("index.html", "text/html; charset=utf-8"),
@@ -82,6 +86,8 @@ class ViewServer(ThreadingHTTPServer):
         self.loopback_only = is_loopback(host)
         self.stopping = threading.Event()
         self._active = threading.BoundedSemaphore(self.max_connections)
+        self._streams: set[socket.socket] = set()
+        self._streams_lock = threading.Lock()
         self.connections_refused = 0
         super().__init__((host.strip("[]"), address[1]), ViewHandler)
 
@@ -109,10 +115,24 @@ class ViewServer(ThreadingHTTPServer):
         finally:
             self._active.release()
 
+    def stream_started(self, sock: socket.socket) -> None:
+        with self._streams_lock:
+            self._streams.add(sock)
+
+    def stream_ended(self, sock: socket.socket) -> None:
+        with self._streams_lock:
+            self._streams.discard(sock)
+
     def stop(self) -> None:
-        """Stop serving: end every event stream, stop accepting, close the socket."""
+        """Stop serving: end every event stream (also one blocked writing to a stalled browser),
+        stop accepting, close the socket."""
         self.stopping.set()
         self.viewers.close()
+        with self._streams_lock:
+            streams = list(self._streams)
+        for sock in streams:
+            with contextlib.suppress(OSError):
+                sock.shutdown(socket.SHUT_RDWR)
         self.shutdown()
         self.server_close()
 
@@ -123,8 +143,8 @@ class ViewHandler(BaseHTTPRequestHandler):
     sys_version = ""
 
     def setup(self) -> None:
-        self.timeout = self.server.socket_timeout_s  # reads and writes; a stalled browser is dropped
         super().setup()
+        self.connection.settimeout(self.server.socket_timeout_s)  # reads and writes: a stalled browser is dropped
 
     def log_message(self, format: str, *args: Any) -> None:  # noqa: A002 (the base class's name)
         log.debug("%s %s", self.address_string(), format % args)
@@ -194,7 +214,9 @@ class ViewHandler(BaseHTTPRequestHandler):
             self._refuse(HTTPStatus.SERVICE_UNAVAILABLE, f"{exc}: close another tab", {"Retry-After": "10"})
             return
         log.info("viewer %s connected (%d viewer(s))", self.address_string(), self.server.viewers.count())
+        self.server.stream_started(self.connection)
         try:
+            self.connection.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, STREAM_SNDBUF)
             self.send_response(HTTPStatus.OK)
             for k, v in SECURITY_HEADERS.items():
                 self.send_header(k, v)
@@ -215,6 +237,7 @@ class ViewHandler(BaseHTTPRequestHandler):
             log.debug("viewer %s dropped: %s", self.address_string(), exc)
         finally:
             self.server.viewers.remove(q)
+            self.server.stream_ended(self.connection)
             self.close_connection = True
             log.info("viewer %s left (sent %d, replaced %d, dropped %d)", self.address_string(), q.sent,
                      q.replaced, q.dropped)

@@ -18,7 +18,7 @@ import threading
 import time
 from collections import deque
 from dataclasses import dataclass, field
-from typing import Any, TypeVar
+from typing import Any, TypeVar, cast
 
 import numpy as np
 import zenoh
@@ -289,7 +289,7 @@ class ViewState:
                         error = reply.err.payload.to_string()[:200]
                     continue
                 try:
-                    msg = wire.decode(reply.ok.payload.to_bytes(), cls)
+                    msg = cast("wire.Reference | wire.SensorHealth", wire.decode(reply.ok.payload.to_bytes(), cls))
                 except WireError as exc:
                     error = f"bad reply: {exc}"[:200]
                     self.problems(wire.problem_kind(exc), "bad %s reply from %s: %s", cls.KIND, sensor, exc)
