@@ -293,8 +293,10 @@ class ServoStates(Message):
     One entry per servo role, in the hand's order: ``position`` ticks, ``norm`` the normalised
     position (0..1), ``load`` a signed fraction of full torque; ``ok`` is 0 where that servo
     could not be read (its values are then 0 and ``errors`` says why). ``time_ns``: when they
-    were read. ``fresh`` is False while a job drives the hand: the daemon does not read the bus
-    then (a read would wait for the move's lock), so these are the last values read before it.
+    were read. While a job drives the hand the daemon does not read the bus itself (a read would
+    wait for the move's lock): it sends what the driver last read in its moves; ``fresh`` is
+    False when nothing was read since the previous message (these are the same values again).
+    ``grasped`` and the classes are from the last whole reading.
     """
 
     KIND: ClassVar[str] = "servos"

@@ -8,8 +8,9 @@ subscriptions (:class:`inhand.hub.fusion.SensorFusion`), on one Zenoh session fo
   on ``keys.hub_state`` at ``--state-hz`` and at once on every change;
 - publishes the servos (:class:`inhand.common.wire.ServoStates`: positions, loads) on
   ``keys.hub_servos`` at ``--state-hz``, read from the bus only while no job drives the hand (a
-  read then would queue behind the job's move for the driver's lock); during such a job the last
-  reading is republished, marked not fresh;
+  read then would queue behind the job's move for the driver's lock); during such a job, what
+  the driver last read in its moves' settle polls (``Gripper.last_servos``), or the last reading
+  again, marked not fresh, when nothing was read since;
 - declares the liveliness token ``keys.hub_token`` (clients see the daemon come and go);
 - serves jobs on the queryable ``keys.hub_jobs``: a :class:`inhand.common.wire.JobRequest` gets one
   :class:`inhand.common.wire.JobStatus` reply per job asked about (accepted, or refused with the
@@ -60,7 +61,7 @@ from inhand.common.session import (
 )
 from inhand.hub.config import HubConfig, load_hub_config, load_rig_gripper
 from inhand.hub.fusion import SensorFusion
-from inhand.hub.gripper.base import Gripper, GripperCommError, GripperFault
+from inhand.hub.gripper.base import Gripper, GripperCommError, GripperFault, ServoState
 from inhand.hub.job_runner import JobSite, moves_hand, run_job
 from inhand.hub.jobs import (
     DataRoot,
@@ -234,17 +235,33 @@ class HubDaemon:
         self._state_pub.put(wire.encode(self.hub_state(final)))
 
     def servo_states(self, read: bool = True) -> wire.ServoStates | None:
-        """The servos now (``read``), or the last reading marked not fresh; None before the
-        first reading or when the bus cannot be read (logged once per kind)."""
+        """The servos: read from the bus now (``read``: no job drives the hand), else what the
+        driver last read (a move's settle polls), never waiting for the job's lock; ``fresh``
+        False when nothing was read since the last publication. None before any reading or when
+        the bus cannot be read (logged once per kind)."""
+        last = self._servos
         if not read:
-            last = self._servos
-            return None if last is None else dataclasses.replace(last, fresh=False)
-        try:
-            st = self.gripper.state()
-        except Exception as exc:  # a status read must never stop the daemon; the jobs report bus errors
-            self.problems("servo read", "cannot read the servos for their published state: %s", exc)
-            return None
-        servos = list(st.servos.values())
+            cached = self.gripper.last_servos()
+            if cached is None or last is None or cached[0] <= last.time_ns:
+                return None if last is None else dataclasses.replace(last, fresh=False)
+            # the hand's class and grasp stay as last read whole (reading them takes the lock)
+            msg = self._servo_message(cached[0], cached[1], last.grasped, last.class_position,
+                                      last.measured_class, last.faulted)
+        else:
+            try:
+                st = self.gripper.state()
+            except Exception as exc:  # a status read must never stop the daemon; the jobs report bus errors
+                self.problems("servo read", "cannot read the servos for their published state: %s", exc)
+                return None
+            msg = self._servo_message(time.time_ns(), st.servos, st.grasped, st.class_position, st.measured_class,
+                                      st.faulted)
+        self._servos = msg
+        return msg
+
+    def _servo_message(self, time_ns: int, by_role: dict[str, ServoState], grasped: bool,
+                       class_position: float | None, measured_class: float | None,
+                       faulted: bool) -> wire.ServoStates:
+        servos = list(by_role.values())
 
         def col(attr: str) -> np.ndarray:
             return np.array([float(getattr(v, attr) or 0.0) for v in servos], np.float32)
@@ -252,15 +269,13 @@ class HubDaemon:
         def finite(x: float | None) -> float | None:
             return x if x is not None and np.isfinite(x) else None
 
-        msg = wire.ServoStates(
-            rig=self.rig, time_ns=time.time_ns(), hand=self.cfg.rig.hand, roles=tuple(st.servos),
+        return wire.ServoStates(
+            rig=self.rig, time_ns=time_ns, hand=self.cfg.rig.hand, roles=tuple(by_role),
             position=col("position"), norm=col("norm"), load=np.clip(col("load"), -2.0, 2.0),
             ok=np.array([v.position is not None and v.norm is not None and not v.error for v in servos], np.uint8),
-            errors=tuple(v.error[:wire.MAX_STR] for v in servos), grasped=st.grasped,
-            class_position=finite(st.class_position), measured_class=finite(st.measured_class),
-            faulted=st.faulted, fresh=True)
-        self._servos = msg
-        return msg
+            errors=tuple(v.error[:wire.MAX_STR] for v in servos), grasped=grasped,
+            class_position=finite(class_position), measured_class=finite(measured_class), faulted=faulted,
+            fresh=True)
 
     def publish_servos(self, read: bool = True) -> None:
         msg = self.servo_states(read)

@@ -308,6 +308,12 @@ class Gripper(abc.ABC):
     def state(self) -> GripperState:
         """Positions, loads, class position and errors, read from the servos now."""
 
+    def last_servos(self) -> tuple[int, dict[str, ServoState]] | None:
+        """``(time_ns, servos by role)`` as the driver last read them (a move's settle polls
+        included), without touching the bus or waiting for a command: what a status display may
+        show while a job drives the hand. None when the driver keeps no such reading."""
+        return None
+
     @abc.abstractmethod
     def feed(self) -> None:
         """Tell the watchdog the controlling loop is alive (at least every ``watchdog_s``)."""

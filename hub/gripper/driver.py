@@ -85,6 +85,7 @@ class ServoGripper(PlanEngine, Gripper):
         self._nominal: dict[str, float] | None = None
         self._present: dict[str, int] = {}
         self._polled_at = -math.inf  # monotonic s of the last sync read of every servo's position
+        self._last_servos: tuple[int, dict[str, ServoState]] | None = None  # see last_servos()
         # the torque register as this driver last wrote or read it (raw), by role; forgotten
         # whenever it may have changed behind the driver's back (connect, a reboot, a bus error)
         self._torque_set: dict[str, int] = {}
@@ -418,7 +419,11 @@ class ServoGripper(PlanEngine, Gripper):
             if self._bus is None:
                 return self._snapshot(False, {})
             servos = self._read_all()
+            self._last_servos = (time.time_ns(), servos)
             return self._snapshot(True, servos)
+
+    def last_servos(self) -> tuple[int, dict[str, ServoState]] | None:
+        return self._last_servos  # one reference read: consistent without the lock
 
     def _snapshot(self, connected: bool, servos: dict[str, ServoState]) -> GripperState:
         measured = None

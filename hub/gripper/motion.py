@@ -49,6 +49,7 @@ from inhand.hub.gripper.base import (
     GripperLimitError,
     GripperMotionError,
     GripperStateError,
+    ServoState,
 )
 from inhand.hub.gripper.calibration import Calibration, ServoCalibration
 from inhand.hub.gripper.safety import GoalGuard
@@ -118,6 +119,7 @@ class PlanEngine(abc.ABC):
     _nominal: dict[str, float] | None
     _present: dict[str, int]
     _polled_at: float
+    _last_servos: tuple[int, dict[str, ServoState]] | None
     _torque_set: dict[str, int]
     _events: collections.deque[str]
     _complain: OncePerKind
@@ -315,6 +317,10 @@ class PlanEngine(abc.ABC):
             out[role] = Reading(r["Present Position"], r["Present Load"] / 1000.0, bool(r["Moving"]))
             self._present[role] = r["Present Position"]
         self._polled_at = time.monotonic()
+        # kept for status displays, which must not wait for the move's lock (last_servos)
+        self._last_servos = (time.time_ns(), {
+            role: ServoState(role, self._ids[role], rd.position, None, self._servo(role).to_norm(rd.position),
+                             rd.load, None, rd.moving) for role, rd in out.items()})
         return out
 
     def _check_contact(self, plan: Plan, readings: Mapping[str, Reading]) -> None:

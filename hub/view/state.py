@@ -242,7 +242,9 @@ class ViewState:
             if msg.target is not None or msg.estimate is not None:
                 point = (msg.time_ns / 1e9, msg.epoch, msg.target, msg.estimate)
                 last = self._track[-1] if self._track else None
-                if last is None or last[1:] != point[1:]:  # the daemon republishes at its rate
+                # one point per decision: the daemon republishes its belief at its rate and on
+                # every epoch, and a decision sets a new target (the next one)
+                if last is None or last[2:] != point[2:]:
                     self._track.append(point)
 
     def _on_job(self, sample: zenoh.Sample) -> None:

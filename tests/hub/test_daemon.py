@@ -236,11 +236,13 @@ def test_collect_job_reports_progress_from_0_to_1_and_writes_a_set_that_verifies
     assert any(s.state == "collecting" and 0.0 < s.progress < 1.0 for s in states)
     assert states[-1].progress == 1.0 and states[-1].state == "idle"
     assert [s.epoch for s in states] == sorted(s.epoch for s in states) and states[-1].epoch >= 40
-    # while the job drove the hand the daemon left the bus alone: the last reading, not fresh
-    # (a republished reading keeps the time it was read)
+    # while the job drove the hand the daemon left the bus alone and sent what the driver read in
+    # its moves: many readings inside the job's span, the positions moving
     with hub.lock:
-        held = [s for s in hub.servos if not s.fresh]
-    assert held and all(s.time_ns <= seen[-1].time_ns for s in held), [(s.fresh, s.time_ns) for s in hub.servos[-5:]]
+        during = [s for s in hub.servos if s.fresh and seen[0].time_ns < s.time_ns < seen[-1].time_ns]
+    assert len({s.time_ns for s in during}) > 10, [(s.fresh, s.time_ns) for s in hub.servos[-5:]]
+    assert len({tuple(s.position.tolist()) for s in during}) > 5
+    assert all(s.roles == ("antagonist", "agonist") and s.ok.tolist() == [1, 1] for s in during)
 
     ds = load_dataset(hub.root / "train-a" / "set_01.npz")
     assert ds.n_classes == 40 and ds.frames_per_move == 2 and ds.n_frames == 80

@@ -29,8 +29,8 @@ import pytest
 
 from inhand.common import keys, wire
 from inhand.common.session import free_loopback_port, loopback_config, open_session
+from tests.hub.browser import CHROMIUM, LAUNCH_ARGS
 
-CHROMIUM = "/usr/bin/chromium"
 if not (os.path.exists(CHROMIUM) and shutil.which(CHROMIUM)):
     pytest.skip(f"{CHROMIUM} is absent: install Debian's chromium (apt-get install chromium; .ci/run does)",
                 allow_module_level=True)
@@ -42,8 +42,6 @@ pytestmark = [pytest.mark.system, pytest.mark.slow, pytest.mark.timeout(120)]
 REPO = Path(__file__).resolve().parents[2]
 ENV = {"PATH": "/usr/bin:/bin", "ZENOH_CONFIG": "", "INHAND_LOG": "INFO", "PYTHONUNBUFFERED": "1"}
 RIG = "gr2"
-LAUNCH_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-               "--disable-background-networking", "--disable-component-update", "--disable-sync"]
 
 
 @dataclass
@@ -192,7 +190,7 @@ def test_the_hub_panels_show_the_daemons_state_job_and_servos(site: Site) -> Non
         roles = page.eval_on_selector_all("#servos tbody tr td:first-child", "els => els.map(e => e.textContent)")
         assert roles == ["left", "right"]
         assert "-12.0 %" in (page.text_content("#servos tbody") or "")
-        assert page.text_content("#servo-fresh") == "held by the job"  # the last reading was not fresh
+        assert page.text_content("#servo-fresh") == "last reading"  # the last message repeated a reading
         blank = page.evaluate("() => { const c = document.createElement('canvas'); c.width = 480; c.height = 160;"
                               " return c.toDataURL(); }")
         for cid in ("posterior", "track"):

@@ -233,7 +233,8 @@
     const c = $("servo-track"), ctx = c.getContext("2d"), W = c.width, H = c.height;
     axes(ctx, W, H);
     if (!sv) { badge.textContent = "none yet"; note(ctx, "no servo reading from the hub yet"); return; }
-    badge.textContent = sv.fresh ? "live" : "held by the job";
+    // not fresh: nothing was read since the previous message (a job holds the hand between moves)
+    badge.textContent = sv.fresh ? "live" : "last reading";
     badge.className = `badge ${sv.fresh ? "live" : "held"}`;
     for (const s of sv.servos) {
       const tr = el("tr");
