@@ -71,6 +71,7 @@ class ViewServer(ThreadingHTTPServer):
 
     daemon_threads = True
     max_connections = 64
+    request_queue_size = 128  # the listen backlog (socketserver's 5 would make a burst of tabs wait)
 
     def __init__(self, address: tuple[str, int], viewers: Viewers, snapshot: Callable[[], dict[str, Any]],
                  *, rig: str = "", heartbeat_s: float = HEARTBEAT_S,

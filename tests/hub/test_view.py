@@ -199,17 +199,57 @@ class SseReader:
             self.sock.close()
 
 
+class SlowReader:
+    """Reads /events at ``rate`` bytes/s, far below the stream's, keeping the frames' seqs."""
+
+    def __init__(self, port: int, rate: int = 100_000) -> None:
+        self.sock = socket.create_connection(("127.0.0.1", port), timeout=10)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 16384)
+        self.sock.sendall(b"GET /events HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n")
+        self.rate = rate
+        self.seqs: list[int] = []
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._read, daemon=True)
+        self.thread.start()
+
+    def _read(self) -> None:
+        buf = b""
+        chunk = self.rate // 20
+        while not self.stop.wait(0.05):
+            try:
+                data = self.sock.recv(chunk)
+            except OSError:
+                return
+            if not data:
+                return
+            buf += data
+            *events, buf = buf.split(b"\n\n")
+            for ev in events:
+                if ev.startswith(b"event: frame\ndata: "):
+                    msg = json.loads(ev.split(b"data: ", 1)[1])
+                    if msg["sensor"] == "left":
+                        self.seqs.append(msg["seq"])
+
+    def close(self) -> None:
+        self.stop.set()
+        self.thread.join(2)
+        with contextlib.suppress(OSError):
+            self.sock.close()
+
+
 @pytest.mark.system
 @pytest.mark.slow
 @pytest.mark.timeout(120)
 def test_full_load_and_a_stalled_viewer_neither_slow_the_view_nor_grow_its_memory() -> None:
     """2 sensors x 331 pins x 120 Hz: the view hears every frame, a reading viewer gets about
-    the pump's 20 frames/s per sensor, and a raw client that asks for the stream and never
-    reads costs at most its queue's bound, is dropped after the socket timeout, and holds
-    nobody up meanwhile."""
+    the pump's 20 frames/s per sensor, a raw client that asks for the stream and never reads
+    costs at most its queue's bound, is dropped after the socket timeout, and holds nobody up
+    meanwhile; one that reads at under half the stream's rate stays, skipping to newer frames
+    (the kernel wakes a blocked writer when a third of the send buffer is free: a reader must
+    drain that within the socket timeout)."""
     port = free_loopback_port()
     with open_session(loopback_config(connect_ports=[port])) as session:
-        view = View(session, socket_timeout_s=1.5)
+        view = View(session, socket_timeout_s=3.0)
         try:
             with fakes(port) as sent:
                 assert wait_for(lambda: len(view.state.sensor_names()) == 2, 15), view.state.sensors()
@@ -217,7 +257,8 @@ def test_full_load_and_a_stalled_viewer_neither_slow_the_view_nor_grow_its_memor
                 stalled.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)  # fill up fast
                 stalled.sendall(b"GET /events HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n")
                 reader = SseReader(view.port)
-                assert wait_for(lambda: view.viewers.count() == 2, 5)
+                slow = SlowReader(view.port)
+                assert wait_for(lambda: view.viewers.count() == 3, 5)
                 frames0 = [view.state.frame_count(s) for s in ("left", "right")]
                 got0 = reader.counts.get("frame", 0)
                 peak = 0
@@ -230,18 +271,26 @@ def test_full_load_and_a_stalled_viewer_neither_slow_the_view_nor_grow_its_memor
                          for s, f0 in zip(("left", "right"), frames0, strict=True)]
                 page_rate = (reader.counts.get("frame", 0) - got0) / dt / 2
                 # the stalled viewer is dropped once its socket stayed full past the timeout
-                assert wait_for(lambda: view.viewers.count() == 1, 10), view.viewers.stats()
+                assert wait_for(lambda: view.viewers.count() == 2, 10), view.viewers.stats()
+                time.sleep(0.5)
+                assert view.viewers.count() == 2, view.viewers.stats()  # the slow one stays
+                slow_stats = max(view.viewers.stats(), key=lambda st: st["replaced"])
                 assert not reader.closed and reader.counts["sensors"] > 2
                 frame = json.loads(reader.last["frame"])
                 assert len(frame["pins"]) == 2 * 331 and len(frame["seen"]) == 331
                 rows = {r["sensor"]: r for r in view.state.sensors()["sensors"]}
             stalled.close()
             reader.close()
+            slow.close()
         finally:
             view.close()
     assert all(r > 100 for r in rates), rates  # every frame heard: 120 Hz each
     assert 10 <= page_rate <= 21, page_rate  # thinned to the pump's 20 frames/s per sensor
     assert peak <= view.viewers.max_bytes, peak
+    # the slow reader was thinned for: frames skipped (gaps in its seqs), none ever queued twice
+    gaps = np.diff(slow.seqs)
+    assert len(slow.seqs) > 5 and (gaps > 0).all() and gaps.mean() > 6, slow.seqs
+    assert slow_stats["replaced"] > 0 and slow_stats["pending_bytes"] <= view.viewers.max_bytes, slow_stats
     assert all(r["status"] == "live" and r["bad"] == 0 and r["reference"] and r["health"] for r in rows.values()), rows
     assert sum(sent) > 0
 
@@ -268,6 +317,41 @@ def test_the_http_side_is_read_only_loopback_and_serves_its_own_files() -> None:
             status, body = view.request("GET", "/snapshot.json", {"Host": f"localhost:{view.port}"})
             assert status == 200 and json.loads(body)["sensors"]["rig"] == RIG
         finally:
+            view.close()
+
+
+@pytest.mark.system
+@pytest.mark.timeout(60)
+def test_connections_and_event_streams_are_bounded_and_idle_ones_time_out() -> None:
+    """A connection flood (sockets that never send a request) is bounded: past the server's
+    maximum they are closed at once, the rest time out; event streams past the maximum get 503."""
+    port = free_loopback_port()
+    with open_session(loopback_config(listen_port=port)) as session:
+        view = View(session, socket_timeout_s=1.0)
+        socks: list[socket.socket] = []
+        readers: list[SseReader] = []
+        try:
+            n = view.server.max_connections + 16
+            socks = [socket.create_connection(("127.0.0.1", view.port), timeout=5) for _ in range(n)]
+            assert wait_for(lambda: view.server.connections_refused >= 16, 5), view.server.connections_refused
+            # the idle ones are dropped after the socket timeout; then the page is served again
+
+            def served() -> bool:
+                try:
+                    return view.request("GET", "/")[0] == 200
+                except (OSError, http.client.HTTPException):  # still refused: closed unanswered
+                    return False
+
+            assert wait_for(served, 10, every_s=0.2)
+            readers = [SseReader(view.port) for _ in range(view.viewers.max_viewers)]
+            assert wait_for(lambda: view.viewers.count() == view.viewers.max_viewers, 5)
+            status, body = view.request("GET", "/events")
+            assert status == 503 and b"close another tab" in body
+        finally:
+            for sk in socks:
+                sk.close()
+            for r in readers:
+                r.close()
             view.close()
 
 
