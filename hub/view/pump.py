@@ -14,8 +14,10 @@ import json
 import logging
 import threading
 import time
+from collections.abc import Callable, Sequence
 from typing import Any
 
+from inhand.common.logs import OncePerKind
 from inhand.hub.view.clients import Viewers, sse
 from inhand.hub.view.state import ViewState
 
@@ -31,11 +33,14 @@ def _json(obj: Any) -> str:
 class Pump:
     """Feeds ``viewers`` from ``state`` on its own thread (:meth:`start` / :meth:`stop`)."""
 
-    def __init__(self, state: ViewState, viewers: Viewers, fps: float = 20.0) -> None:
+    def __init__(self, state: ViewState, viewers: Viewers, fps: float = 20.0,
+                 sinks: Sequence[Callable[[str, dict[str, Any]], None]] = ()) -> None:
         if not 1.0 <= fps <= 60.0:
             raise ValueError(f"fps must be 1..60, got {fps}")
         self.state = state
         self.viewers = viewers
+        self.sinks = list(sinks)  # more receivers of every event, e.g. the Foxglove server
+        self.problems = OncePerKind(log)
         self.period = 1.0 / fps
         self._sent_frames: dict[str, int] = {}
         self._sent_refs: dict[str, float] = {}
@@ -51,6 +56,14 @@ class Pump:
         self._thread.start()
         return self
 
+    def _emit(self, topic: str, event: str, obj: dict[str, Any]) -> None:
+        self.viewers.publish(topic, sse(event, _json(obj)))
+        for sink in self.sinks:
+            try:
+                sink(topic, obj)
+            except Exception as exc:  # a failing extra receiver must not silence the page
+                self.problems(type(exc).__name__, "view sink failed on %s: %s", topic, exc)
+
     def tick(self) -> None:
         """One round: new frames, changed references, the summaries when due."""
         t0 = time.perf_counter()
@@ -62,21 +75,21 @@ class Pump:
                 frame = st.frame(name)
                 if frame is not None:
                     self._sent_frames[name] = n
-                    self.viewers.publish(f"frame:{name}", sse("frame", _json(frame)))
+                    self._emit(f"frame:{name}", "frame", frame)
                     self.frames_sent += 1
             at, ref = st.reference(name)
             if ref is not None and at != self._sent_refs.get(name):
                 self._sent_refs[name] = at
-                self.viewers.publish(f"reference:{name}", sse("reference", _json(ref)))
+                self._emit(f"reference:{name}", "reference", ref)
         now = time.monotonic()
         if now >= self._next_sensors:
             self._next_sensors = now + SENSORS_PERIOD_S
             summary = st.sensors()
             summary["viewers"] = self.viewers.count()
-            self.viewers.publish("sensors", sse("sensors", _json(summary)))
+            self._emit("sensors", "sensors", summary)
         if st.hub_version != self._hub_version:
             self._hub_version = st.hub_version
-            self.viewers.publish("hub", sse("hub", _json(st.hub())))
+            self._emit("hub", "hub", st.hub())
         self.ticks += 1
         self.busy_s += time.perf_counter() - t0
 

@@ -37,6 +37,7 @@ from inhand.common.session import (
     open_session,
 )
 from inhand.hub.view.clients import Viewers
+from inhand.hub.view.foxglove_live import FoxgloveLive
 from inhand.hub.view.pump import Pump
 from inhand.hub.view.server import ViewServer, is_loopback
 from inhand.hub.view.state import ViewState
@@ -46,22 +47,22 @@ log = logging.getLogger(__name__)
 DEFAULT_HTTP = "127.0.0.1:8080"
 
 
-def parse_http(text: str) -> tuple[str, int]:
+def parse_http(text: str, option: str = "--http") -> tuple[str, int]:
     """``HOST:PORT`` (``[::1]:8080`` for IPv6; port 0 = any free one) -> (host, port)."""
     host, sep, port_s = text.strip().rpartition(":")
-    bad = UsageError(f"--http {text!r}: expected HOST:PORT, e.g. 127.0.0.1:8080 (this machine only) "
+    bad = UsageError(f"{option} {text!r}: expected HOST:PORT, e.g. 127.0.0.1:8080 (this machine only) "
                      "or 0.0.0.0:8080 (the LAN)")
     if not sep or not host or not port_s.isdigit():
         raise bad
     port = int(port_s)
     if port > 65535:
-        raise UsageError(f"--http {text!r}: port {port} is not 0..65535")
+        raise UsageError(f"{option} {text!r}: port {port} is not 0..65535")
     if host.startswith("["):
         if not host.endswith("]"):
             raise bad
         host = host[1:-1]
     elif ":" in host:
-        raise UsageError(f"--http {text!r}: write an IPv6 address in brackets, e.g. [::1]:8080")
+        raise UsageError(f"{option} {text!r}: write an IPv6 address in brackets, e.g. [::1]:8080")
     return host, port
 
 
@@ -86,12 +87,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "0.0.0.0:8080 for the LAN; port 0: any free port)")
     parser.add_argument("--fps", type=float, default=20.0,
                         help="frames per sensor and second sent to the page (1..60, default 20)")
+    parser.add_argument("--foxglove", metavar="HOST:PORT", default=None,
+                        help="also serve the view's channels over the Foxglove WebSocket protocol, for Foxglove or "
+                        "Lichtblick, e.g. 127.0.0.1:8765 (needs: pip install 'inhand[foxglove]')")
     parser.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
     add_zenoh_arguments(parser)
 
 
 def main(args: argparse.Namespace) -> int:
     host, port = parse_http(args.http)
+    fox_addr = None if args.foxglove is None else parse_http(args.foxglove, "--foxglove")
     rig = keys.check_name(args.rig, "rig")
     if not 1.0 <= args.fps <= 60.0:
         raise UsageError(f"--fps must be 1..60, got {args.fps}")
@@ -107,6 +112,13 @@ def main(args: argparse.Namespace) -> int:
         return {"rig": rig, "sensors": None, "hub": None, "viewers": viewers.stats()}
 
     server = make_server(host, port, viewers, snapshot, rig=rig)
+    fox = None
+    if fox_addr is not None:
+        try:
+            fox = FoxgloveLive(rig, *fox_addr)
+        except BaseException:
+            server.server_close()
+            raise
     if not is_loopback(host):
         log.warning("serving on %s: anyone who can reach this port can read the view (read-only)", host)
     t_end = None if args.duration is None else time.monotonic() + args.duration
@@ -116,9 +128,11 @@ def main(args: argparse.Namespace) -> int:
         with StopFlag() as stop, open_session(conf) as session:
             state = ViewState(session, rig)
             current.append(state)
-            pump = Pump(state, viewers, fps=args.fps).start()
+            pump = Pump(state, viewers, fps=args.fps, sinks=[fox.publish] if fox else []).start()
             http_thread.start()
             print(f"view of rig {rig} on {server.url}", flush=True)
+            if fox is not None and fox_addr is not None:
+                print(f"foxglove websocket of rig {rig} on ws://{fox_addr[0]}:{fox.port}", flush=True)
             log.info("view of rig %s on %s (%s frames/s per sensor to the page)", rig, server.url, args.fps)
             try:
                 while not stop.is_set():
@@ -135,6 +149,8 @@ def main(args: argparse.Namespace) -> int:
             server.stop()  # ends the event streams, so the page shows "disconnected"
         else:
             server.server_close()
+        if fox is not None:
+            fox.close()
     log.info("view stopped")
     sys.stdout.flush()
     return 0

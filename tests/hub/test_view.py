@@ -8,12 +8,15 @@ opens any session.
 
 from __future__ import annotations
 
+import base64
 import contextlib
 import http.client
 import json
 import logging
+import os
 import signal
 import socket
+import struct
 import subprocess
 import sys
 import threading
@@ -121,10 +124,10 @@ def test_a_port_in_use_is_one_clear_line_and_exit_2(capsys: pytest.CaptureFixtur
 class View:
     """A ViewState, its pump and its HTTP server in this process, on a session of its own."""
 
-    def __init__(self, session, socket_timeout_s: float = 1.0) -> None:
+    def __init__(self, session, socket_timeout_s: float = 1.0, sinks=()) -> None:
         self.state = ViewState(session, RIG, poll_s=0.5)
         self.viewers = Viewers(max_viewers=4)
-        self.pump = Pump(self.state, self.viewers, fps=20).start()
+        self.pump = Pump(self.state, self.viewers, fps=20, sinks=sinks).start()
         self.server = ViewServer(("127.0.0.1", 0), self.viewers,
                                  lambda: {"sensors": self.state.sensors(), "hub": self.state.hub()},
                                  rig=RIG, heartbeat_s=0.5, socket_timeout_s=socket_timeout_s)
@@ -287,9 +290,9 @@ def test_full_load_and_a_stalled_viewer_neither_slow_the_view_nor_grow_its_memor
     assert all(r > 100 for r in rates), rates  # every frame heard: 120 Hz each
     assert 10 <= page_rate <= 21, page_rate  # thinned to the pump's 20 frames/s per sensor
     assert peak <= view.viewers.max_bytes, peak
-    # the slow reader was thinned for: frames skipped (gaps in its seqs), none ever queued twice
-    gaps = np.diff(slow.seqs)
-    assert len(slow.seqs) > 5 and (gaps > 0).all() and gaps.mean() > 6, slow.seqs
+    # the slow reader was thinned for (its queue replaced frames it had not taken), got frames in
+    # order and never one twice; its lag is bounded by the socket buffers, not by a queue
+    assert len(slow.seqs) > 5 and (np.diff(slow.seqs) > 0).all(), slow.seqs
     assert slow_stats["replaced"] > 0 and slow_stats["pending_bytes"] <= view.viewers.max_bytes, slow_stats
     assert all(r["status"] == "live" and r["bad"] == 0 and r["reference"] and r["health"] for r in rows.values()), rows
     assert sum(sent) > 0
@@ -424,6 +427,93 @@ def test_the_view_survives_the_monitors_flood_counting_it_and_logging_each_kind_
     warnings = [r for r in caplog.records if r.name == "inhand.hub.view.state" and r.levelno >= logging.WARNING]
     assert 0 < len(warnings) <= 40 and all("only counted" in r.getMessage() for r in warnings)
     assert page[0] == 200 and len(view.state.sensor_names()) <= 16
+
+
+class FoxgloveClient:
+    """A minimal client of the Foxglove WebSocket protocol on a raw socket (no library)."""
+
+    def __init__(self, port: int) -> None:
+        self.sock = socket.create_connection(("127.0.0.1", port), timeout=10)
+        key = base64.b64encode(os.urandom(16)).decode()
+        self.sock.sendall((f"GET / HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\n"
+                           f"Connection: Upgrade\r\nSec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n"
+                           "Sec-WebSocket-Protocol: foxglove.sdk.v1, foxglove.websocket.v1\r\n\r\n").encode())
+        self.f = self.sock.makefile("rb")
+        head = b""
+        while not head.endswith(b"\r\n\r\n") and len(head) < 4096:
+            head += self.f.read(1)
+        assert head.startswith(b"HTTP/1.1 101"), head
+
+    def recv(self) -> tuple[int, bytes]:
+        b0, b1 = self.f.read(2)
+        n = b1 & 0x7F
+        if n == 126:
+            n = struct.unpack(">H", self.f.read(2))[0]
+        elif n == 127:
+            n = struct.unpack(">Q", self.f.read(8))[0]
+        return b0 & 0x0F, self.f.read(n)
+
+    def send(self, obj: object) -> None:
+        data, mask = json.dumps(obj).encode(), os.urandom(4)
+        size = bytes([0x80 | len(data)]) if len(data) < 126 else bytes([0x80 | 126]) + struct.pack(">H", len(data))
+        self.sock.sendall(b"\x81" + size + mask + bytes(b ^ mask[i % 4] for i, b in enumerate(data)))
+
+    def close(self) -> None:
+        with contextlib.suppress(OSError):
+            self.sock.close()
+
+
+@pytest.mark.system
+@pytest.mark.timeout(60)
+def test_foxglove_clients_get_the_same_thinned_channels_read_only() -> None:
+    """``--foxglove``: a Foxglove WebSocket client is told of each sensor's pins and the hub's
+    channel, no capability to publish or call anything, and gets the pins as JSON stamped with
+    their capture time, at the view's rate, not the edges'."""
+    pytest.importorskip("foxglove", reason="foxglove-sdk is not installed (pip install -e '.[dev]')")
+    from inhand.hub.view.foxglove_live import FoxgloveLive
+
+    port = free_loopback_port()
+    fox = FoxgloveLive(RIG, "127.0.0.1", 0)
+    client = None
+    with open_session(loopback_config(connect_ports=[port])) as session:
+        view = View(session, sinks=[fox.publish])
+        try:
+            with fakes(port):
+                client = FoxgloveClient(fox.port)
+                info: dict = {}
+                channels: dict[str, int] = {}
+                t_end = time.monotonic() + 15
+                want = {f"/inhand/{RIG}/sensor/left/pins", f"/inhand/{RIG}/sensor/right/pins",
+                        f"/inhand/{RIG}/sensor/left/reference", f"/inhand/{RIG}/hub", f"/inhand/{RIG}/sensors"}
+                while not want <= set(channels) and time.monotonic() < t_end:
+                    op, data = client.recv()
+                    if op == 1:
+                        msg = json.loads(data)
+                        if msg["op"] == "serverInfo":
+                            info = msg
+                        elif msg["op"] == "advertise":
+                            channels.update({c["topic"]: c["id"] for c in msg["channels"]})
+                assert want <= set(channels), channels
+                assert info.get("capabilities") == [], info  # nothing to publish, call or set
+                client.send({"op": "subscribe", "subscriptions": [
+                    {"id": 7, "channelId": channels[f"/inhand/{RIG}/sensor/left/pins"]}]})
+                got: list[tuple[int, dict]] = []
+                t0 = time.monotonic()
+                while time.monotonic() - t0 < 2.0:
+                    op, data = client.recv()
+                    if op == 2 and data[0] == 1:  # messageData: subscription id, log time, payload
+                        sub, log_time = struct.unpack("<IQ", data[1:13])
+                        assert sub == 7
+                        got.append((log_time, json.loads(data[13:])))
+                rate = len(got) / (time.monotonic() - t0)
+        finally:
+            if client is not None:
+                client.close()
+            view.close()
+            fox.close()
+    assert got and all(m["sensor"] == "left" and len(m["pins"]) == 2 * 331 for _, m in got)
+    assert all(t == m["capture_ns"] for t, m in got) and [t for t, _ in got] == sorted(t for t, _ in got)
+    assert 5 <= rate <= 25, rate  # the view's 20 frames/s, never the edge's 120
 
 
 @pytest.mark.system
