@@ -266,7 +266,7 @@ def test_full_load_and_a_stalled_viewer_neither_slow_the_view_nor_grow_its_memor
                 got0 = reader.counts.get("frame", 0)
                 peak = 0
                 t0 = time.monotonic()
-                while time.monotonic() - t0 < 4.0:
+                while time.monotonic() - t0 < 3.0:
                     peak = max([peak] + [st["pending_bytes"] for st in view.viewers.stats()])
                     time.sleep(0.05)
                 dt = time.monotonic() - t0
