@@ -1,22 +1,24 @@
 """The live view under full load: what it costs the hub's stream, and a viewer that never reads.
 
-Two fake edges (rig gr2, left and right, ``--pins`` pins at ``--rate`` Hz: 331 at 120 by default)
-publish on real Zenoh over 127.0.0.1 from one session. A hub-like subscriber (its own session,
-counting every frame and its latency, as :class:`inhand.hub.fusion.SensorFusion` hears them)
-runs throughout. Phase 1, the **baseline**: nothing else listens. Phase 2: the view
-(:class:`inhand.hub.view.state.ViewState`, its pump and HTTP server, on a third session) is
-added, with one SSE client that reads and one raw socket client that asks for the stream and
-never reads. Same process, same machine; ``--rounds`` pairs of phases, alternated, each
-``--seconds`` long; latencies pooled per kind of phase.
+Two ``inhand-edge fake`` processes (rig gr2, left and right, ``--pins`` pins at ``--rate`` Hz:
+331 at 120 by default) publish on real Zenoh over 127.0.0.1, and a hub-like subscriber runs in
+a process of its own (this module with ``--listener``: it hears every frame of the rig, as
+:class:`inhand.hub.fusion.SensorFusion` does, and reports each half second how many it heard and
+their one-way latencies). All three start before this process opens its session. Then, in
+``--rounds`` alternated pairs of phases, each ``--seconds`` long: the **baseline**, nothing else
+listens; **with the view**: this process runs the view (:class:`inhand.hub.view.state.ViewState`,
+its pump and HTTP server) with one SSE client that reads and one raw socket client that asks for
+the stream and never reads. The hub listener's figures are pooled per kind of phase.
 
-Figures: the hub's frames heard per second and its latency p50/p99 in each phase (their ratio:
-what the view's subscription costs the hub's stream); the view's callback time per frame
-(decode + checks + keep the newest, in the Zenoh thread) beside the monitor's own callback
-(:class:`inhand.hub.monitor.Monitor`, the tool that already runs beside a hub) timed on the same
-payloads in interleaved rounds; the pump's time per tick; frames per second per sensor the reading client got; the
-stalled client's pending bytes and the process's resident memory over the phase.
+Figures: the hub's frames heard per second and its latency p50/p99 in each kind of phase and
+their ratio (what the view's subscription costs the hub's stream); the view's callback time per
+frame (decode + checks + keep the newest, in the Zenoh thread) beside the monitor's
+(:class:`inhand.hub.monitor.Monitor`, the tool that already runs beside a hub) timed in
+interleaved rounds on the same payloads in this process; the pump's time per tick; frames per
+second per sensor the reading client got; the stalled client's pending bytes and this
+process's resident memory growth over a phase.
 
-    .venv/bin/python -m bench.view [--seconds 5] [--pins 331] [--rate 120]
+    .venv/bin/python -m bench.view [--seconds 5] [--rounds 2] [--pins 331] [--rate 120]
 
 Prints a table; the last line is one JSON object.
 """
@@ -25,25 +27,31 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import signal
 import socket
+import subprocess
 import sys
 import threading
 import time
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import zenoh
 
 from inhand.common import keys, wire
-from inhand.common.session import free_loopback_port, loopback_config, open_session
-from inhand.edge.fake import FakePins, run_fake
+from inhand.common.config import ZenohSection
+from inhand.common.session import StopFlag, free_loopback_port, loopback_config, make_config, open_session
+from inhand.edge.fake import FakePins
 from inhand.hub.monitor import Monitor
 from inhand.hub.view.clients import Viewers
 from inhand.hub.view.pump import Pump
 from inhand.hub.view.server import ViewServer
 from inhand.hub.view.state import ViewState
 
+REPO = Path(__file__).resolve().parents[1]
 RIG = "gr2"
 SENSORS = ("left", "right")
 
@@ -127,19 +135,24 @@ def _pct(v: list[float], q: float) -> float:
     return float(np.percentile(v, q)) if v else float("nan")
 
 
-def phase(hub: HubListener, seconds: float) -> tuple[int, float, list[float]]:
-    """(frames the hub heard, seconds, their latencies ms) over one phase."""
-    hub.take()
-    t0 = time.monotonic()
-    time.sleep(seconds)
-    n, lat = hub.take()
-    return n, time.monotonic() - t0, lat
+def listener_main(endpoint: str) -> int:
+    """``--listener``: the hub-like subscriber; one JSON line per half second until SIGTERM."""
+    conf = make_config(ZenohSection(mode="peer", connect=(endpoint,)), env={})
+    with StopFlag() as stop, open_session(conf) as session:
+        hub = HubListener(session)
+        while not stop.wait(0.5):
+            n, lat = hub.take()
+            print(json.dumps({"t": time.time(), "n": n, "lat": [round(x, 3) for x in lat]}), flush=True)
+        hub.sub.undeclare()
+    return 0
 
 
-def pooled(phases: list[tuple[int, float, list[float]]]) -> dict[str, float]:
-    lat = [x for _, _, v in phases for x in v]
-    return {"hub_fps": sum(n for n, _, _ in phases) / sum(dt for _, dt, _ in phases),
-            "lat_p50_ms": _pct(lat, 50), "lat_p99_ms": _pct(lat, 99)}
+def pooled(lines: list[dict[str, Any]], spans: list[tuple[float, float]]) -> dict[str, float]:
+    """The listener's half-second reports that ended inside one of ``spans``, pooled."""
+    inside = [ln for ln in lines if any(t0 + 0.5 <= ln["t"] <= t1 for t0, t1 in spans)]
+    lat = [x for ln in inside for x in ln["lat"]]
+    return {"hub_fps": sum(ln["n"] for ln in inside) / max(1e-9, 0.5 * len(inside)),
+            "lat_p50_ms": _pct(lat, 50), "lat_p99_ms": _pct(lat, 99), "reports": len(inside)}
 
 
 def sse_counter(port: int, counts: dict[str, int], stop: threading.Event) -> None:
@@ -157,8 +170,7 @@ def sse_counter(port: int, counts: dict[str, int], stop: threading.Event) -> Non
                 counts["frame"] = counts.get("frame", 0) + 1
 
 
-def view_phase(hub: HubListener, session: zenoh.Session, seconds: float
-               ) -> tuple[tuple[int, float, list[float]], dict[str, Any]]:
+def view_phase(session: zenoh.Session, seconds: float) -> tuple[tuple[float, float], dict[str, Any]]:
     """One phase with the view attached: a reading SSE client and a raw one that never reads."""
     state = ViewState(session, RIG, poll_s=1.0)
     viewers = Viewers()
@@ -176,23 +188,18 @@ def view_phase(hub: HubListener, session: zenoh.Session, seconds: float
         time.sleep(1.0)
         rss0, frames0, busy0, ticks0 = rss_kb(), counts.get("frame", 0), pump.busy_s, pump.ticks
         view0 = sum(state.frame_count(s) for s in SENSORS)
-        peak = [0]
-        sampler_stop = threading.Event()
-
-        def sample() -> None:
-            while not sampler_stop.wait(0.05):
-                peak[0] = max([peak[0]] + [s["pending_bytes"] for s in viewers.stats()])
-
-        sampler = threading.Thread(target=sample, daemon=True)
-        sampler.start()
-        ph = phase(hub, seconds)
-        dt = ph[1]
-        sampler_stop.set()
-        sampler.join(2)
+        peak = 0
+        t0 = time.time()
+        m0 = time.monotonic()
+        while time.monotonic() - m0 < seconds:
+            peak = max([peak] + [s["pending_bytes"] for s in viewers.stats()])
+            time.sleep(0.05)
+        t1 = time.time()
+        dt = time.monotonic() - m0
         got = {"page_fps_per_sensor": (counts.get("frame", 0) - frames0) / dt / len(SENSORS),
                "view_heard_fps": (sum(state.frame_count(s) for s in SENSORS) - view0) / dt,
                "pump_ms_per_tick": (pump.busy_s - busy0) / max(1, pump.ticks - ticks0) * 1e3,
-               "stalled_pending_bytes_peak": peak[0], "rss_growth_kb": rss_kb() - rss0,
+               "stalled_pending_bytes_peak": peak, "rss_growth_kb": rss_kb() - rss0,
                "viewers": viewers.count()}
     finally:
         reader_stop.set()
@@ -200,41 +207,63 @@ def view_phase(hub: HubListener, session: zenoh.Session, seconds: float
         server.stop()
         pump.stop()
         state.close()
-    return ph, got
+    return (t0, t1), got
+
+
+def _spawn(*args: str) -> subprocess.Popen[str]:
+    return subprocess.Popen([sys.executable, "-m", *args], cwd=REPO, text=True, stdout=subprocess.PIPE,
+                            stderr=subprocess.DEVNULL, env={**os.environ, "ZENOH_CONFIG": ""})
+
+
+def _stop(p: subprocess.Popen[str]) -> None:
+    if p.poll() is None:
+        p.send_signal(signal.SIGTERM)
+        try:
+            p.wait(15)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait(5)
 
 
 def run(seconds: float, n_pins: int, rate: float, rounds: int) -> dict[str, Any]:
     port = free_loopback_port()
-    stop = threading.Event()
-    with open_session(loopback_config(listen_port=port)) as edge, \
-            open_session(loopback_config(connect_ports=[port])) as hub_s, \
-            open_session(loopback_config(connect_ports=[port])) as view_s:
-        fakes = [threading.Thread(target=run_fake, args=(edge, RIG, s, n_pins, rate),
-                                  kwargs={"duration_s": rounds * (2 * seconds + 4) + 60, "stop": stop, "seed": i},
-                                  daemon=True)
-                 for i, s in enumerate(SENSORS)]
-        for t in fakes:
-            t.start()
-        hub = HubListener(hub_s)
-        base: list[tuple[int, float, list[float]]] = []
-        with_view: list[tuple[int, float, list[float]]] = []
-        gots: list[dict[str, Any]] = []
-        try:
-            time.sleep(1.0)  # the streams are up
+    ep = f"tcp/127.0.0.1:{port}"
+    duration = str(rounds * (2 * seconds + 3) + 30)
+    fake = ("inhand.edge.cli", "--log-level", "WARNING", "fake", "--rig", RIG, "--pins", str(n_pins),
+            "--rate", str(rate), "--duration", duration)
+    # every process before this one opens a session (no fork after one is open)
+    procs = [_spawn(*fake, "--sensor", "left", "--listen", ep),
+             _spawn(*fake, "--sensor", "right", "--seed", "1", "--connect", ep),
+             _spawn("bench.view", "--listener", ep)]
+    lines: list[dict[str, Any]] = []
+    listener = procs[2]
+    assert listener.stdout is not None
+    out = listener.stdout
+    threading.Thread(target=lambda: [lines.append(json.loads(ln)) for ln in out], daemon=True).start()
+    base_spans: list[tuple[float, float]] = []
+    view_spans: list[tuple[float, float]] = []
+    gots: list[dict[str, Any]] = []
+    try:
+        t_end = time.monotonic() + 30
+        while not (lines and lines[-1]["n"] > 0.4 * rate) and time.monotonic() < t_end:
+            time.sleep(0.2)  # the streams reach the listener
+        with open_session(loopback_config(connect_ports=[port])) as view_s:
             costs = callback_costs(view_s, n_pins)
             for _ in range(rounds):  # alternated, so that a neighbour's load hits both alike
-                base.append(phase(hub, seconds))
-                ph, got = view_phase(hub, view_s, seconds)
-                with_view.append(ph)
+                t0 = time.time()
+                time.sleep(seconds)
+                base_spans.append((t0, time.time()))
+                span, got = view_phase(view_s, seconds)
+                view_spans.append(span)
                 gots.append(got)
-        finally:
-            stop.set()
-            for t in fakes:
-                t.join(10)
-            hub.sub.undeclare()
-    worst = {k: (max if k != "page_fps_per_sensor" and k != "view_heard_fps" else min)(g[k] for g in gots)
+        time.sleep(1.0)  # the listener's last report of the last phase
+    finally:
+        for p in procs:
+            _stop(p)
+    worst = {k: (min if k in ("page_fps_per_sensor", "view_heard_fps") else max)(g[k] for g in gots)
              for k in gots[0]}
-    return {"baseline": pooled(base), "with_view": pooled(with_view), "callback_us": costs, **worst}
+    return {"baseline": pooled(lines, base_spans), "with_view": pooled(lines, view_spans), "callback_us": costs,
+            **worst}
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -243,11 +272,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--pins", type=int, default=331)
     p.add_argument("--rate", type=float, default=120.0)
     p.add_argument("--rounds", type=int, default=2, help="baseline / with-view phase pairs")
+    p.add_argument("--listener", metavar="ENDPOINT", help=argparse.SUPPRESS)  # the hub-like subscriber process
     a = p.parse_args(argv)
+    if a.listener:
+        return listener_main(a.listener)
     r = run(a.seconds, a.pins, a.rate, a.rounds)
     b, w, c = r["baseline"], r["with_view"], r["callback_us"]
-    print(f"2 sensors x {a.pins} pins x {a.rate:g} Hz, {a.rounds} x {a.seconds:g} s per phase, alternated; "
-          "the view in this process (worst case: it shares the hub listener's interpreter)")
+    print(f"2 sensors x {a.pins} pins x {a.rate:g} Hz; {a.rounds} x {a.seconds:g} s per kind of phase, alternated; "
+          "the hub listener, the edges and the view in separate processes")
     print(f"{'':<28} {'baseline':>10} {'with view':>10} {'ratio':>7}")
     for k, label in (("hub_fps", "hub frames/s heard"), ("lat_p50_ms", "hub latency p50 ms"),
                      ("lat_p99_ms", "hub latency p99 ms")):
@@ -255,13 +287,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"{'callback us/frame':<28} {c['monitor']:>10.1f} {c['view']:>10.1f} {c['view'] / c['monitor']:>7.2f}"
           "   (baseline: the monitor's callback)")
     print(f"view heard {r['view_heard_fps']:.1f} frames/s; page got {r['page_fps_per_sensor']:.1f} "
-          f"frames/s per sensor; pump {r['pump_ms_per_tick']:.2f} ms per tick")
-    print("(worst of the rounds)")
+          f"frames/s per sensor; pump {r['pump_ms_per_tick']:.2f} ms per tick (worst of the rounds)")
     print(f"stalled raw client: peak pending {r['stalled_pending_bytes_peak']} bytes (bound {Viewers().max_bytes}); "
-          f"RSS growth over the phase {r['rss_growth_kb']} kB; viewers at the end {r['viewers']}")
+          f"RSS growth over a phase {r['rss_growth_kb']} kB; viewers at the end {r['viewers']}")
     out = {"bench": "view", "pins": a.pins, "rate_hz": a.rate, "seconds": a.seconds, "rounds": a.rounds, **r,
-           "hub_fps_ratio": w["hub_fps"] / b["hub_fps"], "hub_p99_ratio": w["lat_p99_ms"] / b["lat_p99_ms"],
-           "callback_ratio_to_monitor": c["view"] / c["monitor"]}
+           "hub_fps_ratio": w["hub_fps"] / b["hub_fps"], "hub_p50_ratio": w["lat_p50_ms"] / b["lat_p50_ms"],
+           "hub_p99_ratio": w["lat_p99_ms"] / b["lat_p99_ms"], "callback_ratio_to_monitor": c["view"] / c["monitor"]}
     print(json.dumps(out))
     return 0
 

@@ -77,10 +77,11 @@ class Pump:
                     self._sent_frames[name] = n
                     self._emit(f"frame:{name}", "frame", frame)
                     self.frames_sent += 1
-            at, ref = st.reference(name)
-            if ref is not None and at != self._sent_refs.get(name):
-                self._sent_refs[name] = at
-                self._emit(f"reference:{name}", "reference", ref)
+            if st.reference_at(name) not in (0.0, self._sent_refs.get(name)):
+                at, ref = st.reference(name)
+                if ref is not None:
+                    self._sent_refs[name] = at
+                    self._emit(f"reference:{name}", "reference", ref)
         now = time.monotonic()
         if now >= self._next_sensors:
             self._next_sensors = now + SENSORS_PERIOD_S

@@ -335,6 +335,12 @@ class ViewState:
         return {"sensor": sensor, "seq": f.seq, "epoch": f.epoch, "n": n, "width": f.width, "height": f.height,
                 "capture_ns": f.capture_ns, "pins": _points(f.pins), "seen": f.seen.astype(np.int8).tolist()}
 
+    def reference_at(self, sensor: str) -> float:
+        """When ``sensor``'s reference was fetched (0: not yet): cheap, for change checks."""
+        with self._lock:
+            sv = self._sensors.get(sensor)
+            return 0.0 if sv is None or sv.reference is None else sv.reference_at
+
     def reference(self, sensor: str) -> tuple[float, dict[str, Any] | None]:
         """(when fetched, the reference as the page draws it) of ``sensor``."""
         with self._lock:
