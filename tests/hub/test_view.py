@@ -519,7 +519,9 @@ def test_foxglove_clients_get_the_same_thinned_channels_read_only() -> None:
 @pytest.mark.system
 @pytest.mark.slow
 @pytest.mark.timeout(90)
-def test_the_command_exits_0_on_sigterm_with_a_viewer_connected_and_closes_its_session(tmp_path: Path) -> None:
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+def test_the_command_exits_0_on_a_signal_with_a_viewer_connected_and_closes_its_session(
+        tmp_path: Path, sig: signal.Signals) -> None:
     zport = free_loopback_port()
     err = (tmp_path / "view.err").open("w")
     p = subprocess.Popen([sys.executable, "-m", "inhand.hub.cli", "view", "--rig", RIG, "--http", "127.0.0.1:0",
@@ -533,7 +535,7 @@ def test_the_command_exits_0_on_sigterm_with_a_viewer_connected_and_closes_its_s
         reader = SseReader(http_port)
         assert wait_for(lambda: reader.counts.get("hub", 0) >= 1, 10)
         t0 = time.monotonic()
-        p.send_signal(signal.SIGTERM)
+        p.send_signal(sig)
         rc = p.wait(timeout=20)
         took = time.monotonic() - t0
         assert wait_for(lambda: reader.closed, 5)  # its stream was ended, not left hanging
