@@ -18,6 +18,8 @@ COMMANDS = [
             "build a dataset from recorded sensor images and a labels CSV"),
     Command("synth", "inhand.twin.synth", "training/test sets from the digital twin, in-process (fast path)"),
     Command("validate", "inhand.hub.validate_cmd", "Monte Carlo validation of location methods, report and figures"),
+    Command("replay", "inhand.hub.recording.replay_cmd",
+            "re-run a recorded manipulation's perception and filter on its MCAP file"),
     Command("export", "inhand.hub.export_cmd", "export dataset files (--mat: MATLAB)"),
     Command("run", "inhand.hub.daemon", "the hub daemon: owns the servos and sensors, runs jobs asked over Zenoh"),
     Command("job", "inhand.hub.client", "ask the hub daemon to collect, validate, manipulate; status, cancel, watch"),

@@ -12,6 +12,7 @@
     [perception]  method, bins
     [manipulate]  trajectory, hold, moves, fill, estimator, max_step, motion_kernel,
                   on_sensor_lost, sensor_return_timeout_s
+    [record]      enabled, chunk_kib, flush_s, max_files, max_bytes   # MCAP recordings
 
 Class ``k`` of ``C`` has the nominal location ``label_lo + k (label_hi - label_lo)/(C-1)``
 in ``units``: the M2 classes are rolling steps of ~0.5 mm from the grasp (0..19.5 mm); the
@@ -116,6 +117,25 @@ class ManipulateSection:
 
 
 @dataclass(frozen=True)
+class RecordSection:
+    """MCAP recordings of runs (:mod:`inhand.hub.recording`, docs/recording.md).
+
+    ``enabled``: every collect and manipulation records one file (the command line's
+    ``--no-record`` skips it). ``chunk_kib``: the MCAP chunk size, and ``flush_s``: the
+    longest a message waits before its chunk is written out; a recording cut off by a crash is
+    readable up to its last complete chunk, so these bound what a crash loses. ``max_files``
+    and ``max_bytes``: the daemon keeps at most this many recordings and bytes in its
+    ``recordings/`` folder, deleting the oldest first (0: no bound).
+    """
+
+    enabled: bool = True
+    chunk_kib: int = setting(256, lo=4, hi=65536)
+    flush_s: float = setting(2.0, lo=0.1, hi=600.0)
+    max_files: int = setting(100, lo=0, hi=1_000_000)
+    max_bytes: int = setting(2 * 1024**3, lo=0, hi=2**50)
+
+
+@dataclass(frozen=True)
 class HubConfig:
     rig: RigSection
     sensors: tuple[str, ...]
@@ -126,6 +146,7 @@ class HubConfig:
     truth: TruthSection = field(default_factory=TruthSection)
     perception: PerceptionSection = field(default_factory=PerceptionSection)
     manipulate: ManipulateSection = field(default_factory=ManipulateSection)
+    record: RecordSection = field(default_factory=RecordSection)
 
     def __post_init__(self) -> None:
         get_hand(self.rig.hand)  # a hand the hub can drive (UnknownHandError lists them)

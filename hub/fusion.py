@@ -93,6 +93,8 @@ class SensorFusion:
         self.bad: dict[str, int] = dict.fromkeys(self.sensors, 0)
         self.problems = OncePerKind(log)
         self._on_liveliness = on_liveliness
+        # called with every completed gather, in the gathering thread (a recording)
+        self._taps: list[Callable[[Gathered], None]] = []
         self.epoch = 0
         self._epoch_pub = session.declare_publisher(
             keys.hub_epoch(rig), congestion_control=zenoh.CongestionControl.BLOCK,
@@ -215,13 +217,38 @@ class SensorFusion:
                 self._cond.wait(min(left, 0.2))
                 if on_wait is not None:
                     on_wait()
-        return Gathered(
+        out = Gathered(
             epoch=epoch,
             pins={s: np.stack([f.pins for f in v]) for s, v in got.items()},
             seen={s: np.stack([f.seen.astype(bool) for f in v]) for s, v in got.items()},
             capture_ns={s: np.array([f.capture_ns for f in v], np.int64) for s, v in got.items()},
             seqs={s: np.array([f.seq for f in v], np.int64) for s, v in got.items()},
         )
+        for tap in list(self._taps):
+            tap(out)
+        return out
+
+    def add_gather_tap(self, tap: Callable[[Gathered], None]) -> Callable[[], None]:
+        """Call ``tap(gathered)`` after every gather (in the gathering thread, which it must not
+        hold up for long: a recording writes the frames); returns the function that removes it."""
+        self._taps.append(tap)
+        return lambda: self._taps.remove(tap) if tap in self._taps else None
+
+    def watch_previews(self, on_preview: Callable[[str, bytes, int], None]) -> Callable[[], None]:
+        """Subscribe to every sensor's camera preview (JPEG bytes, ``keys.preview``) on this
+        fusion's session: ``on_preview(sensor, jpeg, received_ns)`` from a Zenoh thread (keep it
+        short). Returns the function that undeclares the subscribers."""
+        def make(sensor: str) -> Callable[[zenoh.Sample], None]:
+            def cb(sample: zenoh.Sample) -> None:
+                on_preview(sensor, sample.payload.to_bytes(), time.time_ns())
+            return cb
+
+        subs = [self._session.declare_subscriber(keys.preview(self.rig, s), make(s)) for s in self.sensors]
+
+        def close() -> None:
+            while subs:
+                subs.pop().undeclare()
+        return close
 
     def latest(self, sensor: str) -> wire.PinFrame | None:
         with self._cond:

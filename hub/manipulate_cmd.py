@@ -11,7 +11,9 @@ are moves drawn from the test sets at its true class (:func:`inhand.hub.tasks.ma
 
 Both write ``DIR/results.json`` (the fields of the daemon's manipulate job, docs/results.md),
 ``DIR/trajectory.png`` (target, estimate and, where known, the true location per move) and
-``DIR/report.md`` (the summary and the figure): :mod:`inhand.hub.manipulation.report`.
+``DIR/report.md`` (the summary and the figure): :mod:`inhand.hub.manipulation.report`, and
+the run's recording ``DIR/run.mcap`` (docs/recording.md; ``--no-record``: none), which
+``inhand-hub replay`` re-runs.
 """
 
 from __future__ import annotations
@@ -23,8 +25,10 @@ from pathlib import Path
 from inhand.common.errors import UsageError
 from inhand.common.session import StopFlag, ZenohOptions, add_zenoh_arguments, make_config
 from inhand.hub.config import load_hub_config, load_rig_gripper
+from inhand.hub.dataset import load_dataset
 from inhand.hub.manipulation.online import make_targets
 from inhand.hub.manipulation.report import write_run
+from inhand.hub.recording.recorder import recording_path
 from inhand.hub.rig import open_rig
 from inhand.hub.tasks import load_offline, load_training, manipulate_offline_task, manipulate_task
 
@@ -47,9 +51,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="frames per decision (default: the config's [manipulate] frames)")
     parser.add_argument("--out", required=True, help="folder for results.json, trajectory.png and report.md")
     parser.add_argument("--no-figure", action="store_true", help="write results.json only")
+    parser.add_argument("--no-record", action="store_true", help="do not record the run (DIR/run.mcap)")
     parser.add_argument("--port", help="servo port override (the twin's /dev/pts/N)")
     parser.add_argument("--protocol", type=int, choices=(1, 2))
     add_zenoh_arguments(parser)
+
+
+def pin_counts(path: str | Path) -> list[int]:
+    """The pin count of each sensor of a set file (an offline recording splits its frames so)."""
+    return list(load_dataset(path).pin_counts)
 
 
 def main(args: argparse.Namespace) -> int:
@@ -66,13 +76,15 @@ def main(args: argparse.Namespace) -> int:
     if args.offline and args.class_values != "nominal":
         raise UsageError("--class-values is for online runs: offline, the virtual hand's classes are the test sets'")
     out = Path(args.out)
+    record = None if args.no_record or not cfg.record.enabled else recording_path(out, "run")
     if args.offline:
         train, test = load_offline(args.train, args.test)
         out.mkdir(parents=True, exist_ok=True)
         with StopFlag() as stop:
             result = manipulate_offline_task(cfg, method, train, test, names=args.train, test_names=args.test,
                                              seed=args.seed, moves=args.moves, csv=args.trajectory_csv,
-                                             stop=stop.is_set)
+                                             stop=stop.is_set, record=record,
+                                             pin_counts=pin_counts(args.test[0]))
         redone = 0
     else:
         targets = make_targets(cfg, args.trajectory_csv)[:args.moves]
@@ -81,7 +93,8 @@ def main(args: argparse.Namespace) -> int:
         conf = make_config(cfg.zenoh, ZenohOptions.from_args(args))
         out.mkdir(parents=True, exist_ok=True)
         with StopFlag() as stop, open_rig(cfg, conf, gcfg) as rig:
-            result = manipulate_task(rig, method, train, targets, stop=stop.is_set, names=args.train)
+            result = manipulate_task(rig, method, train, targets, stop=stop.is_set, names=args.train,
+                                     record=record, class_values=args.class_values)
         redone = rig.retries.count
     msg = f"{result['moves']} {result['mode']} moves"
     if redone:
@@ -89,5 +102,7 @@ def main(args: argparse.Namespace) -> int:
     if "mean_error" in result:
         msg += f", mean error {result['mean_error']:.2f} {result['units']}"
     wrote = write_run(result, out, figure=not args.no_figure)
+    if record is not None and record.exists():
+        wrote.append(record)
     print(f"manipulate: {msg}; wrote {', '.join(map(str, wrote))}")
     return 0

@@ -11,6 +11,7 @@ and the figures).
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -27,7 +28,7 @@ from inhand.hub.config import HubConfig
 from inhand.hub.dataset import Dataset, check_rig, load_feature_sets
 from inhand.hub.gripper.hand import UnknownHandError, get_hand
 from inhand.hub.gripper.motion import StopSignal
-from inhand.hub.manipulation.loop import FilterConfig, ManipulationRun, TestSetEnvironment, manipulate
+from inhand.hub.manipulation.loop import FilterConfig, ManipulationRun, Step, TestSetEnvironment, manipulate
 from inhand.hub.manipulation.online import (
     RigEnvironment,
     SensorOutage,
@@ -39,6 +40,7 @@ from inhand.hub.manipulation.online import (
 from inhand.hub.perception.features import FeatureSet
 from inhand.hub.perception.improved import LocationMethod, make_method
 from inhand.hub.perception.validate import DEFAULT_ITERATIONS, ValidationResult, monte_carlo
+from inhand.hub.recording.recorder import Recorder, open_recording, record_rig
 from inhand.hub.rig import Rig
 from inhand.hub.transient import redo
 
@@ -110,15 +112,22 @@ def release(rig: Rig, stop: Callable[[], bool]) -> None:
 
 def collect_task(rig: Rig, out: Path, sets: int, *, resume: bool = False, stop: StopSignal | None = None,
                  progress: Progress | None = None, on_written: Callable[[Path], None] | None = None,
-                 go_home: bool = True) -> list[Path]:
+                 go_home: bool = True, record: Path | None = None) -> list[Path]:
     """Grasp, collect ``sets`` training sets into ``out`` (:func:`inhand.hub.collect.run_collect`,
     complete-or-absent files), go home (unless ``go_home`` is false: a session that collects
     again at once, as the papers' experiments do, leaves the object where the sets ended);
-    returns every set file. ``stop``: a flag with ``is_set()``, checked between classes."""
+    returns every set file. ``stop``: a flag with ``is_set()``, checked between classes.
+    ``record``: the MCAP file of the run (:mod:`inhand.hub.recording`; unless ``[record]
+    enabled`` is false)."""
     should_stop = stop.is_set if stop is not None else (lambda: False)
     check_out(out, sets, resume=resume)  # before the hand moves
     ensure_grasped(rig, should_stop)
-    files = run_collect(rig, out, sets, resume=resume, stop=stop, progress=progress, on_written=on_written)
+    with open_recording(record, "collect", rig.cfg) or contextlib.nullcontext() as rec, record_rig(rig, rec):
+        if rec is not None:
+            rec.metadata("inhand.run", {"mode": "collect", "sets": sets, "out": str(out), "resume": resume,
+                                        "sensors": list(rig.cfg.sensors),
+                                        "pin_counts": [s.n_pins for s in rig.sensor_specs]})
+        files = run_collect(rig, out, sets, resume=resume, stop=stop, progress=progress, on_written=on_written)
     if go_home:
         home(rig, should_stop)
     return files
@@ -149,10 +158,13 @@ def load_training(cfg: HubConfig, train: Sequence[Path], class_values: str = "no
 
 def manipulate_task(rig: Rig, method: str, train: FeatureSet, targets: np.ndarray, *,
                     stop: Callable[[], bool], names: Sequence[str],
-                    on_move: OnMove | None = None) -> dict[str, object]:
+                    on_move: OnMove | None = None, record: Path | None = None,
+                    train_files: Sequence[str | Path] = (), class_values: str = "nominal") -> dict[str, object]:
     """Move the object along ``targets`` (label units) by touch alone with location ``method``
     fitted on ``train`` (:func:`load_training`); returns the results (``results.json``'s
-    fields; ``names``: the training files as recorded there).
+    fields; ``names``: the training files as recorded there). ``record``: the run's MCAP file
+    (:mod:`inhand.hub.recording`), with ``train_files`` (paths; default ``names``) attached
+    for replay and ``class_values`` the mode they were loaded with (:func:`load_training`).
 
     Training sets of another number of classes than the gripper's, or another pin count than
     the sensors have now, are refused (:class:`TaskError`) before the hand moves.
@@ -167,8 +179,10 @@ def manipulate_task(rig: Rig, method: str, train: FeatureSet, targets: np.ndarra
     model = make_method(method).fit_set(train)
     ensure_grasped(rig, stop)
     home(rig, stop)
-    run, outages = steer(rig, model, targets, train.class_values, filter_config(cfg, train), stop=stop,
-                         on_move=on_move)
+    with open_recording(record, "online", cfg) or contextlib.nullcontext() as rec:
+        run, outages = steer(rig, model, targets, train.class_values, filter_config(cfg, train), stop=stop,
+                             on_move=on_move, recorder=rec, train_files=train_files or names,
+                             class_value_mode=class_values)
     return {"mode": "online", "hand": cfg.rig.hand, "object": cfg.object.name, "method": method,
             "training_sets": len(names), "train": [str(p) for p in names], **run_summary(run),
             **truth_summary(rig, run),
@@ -195,16 +209,29 @@ def truth_summary(rig: Rig, run: ManipulationRun) -> dict[str, object]:
 
 def steer(rig: Rig, model: LocationMethod, targets: np.ndarray, class_values: np.ndarray, filt: FilterConfig, *,
           stop: Callable[[], bool] | None = None, on_move: OnMove | None = None,
-          ) -> tuple[ManipulationRun, list[SensorOutage]]:
+          recorder: Recorder | None = None, train_files: Sequence[str | Path] = (),
+          class_value_mode: str = "nominal") -> tuple[ManipulationRun, list[SensorOutage]]:
     """One online run from where the hand holds the object: ``model`` (fitted) and the filter
     ``filt`` steer it along ``targets`` (label units), each decision from the rig's
     ``[manipulate] frames`` (else ``[collect] frames_per_class``) frames. Returns the run and
     the sensor outages it rode out. :func:`manipulate_task` and the experiments' runs both
-    steer through here."""
+    steer through here. ``recorder``: the run goes into it (with ``train_files`` attached, loaded
+    with ``class_value_mode``, for replay)."""
     cfg = rig.cfg
     env = RigEnvironment(rig, cfg.manipulate.frames or cfg.collect.frames_per_class, should_stop=stop)
-    run = manipulate(env, model, targets, class_values, filt, units=cfg.object.units, on_move=on_move,
-                     should_stop=stop)
+    on_step = None
+    if recorder is not None:
+        recorder.begin_run(method=getattr(model, "name", type(model).__name__), filt=filt, targets=targets,
+                           class_values=class_values, units=cfg.object.units, sensors=cfg.sensors,
+                           pin_counts=[s.n_pins for s in rig.sensor_specs], train=train_files,
+                           class_value_mode=class_value_mode)
+        rec = recorder
+
+        def on_step(step: Step) -> None:
+            rec.step(step, units=cfg.object.units)
+    with record_rig(rig, recorder):
+        run = manipulate(env, model, targets, class_values, filt, units=cfg.object.units, on_move=on_move,
+                         should_stop=stop, on_step=on_step)
     if env.exact:  # a truth camera on the twin; the first reading is the start's, before move 1
         run.extras["exact"] = env.exact[1:]
     return run, list(env.outages)
@@ -377,12 +404,16 @@ def manipulate_offline_task(cfg: HubConfig, method: str, train: FeatureSet, test
                             names: Sequence[str | Path], test_names: Sequence[str | Path], seed: int = 0,
                             moves: int | None = None, csv: str | None = None,
                             stop: Callable[[], bool] = lambda: False,
-                            on_move: OnMove | None = None) -> dict[str, object]:
+                            on_move: OnMove | None = None, record: Path | None = None,
+                            pin_counts: Sequence[int] | None = None,
+                            train_files: Sequence[str | Path] = ()) -> dict[str, object]:
     """The papers' virtual environment: ``method`` fitted on ``train`` steers a virtual hand
     whose observations are moves drawn (seeded) from ``test`` at its true class; the filter and
     the trajectory are ``cfg``'s, over the training sets' class range. Returns the results, the
     fields of :func:`manipulate_task` with ``mode = "offline"``, the test files and the seed.
-    The same inputs and seed give the same figures."""
+    The same inputs and seed give the same figures. ``record``: the run's MCAP file, the test
+    frames each decision used split per sensor by ``pin_counts`` (default: equal parts), the
+    training files ``train_files`` (paths; default ``names``) attached."""
     n = train.n_classes
     values = train.class_values
     if moves is not None and moves < 1:
@@ -393,8 +424,11 @@ def manipulate_offline_task(cfg: HubConfig, method: str, train: FeatureSet, test
     except UnknownHandError:
         start = n // 2
     model = make_method(method).fit_set(train)
-    run = steer_offline(model, test, targets, values, filter_config(cfg, train), start=start, seed=seed,
-                        frames=cfg.manipulate.frames or None, stop=stop, on_move=on_move)
+    with open_recording(record, "offline", cfg) or contextlib.nullcontext() as rec:
+        run = steer_offline(model, test, targets, values, filter_config(cfg, train), start=start, seed=seed,
+                            frames=cfg.manipulate.frames or None, stop=stop, on_move=on_move, recorder=rec,
+                            train_files=train_files or names, sensors=cfg.sensors, pin_counts=pin_counts,
+                            extra={"test_files": [str(p) for p in test_names], "train_join": "files"})
     return {"mode": "offline", "hand": cfg.rig.hand, "object": cfg.object.name, "method": method,
             "training_sets": len(names), "train": [str(p) for p in names],
             "test": [str(p) for p in test_names], "seed": int(seed), "start_class": int(start),
@@ -403,9 +437,28 @@ def manipulate_offline_task(cfg: HubConfig, method: str, train: FeatureSet, test
 
 def steer_offline(model: LocationMethod, test: FeatureSet, targets: np.ndarray, class_values: np.ndarray,
                   filt: FilterConfig, *, start: int, seed: int = 0, frames: int | None = None,
-                  stop: Callable[[], bool] | None = None, on_move: OnMove | None = None) -> ManipulationRun:
+                  stop: Callable[[], bool] | None = None, on_move: OnMove | None = None,
+                  recorder: Recorder | None = None, train_files: Sequence[str | Path] = (),
+                  sensors: Sequence[str] = ("sensor",), pin_counts: Sequence[int] | None = None,
+                  extra: Mapping[str, object] | None = None) -> ManipulationRun:
     """One run in the papers' virtual environment: ``model`` (fitted) steers a virtual hand from
     class ``start``, each observation a move drawn (``seed``) from ``test`` at its true class
-    (``frames`` of its frames; None: all)."""
+    (``frames`` of its frames; None: all). ``recorder``: the run goes into it, each decision's
+    test frames as deflections of ``sensors`` (``pin_counts`` each; default: equal parts), with
+    ``train_files`` attached for replay."""
     env = TestSetEnvironment(test, start=start, frames=frames, seed=seed)
-    return manipulate(env, model, targets, class_values, filt, units=test.units, on_move=on_move, should_stop=stop)
+    on_step = None
+    if recorder is not None:
+        pins = test.X.shape[1] // 2
+        counts = list(pin_counts) if pin_counts is not None else [pins // len(sensors)] * len(sensors)
+        if sum(counts) != pins:
+            raise TaskError(f"the test sets have {pins} pins, not the {counts} of sensors {list(sensors)}")
+        recorder.begin_run(method=getattr(model, "name", type(model).__name__), filt=filt, targets=targets,
+                           class_values=class_values, units=test.units, sensors=sensors, pin_counts=counts,
+                           train=train_files, extra={"seed": seed, "start_class": start, **(extra or {})})
+        rec = recorder
+
+        def on_step(step: Step) -> None:
+            rec.step(step, units=test.units, pin_counts=counts, sensors=sensors)
+    return manipulate(env, model, targets, class_values, filt, units=test.units, on_move=on_move, should_stop=stop,
+                      on_step=on_step)

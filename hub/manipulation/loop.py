@@ -13,6 +13,7 @@ in label units (mm or degrees) through the classes' nominal values.
 from __future__ import annotations
 
 import logging
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Literal, Protocol
@@ -137,6 +138,37 @@ class ManipulationRun:
         return np.concatenate([[first], self.true[:-1]])
 
 
+@dataclass(frozen=True)
+class Step:
+    """One move of a run as it was decided, for a recording (:mod:`inhand.hub.recording`).
+
+    ``frames`` (K, F) the features the decision used and ``direction`` their direction of
+    travel (None: unknown); ``posterior`` (C,); ``estimate`` and ``estimate_std`` (the
+    posterior's standard deviation) and ``target`` in label units; ``command`` (classes) from
+    ``position`` (the commanded class before the move); ``true`` the location after the move
+    (None: unknown); ``stamp_ns`` when the decision was taken (wall clock, ns).
+    """
+
+    move: int
+    frames: np.ndarray
+    direction: int | None
+    posterior: np.ndarray
+    estimate: float
+    estimate_std: float
+    target: float
+    command: int
+    position: int
+    true: float | None
+    stamp_ns: int
+
+
+def posterior_std(posterior: np.ndarray, class_values: np.ndarray) -> float:
+    """The standard deviation of the belief over the classes' locations (label units)."""
+    p = np.asarray(posterior, dtype=np.float64)
+    mean = float(np.dot(p, class_values))
+    return float(np.sqrt(max(0.0, float(np.dot(p, (class_values - mean) ** 2)))))
+
+
 class Travel:
     """An environment's observations with the direction of travel they were taken in.
 
@@ -193,11 +225,13 @@ def manipulate(
     units: str = "",
     on_move: Callable[[int, np.ndarray, float, float], None] | None = None,
     should_stop: Callable[[], bool] | None = None,
+    on_step: Callable[[Step], None] | None = None,
 ) -> ManipulationRun:
     """Run the active loop along ``targets`` (T,) label units; ``class_values`` (C,) label units.
 
     ``on_move(t, posterior, estimate, target)`` is called after each decision (progress,
-    publishing state). ``should_stop()`` is polled before each move.
+    publishing state); ``on_step(step)`` after each move with everything of it (:class:`Step`:
+    a recording). ``should_stop()`` is polled before each move.
     """
     class_values = np.asarray(class_values, dtype=np.float64)
     c = class_values.size
@@ -219,12 +253,17 @@ def manipulate(
         est_cls = estimate(posterior, cfg.estimator)
         est = class_values[0] + spacing * est_cls
         tgt_cls = (target - class_values[0]) / spacing
-        cmd = ctl.command(tgt_cls, est_cls, env.position())
+        stamp = time.time_ns()
+        position = env.position()
+        cmd = ctl.command(tgt_cls, est_cls, position)
         if on_move is not None:
             on_move(t, posterior, est, float(target))
         travel.move(cmd)
         prior = predict(posterior, cmd, kernel, cfg.fill)
         truth = env.true_location()
+        if on_step is not None:
+            on_step(Step(t, frames, direction, posterior, float(est), posterior_std(posterior, class_values),
+                         float(target), int(cmd), int(position), truth, stamp))
         rows["targets"].append(target)
         rows["true"].append(np.nan if truth is None else truth)
         rows["estimates"].append(est)

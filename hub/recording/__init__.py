@@ -1,0 +1,1 @@
+"""MCAP recordings of runs in ROS 2 encoding, and their replay (docs/recording.md)."""
