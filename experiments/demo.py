@@ -10,7 +10,8 @@ the test sets, and manipulates online along the papers' trajectories (the steppe
 000, the sinusoid of seed 001), measuring the error against the twin's true pose.
 
 Writes ``OUT/report.md`` (tables beside the papers' figures, and the figures),
-``OUT/results.json`` (schema: docs/results.md) and the datasets and logs under ``OUT/<hand>/``,
+``OUT/results.json`` (schema: docs/results.md), the datasets, logs and MCAP recordings of every
+run (docs/recording.md) under ``OUT/<hand>/``,
 and prints a short summary. ``--quick`` runs smaller sets and shorter trajectories.
 """
 
@@ -113,6 +114,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--serial", action="store_true",
                         help="run the hands one after the other in this process (default: each hand "
                              "in its own hub process, both at once)")
+    parser.add_argument("--no-record", action="store_true",
+                        help="do not record the runs (OUT/<hand>/*.mcap, docs/recording.md)")
     # internal: a child of a concurrent demo writes OUT/<hand>/part.json for its parent to merge
     parser.add_argument("--part", action="store_true", help=argparse.SUPPRESS)
 
@@ -126,7 +129,7 @@ def _run_serial(args: argparse.Namespace, out: Path, stop: StopFlag) -> tuple[li
         print(f"demo: {plan.hand.upper()}: {plan.train_sets} training + {plan.test_sets} test set(s), "
               "collecting over Zenoh through the emulated servos ...", flush=True)
         try:
-            res = run_hand(plan, out, stop)
+            res = run_hand(plan, out, stop, record=not args.no_record)
         except CollectError:
             if not stop.is_set():
                 raise
@@ -172,6 +175,8 @@ def _run_concurrent(args: argparse.Namespace, out: Path, stop: StopFlag) -> tupl
         if args.online_placement is not None:
             cmd += ["--online-placement", repr(args.online_placement)]
         cmd += ["--truth", args.truth]
+        if args.no_record:
+            cmd.append("--no-record")
         # own session: a Ctrl-C reaches this process only, which forwards one SIGTERM (a second
         # signal would make a child abandon its clean shutdown)
         children[hand] = subprocess.Popen(cmd, start_new_session=True)

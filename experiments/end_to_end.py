@@ -43,6 +43,7 @@ from inhand.hub.manipulation.plots import plot_class_errors, plot_trajectories
 from inhand.hub.perception.features import FeatureSet
 from inhand.hub.perception.improved import LocationMethod, make_method
 from inhand.hub.perception.validate import monte_carlo
+from inhand.hub.recording.recorder import open_recording
 from inhand.hub.tasks import collect_task, grasp, steer, steer_offline
 from inhand.hub.transient import redo
 from inhand.twin.config import load_twin_config
@@ -235,8 +236,10 @@ def _never() -> bool:
     return False
 
 
-def run_hand(plan: HandPlan, out: Path, stop: StopFlag | None = None) -> dict[str, object]:
-    """Run one hand's experiment; writes datasets, figures and returns its results.
+def run_hand(plan: HandPlan, out: Path, stop: StopFlag | None = None, *, record: bool = True) -> dict[str, object]:
+    """Run one hand's experiment; writes datasets, figures and returns its results; with
+    ``record`` (and ``[record] enabled``), each collect and manipulation run's MCAP recording
+    (``collect-train.mcap``, ``online-paper.mcap``, ``offline-improved.mcap``, ...: docs/recording.md).
 
     Two sessions on the twin: one collects the training and test sets, the other runs online
     with the object at the plan's online placement (:func:`online_twin`; why the GR2's is not
@@ -244,6 +247,9 @@ def run_hand(plan: HandPlan, out: Path, stop: StopFlag | None = None) -> dict[st
     cfg = _configure(plan)
     hand_out = out / plan.hand
     hand_out.mkdir(parents=True, exist_ok=True)
+
+    def recorded(stem: str) -> Path | None:
+        return hand_out / f"{stem}.mcap" if record else None
     # written first: an online placement the twin refuses fails before anything is collected
     # (rewritten once the training sets say where their grasps sat)
     online_twin(plan.twin, hand_out / "twin-online.toml", plan.online_placement_mm,
@@ -261,8 +267,10 @@ def run_hand(plan: HandPlan, out: Path, stop: StopFlag | None = None) -> dict[st
             grasp(ctx, stop.is_set if stop else _never, what="grasp")
             t = time.monotonic()
             # train, then test from where the training sets left the object (one session)
-            train_files = collect_task(ctx, hand_out / "train", plan.train_sets, stop=stop, go_home=False)
-            test_files = collect_task(ctx, hand_out / "test", plan.test_sets, stop=stop, go_home=False)
+            train_files = collect_task(ctx, hand_out / "train", plan.train_sets, stop=stop, go_home=False,
+                                       record=recorded("collect-train"))
+            test_files = collect_task(ctx, hand_out / "test", plan.test_sets, stop=stop, go_home=False,
+                                      record=recorded("collect-test"))
             timings["collect_s"] = time.monotonic() - t
             retries = {"collect": ctx.retries.count}
         rig.check()
@@ -286,19 +294,23 @@ def run_hand(plan: HandPlan, out: Path, stop: StopFlag | None = None) -> dict[st
                 redo(f"{name}: to the start class {start}", lambda start=start: ctx.gripper.move_to_class(start),  # type: ignore[misc]
                      gripper=ctx.gripper, retries=ctx.retries, fusion=ctx.fusion,
                      alive_timeout_s=cfg.collect.online_timeout_s, should_stop=stop.is_set if stop else None)
-                online[name], _ = steer(ctx, models[name], targets, train.class_values, filters[name],
-                                        stop=stop.is_set if stop else None)
+                with open_recording(recorded(f"online-{name}"), "online", cfg) or contextlib.nullcontext() as rec:
+                    online[name], _ = steer(ctx, models[name], targets, train.class_values, filters[name],
+                                            stop=stop.is_set if stop else None, recorder=rec, train_files=train_files)
             retries["online"] = ctx.retries.count
         rig.check()
     timings["online_s"] = time.monotonic() - t
-    test, _ = load_feature_sets(test_files)
+    test, test_sets = load_feature_sets(test_files)
     t = time.monotonic()
     passive = {name: monte_carlo(m, test, iterations=plan.iterations, seed=1,
                                  regions=get_hand(plan.hand).regions) for name, m in models.items()}
     offline = {}
     for name in ("paper", "improved"):
-        offline[name] = steer_offline(models[name], test, targets, test.class_values, filters[name],
-                                      start=start_class(cfg, test.n_classes), seed=2)
+        with open_recording(recorded(f"offline-{name}"), "offline", cfg) or contextlib.nullcontext() as rec:
+            offline[name] = steer_offline(models[name], test, targets, test.class_values, filters[name],
+                                          start=start_class(cfg, test.n_classes), seed=2, recorder=rec,
+                                          train_files=train_files, sensors=cfg.sensors,
+                                          pin_counts=test_sets[0].pin_counts)
     timings["validate_s"] = time.monotonic() - t
     units = cfg.object.units
     figs = {

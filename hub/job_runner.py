@@ -4,6 +4,10 @@
 :class:`Rig`, reporting progress through a callback. Cancellation sets the job's stop flag: a
 collect stops between classes (complete sets are kept), a manipulation before its next move; a
 validation, a matter of seconds, runs to its end.
+
+Every collect and manipulate job records its run (:mod:`inhand.hub.recording`) into the data
+root's ``recordings/`` folder as ``<UTC time>-<job id>-<kind>.mcap``, which is kept within
+``[record] max_files`` and ``max_bytes`` (:func:`inhand.hub.recording.rotation.rotate`).
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ from inhand.common.errors import InhandError
 from inhand.common.progress import Progress
 from inhand.hub.collect import CollectError, existing_sets, set_path
 from inhand.hub.config import HubConfig
+from inhand.hub.dataset import load_dataset
 from inhand.hub.gripper.base import Gripper, GripperInterrupted
 from inhand.hub.jobs import (
     VALIDATION_FILE,
@@ -35,6 +40,7 @@ from inhand.hub.jobs import (
 )
 from inhand.hub.manipulation.online import make_targets
 from inhand.hub.manipulation.report import write_run
+from inhand.hub.recording.rotation import rotate
 from inhand.hub.rig import Rig
 from inhand.hub.tasks import (
     TaskError,
@@ -58,7 +64,8 @@ class JobSite:
     it starts: an agent may have recalibrated), its data root, and the job options.
 
     ``on_belief(posterior (C,), estimate, target)`` (label units) is called after every
-    decision of a manipulation; ``frames`` overrides ``collect.frames_per_class``.
+    decision of a manipulation; ``frames`` overrides ``collect.frames_per_class``;
+    ``record``: record the jobs (and ``[record] enabled``).
     """
 
     rig: Rig
@@ -66,6 +73,34 @@ class JobSite:
     on_belief: Callable[[np.ndarray, float, float], None] = lambda p, e, t: None
     frames: int | None = None
     reference_timeout_s: float = 10.0
+    record: bool = True
+
+
+RECORDINGS = "recordings"  # the data root's folder of the jobs' recordings
+
+
+def _recording(job: Job, site: JobSite) -> Path | None:
+    """Where ``job`` records (made room for: the oldest recordings deleted), or None."""
+    rec = site.rig.cfg.record
+    if not (site.record and rec.enabled):
+        return None
+    folder = site.root.path / RECORDINGS
+    folder.mkdir(exist_ok=True)
+    rotate(folder, rec.max_files, rec.max_bytes, room=1)
+    path = folder / f"{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}-{job.id}-{job.kind}.mcap"
+    job.recording = path
+    return path
+
+
+def _recorded(job: Job, site: JobSite) -> None:
+    """After a job: its recording in its files, and the folder back within its bounds."""
+    path = job.recording
+    if path is None:
+        return
+    if path.exists():
+        job.files += (site.root.relative(path),)
+    rec = site.rig.cfg.record
+    rotate(path.parent, rec.max_files, rec.max_bytes, keep=[path])
 
 
 class JobFailed(InhandError, RuntimeError):
@@ -124,7 +159,7 @@ def _run_collect(job: Job, spec: CollectSpec, site: JobSite, notify: Callable[[J
 
     try:
         collect_task(ctx, spec.out, spec.sets, resume=spec.resume, stop=job.stop,
-                     progress=_JobProgress(job, notify), on_written=written)
+                     progress=_JobProgress(job, notify), on_written=written, record=_recording(job, site))
     except CollectError as exc:
         raise JobFailed(str(exc)) from None
     job.files = tuple(site.root.relative(set_path(spec.out, i)) for i in range(spec.sets))
@@ -171,7 +206,8 @@ def _run_manipulate_offline(job: Job, spec: ManipulateSpec, site: JobSite, notif
     result = manipulate_offline_task(cfg, spec.method, train, test, seed=0, moves=spec.moves,
                                      names=[site.root.relative(p) for p in spec.train],
                                      test_names=[site.root.relative(p) for p in spec.test],
-                                     stop=job.stop.is_set, on_move=on_move)
+                                     stop=job.stop.is_set, on_move=on_move, record=_recording(job, site),
+                                     pin_counts=list(load_dataset(spec.test[0]).pin_counts), train_files=spec.train)
     _finish_manipulate(job, spec, site, result)
 
 
@@ -207,7 +243,8 @@ def _run_manipulate(job: Job, spec: ManipulateSpec, site: JobSite, notify: Calla
 
     try:
         result = manipulate_task(ctx, spec.method, train, targets, stop=job.stop.is_set,
-                                 names=[site.root.relative(p) for p in spec.train], on_move=on_move)
+                                 names=[site.root.relative(p) for p in spec.train], on_move=on_move,
+                                 record=_recording(job, site), train_files=spec.train)
     except TaskError as exc:
         raise JobFailed(str(exc)) from None
     _finish_manipulate(job, spec, site, result)
@@ -270,6 +307,10 @@ def run_job(job: Job, site: JobSite, notify: Callable[[Job], None]) -> None:
         else:
             job.state = "done"
         log.info("%s %s in %.1f s: %s", job.id, job.state, time.monotonic() - t0, job.message)
+    try:  # also a failed or cancelled job's recording: it shows how it ended
+        _recorded(job, site)
+    except OSError as exc:
+        log.warning("%s: recordings folder: %s", job.id, exc)
     notify(job)
 
 

@@ -268,6 +268,7 @@ class Job:
     stop: StopFlag = field(default_factory=StopFlag)  # never installed: set on cancel or shutdown
     error: Exception | None = None  # why it failed
     accepted_s: float = field(default_factory=time.monotonic)
+    recording: Path | None = None  # the job's MCAP recording, while and after it runs
 
     @property
     def progress(self) -> float:

@@ -120,7 +120,8 @@ class Recorder:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file = _DirectFile(self.path)
         try:
-            self._w = Writer(self._file, chunk_size=rec.chunk_kib * 1024, compression=CompressionType.ZSTD)
+            self._w = Writer(self._file, chunk_size=rec.chunk_kib * 1024,  # type: ignore[arg-type]  # write, tell, flush
+                             compression=CompressionType.ZSTD)
             self._schemas = {name: self._w.register_msgdef(name, text) for name, text in schemas.SCHEMAS.items()}
             self._w.add_metadata("inhand.recording", {
                 "format": schemas.FORMAT, "kind": kind,
@@ -205,6 +206,7 @@ class Recorder:
              deflection: bool = False) -> None:
         """K frames of one sensor: ``pins`` (K, N, 2) px, ``seen`` (K, N), stamped ``capture_ns``."""
         arr = np.asarray(pins, np.float64)
+        self._last_epoch = int(epoch)  # a decision uses the newest frames
 
         def write() -> None:
             for k in range(arr.shape[0]):
@@ -233,7 +235,6 @@ class Recorder:
         """A rig's gather: each sensor's reference (if new) and frames, for the move in progress
         (-1 outside a manipulation)."""
         move = self.moves if self.kind == "online" else -1
-        self._last_epoch = got.epoch
         for s in got.pins:
             if s in references:
                 self.reference(s, references[s])
