@@ -66,3 +66,38 @@ def test_quick_demo_writes_both_hands_results_report_and_figures(tmp_path: Path)
         # the hand was calibrated on its bus first, and both sessions used that file
         assert 'source = "bus"' in (out / hand / "gripper.calibration.toml").read_text()
     assert "demo: done in" in proc.stdout
+    check_recordings(out, {r["hand"]: r["moves"] for r in res["runs"]})
+
+
+SENSORS = {"m2": ("thumb",), "gr2": ("left", "right")}
+
+
+def check_recordings(out: Path, moves: dict[str, int]) -> None:
+    """Each hand's runs left MCAP recordings that decode whole with mcap-ros2-support (a reader
+    the project did not write), hold every channel, and replay to the same estimates."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    from inhand.hub.recording.replay import read_recording, replay
+
+    for hand, sensors in SENSORS.items():
+        names = {p.name for p in (out / hand).glob("*.mcap")}
+        assert names == {f"{k}.mcap" for k in ("collect-train", "collect-test", "online-paper", "online-improved",
+                                                "offline-paper", "offline-improved")}, names
+        for method in ("paper", "improved"):
+            path = out / hand / f"online-{method}.mcap"
+            types: dict[str, str] = {}
+            with path.open("rb") as f:
+                for schema, channel, _, _ in make_reader(f, decoder_factories=[DecoderFactory()]
+                                                         ).iter_decoded_messages():
+                    types[channel.topic] = schema.name
+            expected = {"/joint_states": "sensor_msgs/msg/JointState", "/manipulation/move": "inhand_msgs/msg/Move"}
+            for s in sensors:
+                expected |= {f"/{s}/pins": "inhand_msgs/msg/PinFrame", f"/{s}/reference": "inhand_msgs/msg/Reference",
+                             f"/{s}/preview": "sensor_msgs/msg/CompressedImage"}
+            assert types == expected, (path, types)
+            # replay refits the model on the attached training sets: the same estimates
+            rec = read_recording(path)
+            assert rec.complete and len(rec.moves) == moves[hand]
+            result = replay(rec)
+            assert result.same, (path, result.max_difference)
