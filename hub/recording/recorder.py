@@ -115,6 +115,7 @@ class Recorder:
         self._last_epoch = 0
         self.moves = 0  # decisions recorded
         self.messages = 0
+        self.busy_s = 0.0  # time the run spent recording (writing, and reading the servos for it)
         self.failed = False
         self.closed = False
         self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -139,6 +140,7 @@ class Recorder:
         with self._lock:
             if self.failed or self.closed:
                 return
+            t0 = time.perf_counter()
             try:
                 self._drain_previews()
                 fn()
@@ -150,6 +152,8 @@ class Recorder:
                           self.path, what, exc)
                 with contextlib.suppress(Exception):
                     self._file.close()
+            finally:
+                self.busy_s += time.perf_counter() - t0
 
     def _flush(self) -> None:
         # ends the chunk in progress; mcap-ros2-support's writer keeps mcap's as _writer
@@ -295,8 +299,9 @@ class Recorder:
                           self.path, exc)
             finally:
                 self._file.close()
-        log.info("recorded %s (%d messages, %d moves, %.1f kB)", self.path, self.messages, self.moves,
-                 self.path.stat().st_size / 1024 if self.path.exists() else 0.0)
+        log.info("recorded %s (%d messages, %d moves, %.1f kB; %.2f s of the run spent recording)", self.path,
+                 self.messages, self.moves, self.path.stat().st_size / 1024 if self.path.exists() else 0.0,
+                 self.busy_s)
 
     def __enter__(self) -> Recorder:
         return self
@@ -318,8 +323,10 @@ def record_rig(rig: Rig, recorder: Recorder | None) -> Iterator[Recorder | None]
     def on_gather(got: Gathered) -> None:
         rec.gathered(got, rig.references)
         try:
-            stamp = time.time_ns()
-            rec.joints(rig.gripper.state(), stamp)
+            stamp, t0 = time.time_ns(), time.perf_counter()
+            state = rig.gripper.state()
+            rec.busy_s += time.perf_counter() - t0
+            rec.joints(state, stamp)
         except Exception as exc:  # a servo read that fails here is the run's to meet, not the recording's
             log.debug("recording: no servo state after the gather: %s", exc)
 

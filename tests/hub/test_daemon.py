@@ -28,6 +28,7 @@ from inhand.common.config import ZenohSection
 from inhand.common.session import make_config, open_session
 from inhand.hub.client import request, request_raw, wait_for
 from inhand.hub.dataset import load_dataset
+from inhand.hub.recording.replay import read_recording, replay
 from inhand.twin.rig import TwinRig
 from tests.conftest import m2_twin_hub_config
 
@@ -201,7 +202,11 @@ def test_collect_job_reports_progress_from_0_to_1_and_writes_a_set_that_verifies
     last = wait_for(hub.session, RIG, job, timeout=50)
     assert last.state == "done", last.message + hub.tail()
     assert last.progress == 1.0 and last.done == last.total == 40
-    assert last.files == ("train-a/set_01.npz",)
+    # the set, and the job's recording in the data root's recordings/ (docs/recording.md)
+    assert last.files[0] == "train-a/set_01.npz" and len(last.files) == 2, last.files
+    assert last.files[1].startswith("recordings/") and last.files[1].endswith(f"-{job}-collect.mcap")
+    rec = read_recording(hub.root / last.files[1])
+    assert rec.complete and rec.counts["/thumb/pins"] == 80 and rec.counts["/joint_states"] == 40
     time.sleep(0.3)  # the final publication may trail the status reply by a few ms
     seen = hub.job_statuses(job)
     progress = [s.progress for s in seen]
@@ -229,7 +234,7 @@ def test_collect_job_reports_progress_from_0_to_1_and_writes_a_set_that_verifies
         cwd=REPO, capture_output=True, text=True, timeout=30)
     assert cli.returncode == 0, cli.stderr
     shown = json.loads(cli.stdout.strip().splitlines()[-1])
-    assert shown["job_id"] == job and shown["state"] == "done" and shown["files"] == ["train-a/set_01.npz"]
+    assert shown["job_id"] == job and shown["state"] == "done" and shown["files"] == list(last.files)
 
 
 def test_validate_and_manipulate_jobs_use_the_data_root_and_publish_the_belief(hub: Hub) -> None:
@@ -248,6 +253,9 @@ def test_validate_and_manipulate_jobs_use_the_data_root_and_publish_the_belief(h
     assert done.done == done.total == 3
     result = json.loads((hub.root / "manip-a" / "results.json").read_text())
     assert result["moves"] == 3 and len(result["estimates"]) == 3 and result["method"] == "paper"
+    (recording,) = [f for f in done.files if f.endswith("-manipulate.mcap")]
+    replayed = replay(read_recording(hub.root / recording))
+    assert replayed.same and replayed.replayed.tolist() == pytest.approx(result["estimates"], abs=1e-4)
     belief = hub.wait_state(lambda s: s.job == m.job_id and s.posterior.size == 40, 5, since=n_states)
     assert belief.estimate is not None and belief.target is not None
     assert abs(float(belief.posterior.sum()) - 1.0) < 1e-3
