@@ -84,7 +84,7 @@ def main(args: argparse.Namespace) -> int:
             result = manipulate_offline_task(cfg, method, train, test, names=args.train, test_names=args.test,
                                              seed=args.seed, moves=args.moves, csv=args.trajectory_csv,
                                              stop=stop.is_set, record=record,
-                                             pin_counts=pin_counts(args.test[0]))
+                                             pin_counts=pin_counts(args.test[0]) if record else None)
         redone = 0
     else:
         targets = make_targets(cfg, args.trajectory_csv)[:args.moves]
