@@ -85,6 +85,7 @@ class ServoGripper(PlanEngine, Gripper):
         self._nominal: dict[str, float] | None = None
         self._present: dict[str, int] = {}
         self._polled_at = -math.inf  # monotonic s of the last sync read of every servo's position
+        self._last_poll = None  # (wall clock ns, readings) of that read
         # the torque register as this driver last wrote or read it (raw), by role; forgotten
         # whenever it may have changed behind the driver's back (connect, a reboot, a bus error)
         self._torque_set: dict[str, int] = {}

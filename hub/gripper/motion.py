@@ -118,6 +118,7 @@ class PlanEngine(abc.ABC):
     _nominal: dict[str, float] | None
     _present: dict[str, int]
     _polled_at: float
+    _last_poll: tuple[int, dict[str, Reading]] | None
     _torque_set: dict[str, int]
     _events: collections.deque[str]
     _complain: OncePerKind
@@ -267,6 +268,7 @@ class PlanEngine(abc.ABC):
         """What the driver remembers of the servos' registers no longer holds: read it again."""
         self._torque_set.clear()
         self._polled_at = -math.inf
+        self._last_poll = None
 
     def _wait(self, plan: Plan, goals: Mapping[str, int], timeout: float,
               until: Literal["settled", "contact"]) -> dict[str, Reading]:
@@ -315,7 +317,13 @@ class PlanEngine(abc.ABC):
             out[role] = Reading(r["Present Position"], r["Present Load"] / 1000.0, bool(r["Moving"]))
             self._present[role] = r["Present Position"]
         self._polled_at = time.monotonic()
+        self._last_poll = (time.time_ns(), out)
         return out
+
+    def last_poll(self) -> tuple[int, dict[str, Reading]] | None:
+        """The servos as a move last polled them, by role, and when (wall clock ns); None before
+        any. No bus traffic: after a move, its settled pose (what a recording writes)."""
+        return self._last_poll
 
     def _check_contact(self, plan: Plan, readings: Mapping[str, Reading]) -> None:
         goals = self._goal_ticks(plan)

@@ -226,12 +226,18 @@ class Recorder:
     def joints(self, state: GripperState, stamp_ns: int) -> None:
         """The servos as read at ``stamp_ns``: position (rad), load as effort (signed fraction
         of full torque); velocity is left empty (the driver does not read it)."""
-        roles = sorted(state.servos)
-        servos = [state.servos[r] for r in roles]
-        msg = {"header": schemas.header(stamp_ns, state.hand), "name": roles,
-               "position": [float("nan") if s.position is None else s.position * RAD_PER_TICK for s in servos],
-               "velocity": [],
-               "effort": [float("nan") if s.load is None else float(s.load) for s in servos]}
+        self.servo_readings(state.hand, {r: (s.position, s.load) for r, s in state.servos.items()}, stamp_ns)
+
+    def servo_readings(self, hand: str, readings: Mapping[str, tuple[int | None, float | None]],
+                       stamp_ns: int) -> None:
+        """``{role: (position ticks, load)}`` read at ``stamp_ns`` as a ``JointState``."""
+        roles = sorted(readings)
+        nan = float("nan")
+        pos = [readings[r][0] for r in roles]
+        load = [readings[r][1] for r in roles]
+        msg = {"header": schemas.header(stamp_ns, hand), "name": roles,
+               "position": [nan if v is None else v * RAD_PER_TICK for v in pos], "velocity": [],
+               "effort": [nan if v is None else float(v) for v in load]}
         self._guard("the servos", lambda: self._write(schemas.JOINTS_TOPIC, "sensor_msgs/msg/JointState",
                                                       msg, stamp_ns))
 
@@ -320,13 +326,26 @@ def record_rig(rig: Rig, recorder: Recorder | None) -> Iterator[Recorder | None]
         return
     rec = recorder
 
+    last_stamp = [0]
+
     def on_gather(got: Gathered) -> None:
         rec.gathered(got, rig.references)
+        # the servos as the move before these frames left them: its last poll (no bus traffic);
+        # a gripper that keeps none is read (a bus read per gather)
+        last_poll = getattr(rig.gripper, "last_poll", None)
+        polled = last_poll() if callable(last_poll) else None
         try:
-            stamp, t0 = time.time_ns(), time.perf_counter()
-            state = rig.gripper.state()
-            rec.busy_s += time.perf_counter() - t0
-            rec.joints(state, stamp)
+            if polled is not None:
+                stamp, readings = polled
+                if stamp > last_stamp[0]:  # not again after a gather redone without a move
+                    rec.servo_readings(rig.gripper.hand, {r: (v.position, v.load) for r, v in readings.items()},
+                                       stamp)
+            else:
+                stamp, t0 = time.time_ns(), time.perf_counter()
+                state = rig.gripper.state()
+                rec.busy_s += time.perf_counter() - t0
+                rec.joints(state, stamp)
+            last_stamp[0] = stamp
         except Exception as exc:  # a servo read that fails here is the run's to meet, not the recording's
             log.debug("recording: no servo state after the gather: %s", exc)
 

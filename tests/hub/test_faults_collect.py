@@ -31,6 +31,7 @@ from inhand.hub.dataset import (
     load_dataset,
     save_dataset,
 )
+from inhand.hub.recording.replay import read_recording
 from inhand.twin.rig import TwinRig
 from tests.conftest import m2_twin_hub_config
 
@@ -80,12 +81,15 @@ def collect(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Collect]:
 
 
 def check_folder(out: Path) -> dict[str, str]:
-    """Every ``set_NN.npz`` verifies; anything else is a hidden ``.partial`` leftover that
+    """Every ``set_NN.npz`` verifies; every run's recording (``collect*.mcap``, a log) reads
+    up to its last complete chunk; anything else is a hidden ``.partial`` leftover that
     refuses to load. Returns {set name: sha256}."""
     sets = {}
     for p in sorted(out.iterdir()):
         if p.name.startswith("set_") and p.suffix == ".npz":
             sets[p.name] = load_dataset(p).sha256  # raises if incomplete or altered
+        elif p.name.startswith("collect") and p.suffix == ".mcap":
+            read_recording(p)  # raises if it is not one
         else:
             assert p.name.startswith(".") and p.name.endswith(PARTIAL_SUFFIX), f"unexpected {p}"
             with pytest.raises(DatasetError):
