@@ -153,6 +153,13 @@ def test_an_offline_run_replays_to_the_same_estimates_and_the_cli_says_so(tmp_pa
     assert out.commands_replayed.tolist() == res["commands"]
     assert hub_main(["replay", str(path)]) == 0
     assert "25 offline moves with paper: the same estimates" in capsys.readouterr().out
+    # the command line records beside its outputs unless told not to
+    m2 = str(REPO / "deploy" / "rigs" / "m2" / "hub.toml")
+    for out, extra in ((tmp_path / "cli", []), (tmp_path / "bare", ["--no-record"])):
+        args = ["manipulate", "--offline", "--config", m2, "--train", *map(str, train), "--test", str(test[0]),
+                "--moves", "5", "--no-figure", "--out", str(out), *extra]
+        assert hub_main(args) == 0
+    assert read_recording(tmp_path / "cli" / "run.mcap").moves and not (tmp_path / "bare" / "run.mcap").exists()
 
 
 def test_replay_of_a_foreign_or_damaged_file_is_one_line_and_exit_2(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
