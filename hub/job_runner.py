@@ -203,11 +203,13 @@ def _run_manipulate_offline(job: Job, spec: ManipulateSpec, site: JobSite, notif
         job.done, job.message = t + 1, f"offline move {t + 1}/{job.total}: estimate {est:.2f}, target {target:.2f}"
         notify(job)
 
+    record = _recording(job, site)
     result = manipulate_offline_task(cfg, spec.method, train, test, seed=0, moves=spec.moves,
                                      names=[site.root.relative(p) for p in spec.train],
                                      test_names=[site.root.relative(p) for p in spec.test],
-                                     stop=job.stop.is_set, on_move=on_move, record=_recording(job, site),
-                                     pin_counts=list(load_dataset(spec.test[0]).pin_counts), train_files=spec.train)
+                                     stop=job.stop.is_set, on_move=on_move, record=record,
+                                     pin_counts=list(load_dataset(spec.test[0]).pin_counts) if record else None,
+                                     train_files=spec.train)
     _finish_manipulate(job, spec, site, result)
 
 
