@@ -286,6 +286,8 @@ def test_the_command_line_and_the_daemon_manipulate_alike(hub: Hub, tmp_path: Pa
     # Both scored against the twin's truth. The errors themselves are not compared: the twin runs
     # in real time, and three moves on a loaded machine differed by up to 1.7 mm between runs.
     assert all(isinstance(r["mean_error"], float) and len(r["true"]) == 3 for r in (alone, daemon))
+    # the command line recorded its run beside results.json (docs/recording.md); it replays alike
+    assert replay(read_recording(tmp_path / "run.mcap")).same
 
 
 def test_offline_the_command_line_and_the_daemon_give_the_same_figures(hub: Hub, tmp_path: Path) -> None:

@@ -122,6 +122,35 @@ def test_a_recording_cut_off_mid_write_reads_up_to_its_last_complete_chunk(tmp_p
     assert read_recording(path).complete is True
 
 
+def test_a_write_that_fails_ends_the_recording_not_the_run(tmp_path: Path, caplog, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """A full disk: the recording stops with one error logged, the caller never sees it, and
+    what reached the file reads up to its last complete chunk."""
+    import errno
+
+    from inhand.hub.recording import recorder as recorder_module
+
+    path = tmp_path / "full.mcap"
+    rec = Recorder(path, "collect", record=RecordSection(chunk_kib=4))
+    real = recorder_module._DirectFile.write
+    budget = [path.stat().st_size + 9000]  # room for about two more chunks
+
+    def write(self, data: bytes) -> int:  # type: ignore[no-untyped-def]
+        if budget[0] < len(data):
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        budget[0] -= len(data)
+        return real(self, data)
+
+    monkeypatch.setattr(recorder_module._DirectFile, "write", write)
+    rng = np.random.default_rng(2)
+    with caplog.at_level(logging.ERROR, logger="inhand.hub.recording.recorder"):
+        for i in range(40):
+            rec.pins("left", rng.normal(size=(1, 127, 2)), epoch=i, move=-1, capture_ns=[i])
+        rec.close()
+    assert rec.failed and len(caplog.records) == 1 and "No space left" in caplog.text
+    got = read_recording(path)
+    assert not got.complete and 0 < len(got.frames["left"]) < 40
+
+
 def _set_file(path: Path, rng: np.random.Generator, direction: str) -> Path:
     """A small M2-like set: 40 classes x 3 frames of 12 pins whose deflection follows the class."""
     c, k, n = 40, 3, 12
