@@ -257,14 +257,14 @@ class Recorder:
         """What a replay needs to re-run the filter: ``inhand.run`` metadata and the training
         files as attachments (``train/NN-<name>``, in order)."""
         names = [f"train/{i:02d}-{Path(p).name}" for i, p in enumerate(train)]
-        for name, p in zip(names, train, strict=True):
-            self.attach(name, p, "application/x-npz")
         self.metadata("inhand.run", {
             "mode": self.kind, "method": method, "filter": dataclasses.asdict(filt),
             "targets": np.asarray(targets, np.float64), "class_values": np.asarray(class_values, np.float64),
             "class_value_mode": class_value_mode, "units": units, "sensors": list(sensors),
             "pin_counts": [int(n) for n in pin_counts], "train_attachments": names,
             "train_files": [str(p) for p in train], **(extra or {})})
+        for name, p in zip(names, train, strict=True):
+            self.attach(name, p, "application/x-npz")
 
     def step(self, step: Step, *, units: str, pin_counts: Sequence[int] | None = None,
              sensors: Sequence[str] = ()) -> None:

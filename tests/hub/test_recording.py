@@ -4,6 +4,7 @@ estimates, bad files are one line and exit 2, the daemon's folder stays within i
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import os
 import shutil
@@ -182,6 +183,17 @@ def test_an_offline_run_replays_to_the_same_estimates_and_the_cli_says_so(tmp_pa
     assert out.commands_replayed.tolist() == res["commands"]
     assert hub_main(["replay", str(path)]) == 0
     assert "25 offline moves with paper: the same estimates" in capsys.readouterr().out
+    # cut off by a crash: the moves of its complete chunks replay alike, and replay says so
+    small = dataclasses.replace(cfg, record=RecordSection(chunk_kib=4))
+    chunked = tmp_path / "chunked.mcap"
+    manipulate_offline_task(small, "paper", tr, te, names=train, test_names=test, seed=3, moves=25, record=chunked)
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(chunked.read_bytes()[: chunked.stat().st_size - 12_000])  # in the moves' frames
+    part = replay(read_recording(cut))
+    assert not part.complete and 0 < part.recorded.size < 25 and part.same
+    assert part.replayed.tolist() == res["estimates"][: part.recorded.size]
+    assert hub_main(["replay", str(cut)]) == 0
+    assert "the recording ends early" in capsys.readouterr().out
     # the command line records beside its outputs unless told not to
     m2 = str(REPO / "deploy" / "rigs" / "m2" / "hub.toml")
     for out, extra in ((tmp_path / "cli", []), (tmp_path / "bare", ["--no-record"])):
