@@ -121,9 +121,9 @@ class RecordSection:
     """MCAP recordings of runs (:mod:`inhand.hub.recording`, docs/recording.md).
 
     ``enabled``: every collect and manipulation records one file (the command line's
-    ``--no-record`` skips it). ``chunk_kib``: the MCAP chunk size, and ``flush_s``: the
-    longest a message waits before its chunk is written out; a recording cut off by a crash is
-    readable up to its last complete chunk, so these bound what a crash loses. ``max_files``
+    ``--no-record`` skips it). ``chunk_kib``: the MCAP chunk size; ``flush_s``: the first
+    message written this long after the last chunk closed closes one too. A recording cut off
+    by a crash is readable up to its last complete chunk, so these bound what it loses. ``max_files``
     and ``max_bytes``: the daemon keeps at most this many recordings and bytes in its
     ``recordings/`` folder, deleting the oldest first (0: no bound).
     """
