@@ -16,8 +16,9 @@ says why this library). What goes in (the channels: :mod:`inhand.hub.recording.s
 Crash safety: the file is written unbuffered, so every chunk the writer completes is in the
 operating system at once; a chunk closes at ``[record] chunk_kib``, or with the first message
 written ``flush_s`` after the last one closed. A recording cut off by a crash is readable up
-to its last complete chunk (the ``mcap`` reader reads it in file order). A recording never takes its run down: a write that
-fails (disk full) is logged once and ends the recording, the run goes on.
+to its last complete chunk (the ``mcap`` reader reads it in file order). A recording never
+takes its run down: a write that fails (disk full) is logged once and ends the recording, the
+run goes on.
 """
 
 from __future__ import annotations
