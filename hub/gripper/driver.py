@@ -86,6 +86,7 @@ class ServoGripper(PlanEngine, Gripper):
         self._present: dict[str, int] = {}
         self._polled_at = -math.inf  # monotonic s of the last sync read of every servo's position
         self._last_servos: tuple[int, dict[str, ServoState]] | None = None  # see last_servos()
+        self._last_poll = None  # (wall clock ns, readings) of that read: what a recording writes
         # the torque register as this driver last wrote or read it (raw), by role; forgotten
         # whenever it may have changed behind the driver's back (connect, a reboot, a bus error)
         self._torque_set: dict[str, int] = {}
