@@ -12,7 +12,9 @@ one, train/val/test as published, one frame per decision.
 Imports use the default detection and tracking unless ``--tracking`` (and, for the 331-pin set,
 ``--min-area-ratio``) say otherwise; each split is imported once and relabelled per label. Figures:
 the Monte Carlo mean error (``--iterations`` decisions per class, seed 1), the ratio improved /
-papers', and the improved method's calibration (ECE; NLL in nats) beside the papers'. Time:
+papers', and the methods' calibration (ECE) beside the papers'. ``improved-knn`` is the improved
+method voting with the nearest training frames (:mod:`inhand.hub.perception.neighbours`); its
+settings were chosen on the 331-pin set's ``val/`` alone, so its ``test/`` figures are its first. Time:
 import and fit per set (clock: ``time.perf_counter``, this process).
 
     .venv/bin/python -m bench.real_data [--iterations 300] [--tracking chain|aligned] [--sets 127,331]
@@ -43,7 +45,7 @@ from inhand.hub.perception.validate import monte_carlo
 REPO = Path(__file__).resolve().parents[1]
 LABELS_331 = {"pose_z": "mm", "pose_Rx": "deg", "pose_Ry": "deg"}
 LABELS_127 = {"pose_2": "mm", "pose_6": "deg"}
-METHODS = ("paper", "improved")
+METHODS = ("paper", "improved", "improved-knn")
 # Where pose_z's error lies: the 331-pin set's tap depth in bands, mm (printed per method).
 DEPTH_BANDS = {"0.5-2 mm": (0.5, 2.0), "2-4 mm": (2.0, 4.0), "4-6 mm": (4.0, 6.1)}
 
@@ -156,18 +158,21 @@ def main() -> None:
         sets["tactip-331-franka"] = _franka(root, args.iterations, args.tracking,
                                             DetectParams(min_area_ratio=args.min_area_ratio), variants)
     print(f"{'set':22s} {'label':8s} {'split':5s} {'paper':>9s} {'improved':>9s} {'ratio':>6s} "
-          f"{'ECE p/i':>11s} {'NLL p/i':>13s} {'pins':>5s} {'seen':>6s}")
-    ratios = {}
+          f"{'imp-knn':>9s} {'ratio':>6s} {'ECE p/i/k':>17s} {'pins':>5s} {'seen':>6s}")
+    ratios, knn_ratios = {}, {}
     for set_name, labels in sets.items():
         for label, r in labels.items():
             assert isinstance(r, dict)
             for split in ("val", "test"):
                 p, i = r["scores"]["paper"][split], r["scores"]["improved"][split]
-                ratio = i["mean_error"] / p["mean_error"]
+                k = r["scores"]["improved-knn"][split]
+                ratio, kratio = i["mean_error"] / p["mean_error"], k["mean_error"] / p["mean_error"]
                 ratios[f"{set_name}/{label}/{split}"] = round(ratio, 4)
+                knn_ratios[f"{set_name}/{label}/{split}"] = round(kratio, 4)
                 print(f"{set_name:22s} {label:8s} {split:5s} {p['mean_error']:7.3f}{r['units']:>2s} "
-                      f"{i['mean_error']:7.3f}{r['units']:>2s} {ratio:6.2f} {p['ece']:5.3f}/{i['ece']:5.3f} "
-                      f"{p['nll']:6.2f}/{i['nll']:6.2f} {r['pins']:5d} {100 * r['seen']:5.1f}%")
+                      f"{i['mean_error']:7.3f}{r['units']:>2s} {ratio:6.2f} {k['mean_error']:7.3f}{r['units']:>2s} "
+                      f"{kratio:6.2f} {p['ece']:5.3f}/{i['ece']:5.3f}/{k['ece']:5.3f} "
+                      f"{r['pins']:5d} {100 * r['seen']:5.1f}%")
     franka = sets.get("tactip-331-franka", {}).get("pose_z")
     if isinstance(franka, dict):
         print(f"\ntactip-331-franka pose_z by depth band, val (mm): {'method':18s} {'all':>7s} "
@@ -177,12 +182,15 @@ def main() -> None:
             print(f"{'':47s} {name:18s} {v['mean_error']:7.3f} "
                   + " ".join(f"{v['region ' + b]:9.3f}" for b in DEPTH_BANDS))
     test_ratios = {k: v for k, v in ratios.items() if k.endswith("/test")}
+    knn_test = {k: v for k, v in knn_ratios.items() if k.endswith("/test")}
     summary = {
         "iterations": args.iterations, "tracking": args.tracking, "frames_per_decision": 1,
         "min_area_ratio_331": args.min_area_ratio,
         "sets": json.loads(json.dumps(sets, default=float)),
         "ratio_improved_to_paper": ratios,
-        "goal_0.6x_on_every_test_label": all(v <= 0.6 for v in test_ratios.values()),
+        "ratio_improved_knn_to_paper": knn_ratios,
+        "goal_0.6x_on_every_test_label": {"improved": all(v <= 0.6 for v in test_ratios.values()),
+                                          "improved-knn": all(v <= 0.6 for v in knn_test.values())},
     }
     print(json.dumps(summary))
 

@@ -66,6 +66,7 @@ from inhand.hub.perception.method import (  # noqa: F401 - the interface is re-e
     parabola_index,
     softmax,
 )
+from inhand.hub.perception.neighbours import NeighbourMethod, ProductMethod
 
 log = logging.getLogger(__name__)
 
@@ -386,6 +387,13 @@ METHODS: dict[str, Callable[[], BaseMethod]] = {
     "improved": _named("improved", lambda: GaussianMethod(
         components=LDA_COMPONENTS, covariance="shrunk", move_covariance=True, smooth_means="auto",
         estimator="parabola", calibrate=True)),
+    # The improved method (on more principal components) and the nearest training frames
+    # voting together (inhand.hub.perception.neighbours): for real taps whose looks the label
+    # does not fix (an unnamed tilt and shear). Chosen on the 331-pin set's val/ split.
+    "improved-knn": _named("improved-knn", lambda: ProductMethod(parts=(
+        (GaussianMethod(components=2 * LDA_COMPONENTS, covariance="shrunk", move_covariance=True,
+                        smooth_means="auto", estimator="parabola", calibrate=True), 1.0),
+        (NeighbourMethod(k=5, width=3.0, estimator="parabola", calibrate=True), 0.5)), estimator="parabola")),
 }
 
 
