@@ -33,6 +33,8 @@ from typing import Literal
 import cv2
 import numpy as np
 
+from inhand.twin.render_camera import PinLooks, draw_pin_looks, erf, finish, pin_patches
+
 log = logging.getLogger(__name__)
 
 __all__ = [
@@ -77,6 +79,22 @@ class RenderParams:
 
     ``binarise``: output an adaptive-threshold binary image (0/255) like the published
     TacTip datasets instead of the grey frame.
+
+    What real cameras and real pins add (all off by default; see :mod:`inhand.twin.render_camera`,
+    which also defines the true centre: the geometric centre of the pin's projected disk).
+    Per pin, drawn once per sensor from the renderer's seed: ``pin_radius_spread`` and
+    ``pin_level_spread``, relative standard deviations of radius and brightness;
+    ``pin_ellipticity``, standard deviation of a pin's own ellipticity (a - b) / (a + b);
+    ``pin_profile`` (-0.9..0.9) and ``pin_profile_spread``: 0 a flat top, > 0 a brighter
+    middle (Gaussian-like), < 0 ring-lit (a darker middle). Over the field:
+    ``pin_foreshorten``, the radial ellipticity at the window's rim (a tilted pin seen through
+    the fisheye), ``blur_edge`` (px), extra defocus blur at the rim (growing as radius²);
+    ``pin_shading``, a brightness gradient across each pin towards the rim's LEDs, fraction per
+    pin radius (this one moves the light off the true centre, by ~ shading * radius / 4 px).
+    Sensor and processing: ``shot_noise`` (grey levels per photo-electron: the noise variance
+    grows by this times the signal), ``gamma`` (tone curve exponent, 1 linear), ``jpeg_quality``
+    (0 off, else 5..100). Scene: ``glint_size`` (relative size of the glints), ``glint_phase``
+    (where on the rim the first glint sits, fraction of a turn between two glints).
     """
 
     width: int = 640
@@ -96,6 +114,19 @@ class RenderParams:
     jitter_px: float = 0.08
     micro_move_px: float = 0.05
     binarise: bool = False
+    pin_radius_spread: float = 0.0
+    pin_level_spread: float = 0.0
+    pin_ellipticity: float = 0.0
+    pin_profile: float = 0.0
+    pin_profile_spread: float = 0.0
+    pin_foreshorten: float = 0.0
+    pin_shading: float = 0.0
+    blur_edge: float = 0.0
+    shot_noise: float = 0.0
+    gamma: float = 1.0
+    jpeg_quality: int = 0
+    glint_size: float = 1.0
+    glint_phase: float = 0.0
 
     def __post_init__(self) -> None:
         def bad(name: str, why: str) -> ValueError:
@@ -123,6 +154,18 @@ class RenderParams:
             "exposure": (0.01, 20.0),
             "jitter_px": (0.0, 50.0),
             "micro_move_px": (0.0, 50.0),
+            "pin_radius_spread": (0.0, 0.5),
+            "pin_level_spread": (0.0, 0.5),
+            "pin_ellipticity": (0.0, 0.5),
+            "pin_profile": (-0.9, 0.9),
+            "pin_profile_spread": (0.0, 0.9),
+            "pin_foreshorten": (0.0, 0.6),
+            "pin_shading": (0.0, 0.5),
+            "blur_edge": (0.0, 10.0),
+            "shot_noise": (0.0, 10.0),
+            "gamma": (0.3, 3.0),
+            "glint_size": (0.1, 5.0),
+            "glint_phase": (0.0, 1.0),
         }
         for name, (lo, hi) in floats.items():
             v = getattr(self, name)
@@ -133,6 +176,9 @@ class RenderParams:
             object.__setattr__(self, name, float(v))
         if isinstance(self.glints, bool) or not isinstance(self.glints, int) or not 0 <= self.glints <= 64:
             raise bad("glints", "must be an integer in 0..64")
+        q = self.jpeg_quality
+        if isinstance(q, bool) or not isinstance(q, int) or not (q == 0 or 5 <= q <= 100):
+            raise bad("jpeg_quality", "must be 0 (no JPEG) or an integer quality in 5..100")
         for name in ("surround", "binarise"):
             if not isinstance(getattr(self, name), bool):
                 raise bad(name, "must be true or false")
@@ -142,6 +188,13 @@ class RenderParams:
     def replace(self, **changes: object) -> RenderParams:
         """A copy with some fields changed (validated again)."""
         return dataclasses.replace(self, **changes)  # type: ignore[arg-type]
+
+    @property
+    def pins_differ(self) -> bool:
+        """True when pins are drawn one by one with their own looks (any per-pin or
+        over-the-field effect on), False for identical discs (the fast path)."""
+        return any((self.pin_radius_spread, self.pin_level_spread, self.pin_ellipticity, self.pin_profile,
+                    self.pin_profile_spread, self.pin_foreshorten, self.pin_shading, self.blur_edge))
 
 
 def window_geometry(params: RenderParams) -> tuple[float, float, float, float]:
@@ -169,11 +222,6 @@ class RenderedFrame:
     truth: np.ndarray
 
 
-def _erf(x: np.ndarray) -> np.ndarray:
-    """erf(x) to ~4e-4 (tanh form); numpy has no erf and the edge does not need scipy."""
-    return np.tanh(x * (1.1283792 + 0.0894 * x * x))
-
-
 class FrameRenderer:
     """Renders pin positions into camera frames; deterministic for a given seed and call order.
 
@@ -189,6 +237,14 @@ class FrameRenderer:
         # 0.5*erfc((d - r) / (sqrt(2) * s)) -- exact for r >> s, close enough below.
         self._s = math.hypot(params.blur_sigma, _EDGE_PX)
         self._half = int(math.ceil(params.pin_radius + 3.0 * self._s + 1.0))
+        if params.pins_differ:
+            # room for the largest, most elongated, most blurred pin
+            # (radius up to 1.6x, ellipticity up to 0.6: semi-major axis up to 2x the radius)
+            big_r = params.pin_radius * (1.6 if params.pin_radius_spread else 1.0)
+            big_r *= 2.0 if params.pin_ellipticity or params.pin_foreshorten else 1.0
+            big_s = math.hypot(params.blur_sigma + params.blur_edge, _EDGE_PX)
+            self._half = int(math.ceil(big_r + 3.0 * big_s + 1.0))
+        self._looks: PinLooks | None = None
         self._offs = np.arange(-self._half, self._half + 1, dtype=np.int64)
         inside = params.background_level
         self._amp = (params.pin_level - inside) * params.exposure
@@ -227,7 +283,7 @@ class FrameRenderer:
             ox, oy = xx - gx, yy - gy
             t = ox * tx + oy * ty
             n = -ox * ty + oy * tx
-            a, b = 0.07 * scale, 0.025 * scale
+            a, b = 0.07 * scale * p.glint_size, 0.025 * scale * p.glint_size
             base = np.maximum(base, 255.0 * np.exp(-0.5 * ((t / a) ** 2 + (n / b) ** 2)))
         if p.blur_sigma > 0:
             base = cv2.GaussianBlur(base.astype(np.float32), (0, 0), p.blur_sigma)
@@ -241,7 +297,7 @@ class FrameRenderer:
         cx, cy, hw, hh = window_geometry(p)
         sites = []
         for k in range(p.glints):
-            frac = (k + 0.5) / p.glints
+            frac = (k + 0.5 + p.glint_phase) / p.glints % 1.0
             if p.window == "circle":
                 ang = 2.0 * math.pi * frac
                 sites.append((cx + hw * math.cos(ang), cy + hw * math.sin(ang),
@@ -277,15 +333,7 @@ class FrameRenderer:
         img = self._base.copy()
         if n:
             img += self._pin_layer(truth)
-        if p.noise_sigma > 0:
-            # OpenCV's generator is ~4x faster than numpy's normal here and thread-local,
-            # so seeding it from our generator keeps frames deterministic per seed.
-            noise = np.empty_like(img)
-            cv2.setRNGSeed(int(self._rng.integers(0, 2**31 - 1)))
-            cv2.randn(noise, np.zeros(1), np.full(1, p.noise_sigma))
-            img += noise
-        np.clip(img, 0.0, 255.0, out=img)
-        image: np.ndarray = (img + 0.5).astype(np.uint8)
+        image = finish(img, self._rng, p.noise_sigma, p.shot_noise, p.gamma, p.jpeg_quality)
         if p.binarise:
             image = cv2.adaptiveThreshold(
                 cv2.GaussianBlur(image, (3, 3), 0), 255, cv2.ADAPTIVE_THRESH_MEAN_C,
@@ -304,18 +352,42 @@ class FrameRenderer:
             return np.zeros((h, w), np.float32)
         ix = np.floor(x).astype(np.int64)
         iy = np.floor(y).astype(np.int64)
+        vx = np.clip(ix, 0, w - 1)
+        vy = np.clip(iy, 0, h - 1)
+        if p.pins_differ:
+            looks = self._pin_looks(keep)
+            cx, cy, hw, _ = window_geometry(p)
+            gx, gy, vals = pin_patches(np.stack([x, y], axis=1), looks, self._offs, (cx, cy), hw,
+                                       p.blur_sigma, p.blur_edge, _EDGE_PX, p.pin_foreshorten, p.pin_shading)
+            vals *= (self._amp * self._vig[vy, vx]).astype(np.float32)[:, None, None]
+            return self._splat(gx, gy, vals)
         gx = ix[:, None] + self._offs[None, :]  # (N, P) pixel columns
         gy = iy[:, None] + self._offs[None, :]  # (N, P) pixel rows
         dx = (gx - x[:, None]).astype(np.float32)
         dy = (gy - y[:, None]).astype(np.float32)
         d = np.sqrt(dy[:, :, None] ** 2 + dx[:, None, :] ** 2)  # (N, P, P) [pin, row, col]
         k = np.float32(1.0 / (math.sqrt(2.0) * self._s))
-        prof = 0.5 - 0.5 * _erf((d - np.float32(p.pin_radius)) * k)
+        prof = 0.5 - 0.5 * erf((d - np.float32(p.pin_radius)) * k)
         # Vignetting at each pin's centre (pins are small against its scale).
-        vx = np.clip(ix, 0, w - 1)
-        vy = np.clip(iy, 0, h - 1)
         amp = (self._amp * self._vig[vy, vx]).astype(np.float32)
         vals = prof * amp[:, None, None]
+        return self._splat(gx, gy, vals)
+
+    def _pin_looks(self, keep: np.ndarray) -> PinLooks:
+        """The looks of the pins kept (``keep``: (N,) bool over the input pins), drawn once per
+        pin count from the renderer's generator."""
+        p = self.params
+        n = keep.size
+        if self._looks is None or self._looks.radius.size != n:
+            self._looks = draw_pin_looks(self._rng, n, p.pin_radius, p.pin_radius_spread, p.pin_level_spread,
+                                         p.pin_ellipticity, p.pin_profile, p.pin_profile_spread)
+        lk = self._looks
+        return PinLooks(lk.radius[keep], lk.level[keep], lk.e1[keep], lk.e2[keep], lk.profile[keep])
+
+    def _splat(self, gx: np.ndarray, gy: np.ndarray, vals: np.ndarray) -> np.ndarray:
+        """Patches ``vals`` (N, P, P) at columns ``gx`` and rows ``gy`` (N, P) summed into an
+        (H, W) float32 layer; pixels outside the image dropped."""
+        h, w = self.params.height, self.params.width
         okx = (gx >= 0) & (gx < w)
         oky = (gy >= 0) & (gy < h)
         ok = oky[:, :, None] & okx[:, None, :]
