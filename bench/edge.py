@@ -24,9 +24,15 @@ Accuracy, against the renderer's ground truth: detection recall, precision and c
 pin-frames reported at their true pin (within 0.5 px: "right"), at another pin's or a
 wrong blob ("wrong": identity lost), or not seen.
 
-    .venv/bin/python -m bench.edge [--repeats 5]
+Then the unkind table (``bench.edge_unkind``): the same detector on seeded camera variations
+it was not tuned on (``inhand.twin.render_vary``: pin size and shape, defocus, vignetting and
+exposure, bright surround and glints, sensor noise, JPEG, small pins, a square layout, all at
+once), per row recall, precision, median and p95 centre error and the time ratio ours /
+papers'; held-out seeds unless ``--dev`` (the seeds to tune on). ``--quick``: fewer draws.
 
-Prints a table, then one JSON object on the last line.
+    .venv/bin/python -m bench.edge [--repeats 5] [--quick] [--dev] [--only kind|unkind]
+
+Prints the tables, then one JSON object on the last line.
 """
 
 from __future__ import annotations
@@ -42,6 +48,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 from scipy.spatial import cKDTree
 
+from bench import edge_unkind
 from inhand.edge.detect import PinDetector
 from inhand.edge.track import PinTracker, reference_from_frames
 from inhand.experiments.baseline_detector import BaselineDetector, BaselineParams, BaselineTracker
@@ -192,9 +199,31 @@ def run_scene(name: str, repeats: int) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--quick", action="store_true", help="2 sensors x 4 frames per variation, 2 repeats")
+    ap.add_argument("--dev", action="store_true", help="the unkind rows on the dev seeds (to tune on)")
+    ap.add_argument("--only", choices=("kind", "unkind"), help="run one of the two parts")
     args = ap.parse_args()
     cv2.setNumThreads(1)
-    results = {name: run_scene(name, args.repeats) for name in SCENES}
+    repeats = 2 if args.quick else args.repeats
+    summary: dict = {"clock": "time.perf_counter, one thread (cv2.setNumThreads(1)), best of "
+                              f"{repeats} interleaved repeats"}
+    if args.only != "unkind":
+        summary |= kind_part(repeats)
+    if args.only != "kind":
+        draws, frames = (2, 4) if args.quick else (6, 6)
+        rows = edge_unkind.run(draws, frames, min(repeats, 3), args.dev)
+        summary["unkind_seeds"] = "dev" if args.dev else "held-out"
+        summary["unkind"] = {n: {k: (round(v, 4) if isinstance(v, float) else v) for k, v in r.items()
+                                 if k not in ("ours", "baseline")}
+                             | {w: {k: round(v, 4) for k, v in r[w].items()} for w in ("ours", "baseline")}
+                             for n, r in rows.items()}
+        summary["unkind_goal"] = edge_unkind.print_table(rows)
+    print(json.dumps(summary))
+
+
+def kind_part(repeats: int) -> dict:
+    """The twin's own frames: the time and accuracy table; its summary."""
+    results = {name: run_scene(name, repeats) for name in SCENES}
     print(f"{'scene':20s} {'pipeline':9s} {'ms/frame':>9s} {'fps':>7s} {'recall':>7s} {'prec':>7s} "
           f"{'med px':>7s} {'p95 px':>7s} {'right':>7s} {'wrong':>7s} {'unseen':>7s}")
     for name, r in results.items():
@@ -206,9 +235,7 @@ def main() -> None:
         print(f"{'':20s} ours / baseline time: {r['ratio']:.2f}; baseline cropped to the window "
               f"first: {r['baseline_cropped_ms']:.3f} ms/frame, ours / that: {r['ratio_cropped']:.2f}")
     big = [r for n, r in results.items() if n.startswith("640x480")]
-    summary = {
-        "clock": "time.perf_counter, one thread (cv2.setNumThreads(1)), best of "
-                 f"{args.repeats} interleaved repeats",
+    return {
         "scenes": {n: {k: (round(v, 4) if isinstance(v, float) else v) for k, v in r.items()
                        if k not in ("ours", "baseline")}
                    | {"ours": {k: round(v, 4) for k, v in r["ours"].items()},
@@ -221,7 +248,6 @@ def main() -> None:
             and r["ours"]["median_err_px"] <= r["baseline"]["median_err_px"] for r in results.values()
         ),
     }
-    print(json.dumps(summary))
 
 
 if __name__ == "__main__":
