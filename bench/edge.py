@@ -199,7 +199,7 @@ def run_scene(name: str, repeats: int) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--repeats", type=int, default=5)
-    ap.add_argument("--quick", action="store_true", help="2 sensors x 4 frames per variation, 2 repeats")
+    ap.add_argument("--quick", action="store_true", help="2 sensors x 8 frames per variation (not 6 x 20), 2 repeats")
     ap.add_argument("--dev", action="store_true", help="the unkind rows on the dev seeds (to tune on)")
     ap.add_argument("--only", choices=("kind", "unkind"), help="run one of the two parts")
     args = ap.parse_args()
@@ -210,7 +210,7 @@ def main() -> None:
     if args.only != "unkind":
         summary |= kind_part(repeats)
     if args.only != "kind":
-        draws, frames = (2, 4) if args.quick else (6, 6)
+        draws, frames = (2, 8) if args.quick else (6, 20)
         rows = edge_unkind.run(draws, frames, min(repeats, 3), args.dev)
         summary["unkind_seeds"] = "dev" if args.dev else "held-out"
         summary["unkind"] = {n: {k: (round(v, 4) if isinstance(v, float) else v) for k, v in r.items()

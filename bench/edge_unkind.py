@@ -3,8 +3,9 @@
 Each row of :data:`inhand.twin.render_vary.VARIATIONS` is a set of seeded sensors (``draws``
 per row; seeds from ``HELD_OUT_SEED``, or from ``DEV_SEED`` with ``--dev``): per sensor a
 fisheye dome of 127/331 pins (or a square grid) and camera parameters drawn from the row's
-ranges, rendered at rest (3 frames: the tracker's reference) and then under ``frames`` presses
-at seeded places, depths and shears. On every frame, against the renderer's truth (the
+ranges, rendered at rest (3 frames: the tracker's reference) and then through ``frames``
+frames of a press at a seeded place, depth and shear, ramped in over a quarter of them and
+then rolled 10 mm in a seeded direction. On every frame, against the renderer's truth (the
 geometric centres of the pins' projected disks): recall, precision and centre error (blobs
 matched one-to-one within 1.5 px; median and 95th percentile over all pins of the row), for
 ``inhand.edge.detect.PinDetector`` with its defaults (a new one per sensor: a new camera) and
@@ -34,9 +35,16 @@ def sensor_frames(variation: Variation, seed: int, frames: int) -> tuple[list, l
     renderer = FrameRenderer(params, seed=seed)
     rest = [renderer.render(model.rest_pins_px()).image for _ in range(3)]
     images, truths = [], []
-    for _ in range(frames):
-        state = ContactState((float(rng.uniform(-9, 9)), float(rng.uniform(-9, 9))), float(rng.uniform(0.3, 2.5)),
-                             (6.0, 6.0), shear_mm=float(rng.uniform(-0.8, 0.8)))
+    # a press at a seeded place ramps in over a quarter of the frames, then rolls on
+    start = rng.uniform(-8.0, 8.0, 2)
+    heading = rng.uniform(0.0, 2.0 * np.pi)
+    depth, shear = float(rng.uniform(1.0, 2.5)), float(rng.uniform(-0.8, 0.8))
+    ramp = max(frames // 4, 1)
+    for i in range(frames):
+        travel = 10.0 * max(i - ramp, 0) / max(frames - ramp, 1)
+        x, y = start + travel * np.array([np.cos(heading), np.sin(heading)])
+        scale = min((i + 1) / ramp, 1.0)
+        state = ContactState((float(x), float(y)), depth * scale, (6.0, 6.0), shear_mm=shear * scale)
         f = renderer.render(model.pins_px(state))
         images.append(f.image)
         truths.append(f.truth)

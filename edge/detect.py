@@ -16,8 +16,10 @@ Pipeline per frame (everything that does not depend on the frame is computed onc
    (intensity-weighted) second moments and the ratio of those moments look like a pin and
    they do not touch the edge of the region of interest (rim, glints) or of the frame;
 5. sub-pixel centres: each blob's centroid weighted by its flattened intensity above the
-   threshold, so that the weight falls to zero at the blob's edge and pixels flickering in
-   and out of the blob do not move its centre.
+   threshold (the weight falls to zero at the blob's edge, so pixels flickering in and out of
+   the blob do not move it), then (``centre = "refine"``) refined on the flattened frame, skirt
+   included, by a smooth window iterated to its fixed point (:mod:`inhand.edge.centre`): the
+   centre of symmetry of the pin's light, whatever the threshold, the pin's size and profile.
 
 Coordinates are image pixels, x to the right (column) and y down (row), with the centre of
 pixel (row i, column j) at (x, y) = (j, i), as in OpenCV.
@@ -33,6 +35,7 @@ import cv2
 import numpy as np
 
 from inhand.common.config import setting
+from inhand.edge.centre import refine_centres
 
 log = logging.getLogger(__name__)
 
@@ -67,6 +70,11 @@ class DetectParams:
     ``min_area_ratio``: a blob is a pin only if its area is at least this fraction of the
     median area of the frame's other pins (the pins of one sensor are of a size; fragments of
     glare on a rim are far smaller); 0: off.
+
+    Centres. ``centre``: ``"refine"`` (the threshold-weighted centroid refined by
+    ``centre_steps`` steps of a windowed centroid on the flattened frame, window radius the
+    blob's equivalent radius + ``centre_margin`` px; see :mod:`inhand.edge.centre`) or
+    ``"threshold"`` (the threshold-weighted centroid alone).
     """
 
     roi: Literal["auto", "circle", "none"] = "auto"
@@ -85,6 +93,9 @@ class DetectParams:
     min_inertia: float = setting(0.3, lo=0.0, hi=1.0)
     min_area_ratio: float = setting(0.0, lo=0.0, hi=1.0)
     reject_edge: bool = True
+    centre: Literal["refine", "threshold"] = "refine"
+    centre_margin: float = setting(1.5, lo=0.0, hi=20.0)
+    centre_steps: int = setting(1, lo=0, hi=20)
 
     def __post_init__(self) -> None:
         if self.min_area > self.max_area:
@@ -384,6 +395,8 @@ class PinDetector:
         _, binary = cv2.threshold(flat, t, 1, cv2.THRESH_BINARY)
         n, labels = cv2.connectedComponentsWithAlgorithm(binary, 8, s.label_type, cv2.CCL_SPAGHETTI)
         centres, areas, keep = self._blobs(s, flat, binary, labels, n, float(t))
+        if p.centre == "refine":
+            centres = refine_centres(flat, centres, areas, p.centre_margin, p.centre_steps)
         det_stats = DetectStats(float(t), n - 1, n - 1 - len(areas), s.window)
         if s.x0 or s.y0:
             centres += np.array([s.x0, s.y0], np.float32)
