@@ -58,9 +58,13 @@ class DetectParams:
     square (larger than a pin), re-estimated every ``background_every`` frames; ``"blur"``
     subtracts a ``flatten_size`` px box blur of every frame; ``"none"`` (binarised frames).
 
-    Threshold. ``threshold``: ``"otsu"`` (Otsu's level on the flattened window, never below
-    ``min_level``; with ``"open"``, estimated with the background) or ``"fixed"`` at
-    ``level`` grey levels above the background.
+    Threshold. ``threshold``: ``"otsu"`` (``otsu_scale`` times Otsu's level on the flattened
+    window, never below ``min_level``; with ``"open"``, estimated with the background) or
+    ``"fixed"`` at ``level`` grey levels above the background. Otsu's level splits the pins'
+    light from the background about halfway up a typical pin, so pins much dimmer than the
+    others (paint, a corner's vignetting, a dim exposure) and tiny pins fall below it or keep
+    too few pixels: ``otsu_scale`` < 1 keeps them (0.6: chosen on the dev seeds of
+    ``bench.edge``'s unkind table). Binary frames are split the same at any level.
 
     Shape. A blob is a pin when its area is ``min_area..max_area`` px², it fills at least
     ``min_fill`` of the ellipse of its (intensity-weighted) second moments (1 for an even
@@ -87,6 +91,7 @@ class DetectParams:
     threshold: Literal["otsu", "fixed"] = "otsu"
     level: float = setting(30.0, lo=0.0, hi=254.0)
     min_level: float = setting(8.0, lo=0.0, hi=254.0)
+    otsu_scale: float = setting(0.6, lo=0.05, hi=2.0)
     min_area: int = setting(5, lo=1, hi=100000)
     max_area: int = setting(600, lo=1, hi=1000000)
     min_fill: float = setting(0.6, lo=0.0, hi=1.0)
@@ -340,7 +345,7 @@ class _Setup:
             return params.level
         # Otsu's level from 1/16 of the pixels: the histogram is as good, far cheaper.
         t, _ = cv2.threshold(flat[::4, ::4].copy(), 0, 1, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
-        return max(float(t), params.min_level)
+        return max(float(t) * params.otsu_scale, params.min_level)
 
 
 class PinDetector:

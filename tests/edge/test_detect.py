@@ -145,7 +145,8 @@ def test_centres_equal_a_naive_per_blob_loop(rng: np.random.Generator) -> None:
     params = TACTIP_640.replace(noise_sigma=5.0)
     pins = layout_for(params, 127) + rng.normal(0, 1.0, (127, 2))
     frame = FrameRenderer(params, seed=2).render(pins)
-    p = DetectParams(flatten="blur", threshold="fixed", level=40.0, min_fill=0.0, min_inertia=0.0)
+    p = DetectParams(flatten="blur", threshold="fixed", level=40.0, min_fill=0.0, min_inertia=0.0,
+                     centre="threshold")
     det = PinDetector(p).detect(frame.image)
     # The same pipeline written plainly: one blob at a time.
     grey = frame.image.astype(np.int32)
