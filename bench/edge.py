@@ -30,7 +30,7 @@ exposure, bright surround and glints, sensor noise, JPEG, small pins, a square l
 once), per row recall, precision, median and p95 centre error and the time ratio ours /
 papers'; held-out seeds unless ``--dev`` (the seeds to tune on). ``--quick``: fewer draws.
 
-    .venv/bin/python -m bench.edge [--repeats 5] [--quick] [--dev] [--only kind|unkind]
+    .venv/bin/python -m bench.edge [--repeats 5] [--quick] [--dev] [--only kind|unkind] [--detect K=V,...]
 
 Prints the tables, then one JSON object on the last line.
 """
@@ -49,7 +49,8 @@ from scipy.optimize import linear_sum_assignment
 from scipy.spatial import cKDTree
 
 from bench import edge_unkind
-from inhand.edge.detect import PinDetector
+from inhand.edge.detect import DetectParams, PinDetector
+from inhand.common.config import from_dict
 from inhand.edge.track import PinTracker, reference_from_frames
 from inhand.experiments.baseline_detector import BaselineDetector, BaselineParams, BaselineTracker
 from inhand.twin.contact import ContactState
@@ -58,6 +59,8 @@ from inhand.twin.optics import tactip_model
 from inhand.twin.render import TACTIP331_640, TACTIP_640, FrameRenderer, RenderParams
 
 REPO = Path(__file__).resolve().parents[1]
+#: The detector's settings for "ours" (``--detect``: defaults changed, e.g. to compare).
+DETECT = [DetectParams()]
 
 SCENES = {
     "640x480, 127 pins": (127, 640, 480, TACTIP_640),
@@ -133,10 +136,10 @@ def run_scene(name: str, repeats: int) -> dict:
     rest_truth = truths[0]
 
     # ours: built once per camera (window search, masks, smoothing matrix), timed apart
-    ref = reference_from_frames([PinDetector().detect(im) for im in rest])
+    ref = reference_from_frames([PinDetector(DETECT[0]).detect(im) for im in rest])
     ours_order = cKDTree(rest_truth).query(ref)[1]
     t0 = time.perf_counter()
-    detector = PinDetector()
+    detector = PinDetector(DETECT[0])
     detector.detect(rest[0])
     tracker = PinTracker(ref)
     setup_ms = (time.perf_counter() - t0) * 1e3
@@ -202,16 +205,21 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="2 sensors x 8 frames per variation (not 6 x 20), 2 repeats")
     ap.add_argument("--dev", action="store_true", help="the unkind rows on the dev seeds (to tune on)")
     ap.add_argument("--only", choices=("kind", "unkind"), help="run one of the two parts")
+    ap.add_argument("--detect", default="", help="our detector's settings changed, e.g. "
+                    "'centre=threshold,otsu_scale=1' (the detector before the unkind frames)")
     args = ap.parse_args()
+    if args.detect:
+        changes = dict(kv.split("=", 1) for kv in args.detect.split(","))
+        DETECT[0] = from_dict(DetectParams, {k: _value(v) for k, v in changes.items()})
     cv2.setNumThreads(1)
     repeats = 2 if args.quick else args.repeats
-    summary: dict = {"clock": "time.perf_counter, one thread (cv2.setNumThreads(1)), best of "
+    summary: dict = {"detect": args.detect or "defaults", "clock": "time.perf_counter, one thread (cv2.setNumThreads(1)), best of "
                               f"{repeats} interleaved repeats"}
     if args.only != "unkind":
         summary |= kind_part(repeats)
     if args.only != "kind":
         draws, frames = (2, 8) if args.quick else (6, 20)
-        rows = edge_unkind.run(draws, frames, min(repeats, 3), args.dev)
+        rows = edge_unkind.run(draws, frames, min(repeats, 3), args.dev, DETECT[0])
         summary["unkind_seeds"] = "dev" if args.dev else "held-out"
         summary["unkind"] = {n: {k: (round(v, 4) if isinstance(v, float) else v) for k, v in r.items()
                                  if k not in ("ours", "baseline")}
@@ -219,6 +227,13 @@ def main() -> None:
                              for n, r in rows.items()}
         summary["unkind_goal"] = edge_unkind.print_table(rows)
     print(json.dumps(summary))
+
+
+def _value(text: str) -> object:
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
 
 
 def kind_part(repeats: int) -> dict:

@@ -20,7 +20,7 @@ import time
 
 import numpy as np
 
-from inhand.edge.detect import PinDetector
+from inhand.edge.detect import DetectParams, PinDetector
 from inhand.edge.track import PinTracker, reference_from_frames
 from inhand.experiments.baseline_detector import BaselineDetector, BaselineParams, BaselineTracker
 from inhand.twin.contact import ContactState
@@ -51,8 +51,9 @@ def sensor_frames(variation: Variation, seed: int, frames: int) -> tuple[list, l
     return rest, images, truths
 
 
-def run_row(name: str, draws: int, frames: int, repeats: int, dev: bool = False) -> dict:
-    """Figures of one variation row (see the module docstring)."""
+def run_row(name: str, draws: int, frames: int, repeats: int, dev: bool = False,
+            params: DetectParams | None = None) -> dict:
+    """Figures of one variation row (see the module docstring); ``params``: our detector's."""
     from bench.edge import best_level, detection_accuracy
 
     variation = VARIATIONS[name]
@@ -61,7 +62,7 @@ def run_row(name: str, draws: int, frames: int, repeats: int, dev: bool = False)
     ours_ms = base_ms = 0.0
     for seed in range(first, first + draws):
         rest, images, truths = sensor_frames(variation, seed, frames)
-        detector = PinDetector()
+        detector = PinDetector(params)
         ref = reference_from_frames([detector.detect(im) for im in rest])
         tracker = PinTracker(ref)
         level = best_level(images[0], truths[0], BaselineParams())
@@ -115,8 +116,9 @@ def run_row(name: str, draws: int, frames: int, repeats: int, dev: bool = False)
     return out
 
 
-def run(draws: int, frames: int, repeats: int, dev: bool = False) -> dict[str, dict]:
-    return {name: run_row(name, draws, frames, repeats, dev) for name in VARIATIONS}
+def run(draws: int, frames: int, repeats: int, dev: bool = False,
+        params: DetectParams | None = None) -> dict[str, dict]:
+    return {name: run_row(name, draws, frames, repeats, dev, params) for name in VARIATIONS}
 
 
 GOAL = {"median_err_px": 0.05, "p95_err_px": 0.15, "recall": 0.999, "precision": 0.999, "ratio": 0.5}

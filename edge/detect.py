@@ -17,9 +17,10 @@ Pipeline per frame (everything that does not depend on the frame is computed onc
    they do not touch the edge of the region of interest (rim, glints) or of the frame;
 5. sub-pixel centres: each blob's centroid weighted by its flattened intensity above the
    threshold (the weight falls to zero at the blob's edge, so pixels flickering in and out of
-   the blob do not move it), then (``centre = "refine"``) refined on the flattened frame, skirt
-   included, by a smooth window iterated to its fixed point (:mod:`inhand.edge.centre`): the
-   centre of symmetry of the pin's light, whatever the threshold, the pin's size and profile.
+   the blob do not move it); optionally (``centre = "refine"``) refined on the flattened frame,
+   skirt included, by a smooth window taken to its fixed point (:mod:`inhand.edge.centre`):
+   the centre of symmetry of the pin's light, whatever the threshold, the pin's size and
+   profile, at about half the error and 0.1-0.2 ms more per frame.
 
 Coordinates are image pixels, x to the right (column) and y down (row), with the centre of
 pixel (row i, column j) at (x, y) = (j, i), as in OpenCV.
@@ -63,8 +64,11 @@ class DetectParams:
     ``"fixed"`` at ``level`` grey levels above the background. Otsu's level splits the pins'
     light from the background about halfway up a typical pin, so pins much dimmer than the
     others (paint, a corner's vignetting, a dim exposure) and tiny pins fall below it or keep
-    too few pixels: ``otsu_scale`` < 1 keeps them (0.6: chosen on the dev seeds of
-    ``bench.edge``'s unkind table). Binary frames are split the same at any level.
+    too few pixels: ``otsu_scale`` < 1 keeps them (0.8, from the dev seeds of ``bench.edge``'s
+    unkind table; lower merges blurred neighbours). Binary frames are split the same at any
+    level. ``noise_floor``: the level is never below the flattened window's median plus this
+    many times its noise (interquartile range / 1.349), so a dim, noisy frame (whose Otsu level
+    falls into the noise) does not join its pins through the background; 0: off.
 
     Shape. A blob is a pin when its area is ``min_area..max_area`` px², it fills at least
     ``min_fill`` of the ellipse of its (intensity-weighted) second moments (1 for an even
@@ -75,10 +79,11 @@ class DetectParams:
     median area of the frame's other pins (the pins of one sensor are of a size; fragments of
     glare on a rim are far smaller); 0: off.
 
-    Centres. ``centre``: ``"refine"`` (the threshold-weighted centroid refined by
-    ``centre_steps`` steps of a windowed centroid on the flattened frame, window radius the
-    blob's equivalent radius + ``centre_margin`` px; see :mod:`inhand.edge.centre`) or
-    ``"threshold"`` (the threshold-weighted centroid alone).
+    Centres. ``centre``: ``"threshold"`` (the threshold-weighted centroid) or ``"refine"``
+    (that centroid refined by ``centre_steps`` steps of a windowed centroid on the flattened
+    frame, window radius the frame's mean blob equivalent radius + ``centre_margin`` px; see
+    :mod:`inhand.edge.centre`: about half the error, and 0.1-0.2 ms more per frame, which puts
+    the 127-pin 640x480 pipeline just above half the papers' time, so it is not the default).
     """
 
     roi: Literal["auto", "circle", "none"] = "auto"
@@ -91,14 +96,15 @@ class DetectParams:
     threshold: Literal["otsu", "fixed"] = "otsu"
     level: float = setting(30.0, lo=0.0, hi=254.0)
     min_level: float = setting(8.0, lo=0.0, hi=254.0)
-    otsu_scale: float = setting(0.6, lo=0.05, hi=2.0)
+    otsu_scale: float = setting(0.8, lo=0.05, hi=2.0)
+    noise_floor: float = setting(4.0, lo=0.0, hi=100.0)
     min_area: int = setting(5, lo=1, hi=100000)
     max_area: int = setting(600, lo=1, hi=1000000)
     min_fill: float = setting(0.6, lo=0.0, hi=1.0)
     min_inertia: float = setting(0.3, lo=0.0, hi=1.0)
     min_area_ratio: float = setting(0.0, lo=0.0, hi=1.0)
     reject_edge: bool = True
-    centre: Literal["refine", "threshold"] = "refine"
+    centre: Literal["refine", "threshold"] = "threshold"
     centre_margin: float = setting(1.5, lo=0.0, hi=20.0)
     centre_steps: int = setting(1, lo=0, hi=20)
 
@@ -328,7 +334,7 @@ class _Setup:
         and the threshold to apply to it."""
         if params.flatten == "blur":
             flat = cv2.subtract(crop, self._masked(cv2.blur(crop, (params.flatten_size,) * 2)))
-            return flat, self._threshold(params, flat)
+            return flat, self._threshold(params, flat, self.mask)
         fresh = self.frames % params.background_every == 0
         self.frames += 1
         if self.background is None or (fresh and params.flatten == "open"):
@@ -336,16 +342,26 @@ class _Setup:
         flat = cv2.subtract(crop, self.background)
         if fresh or self.level is None:
             # A static background's threshold is as static: re-estimated with it.
-            self.level = self._threshold(params, flat)
+            self.level = self._threshold(params, flat, self.mask)
         return flat, self.level
 
     @staticmethod
-    def _threshold(params: DetectParams, flat: np.ndarray) -> float:
+    def _threshold(params: DetectParams, flat: np.ndarray, mask: np.ndarray | None = None) -> float:
         if params.threshold == "fixed":
             return params.level
         # Otsu's level from 1/16 of the pixels: the histogram is as good, far cheaper.
-        t, _ = cv2.threshold(flat[::4, ::4].copy(), 0, 1, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
-        return max(float(t) * params.otsu_scale, params.min_level)
+        sub = flat[::4, ::4].copy()
+        t, _ = cv2.threshold(sub, 0, 1, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
+        level = max(float(t) * params.otsu_scale, params.min_level)
+        if params.noise_floor > 0:
+            # The flattened window is mostly background: its median and quartiles are the
+            # background's level and noise (pins are the top few per cent).
+            values = sub.ravel() if mask is None else sub[mask[::4, ::4] > 0]
+            if values.size:
+                cum = np.cumsum(np.bincount(values, minlength=256))
+                q1, q2, q3 = np.searchsorted(cum, np.array([0.25, 0.5, 0.75]) * cum[-1])
+                level = max(level, float(q2) + params.noise_floor * float(q3 - q1) / 1.349)
+        return level
 
 
 class PinDetector:

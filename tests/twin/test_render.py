@@ -214,3 +214,85 @@ def test_render_params_are_validated(change: dict, match: str) -> None:
 def test_presets_are_valid_and_distinct() -> None:
     assert TACTIP_640.window == "circle" and TACTHUMB_640.window == "rect"
     assert TACTIP331_640.pin_radius < TACTIP_640.pin_radius
+
+
+# ----------------------------------------------------------------------------- unkind cameras
+UNKIND = dict(pin_radius_spread=0.12, pin_level_spread=0.15, pin_ellipticity=0.08, pin_foreshorten=0.3,
+              pin_profile=-0.4, pin_profile_spread=0.3, blur_edge=1.0)
+
+
+def _light_centres(r: FrameRenderer, pins: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(truth, centres of each pin's light) of one frame, the pin-free frame subtracted."""
+    empty = r.render(np.zeros((0, 2))).image.astype(float)
+    frame = r.render(pins)
+    layer = frame.image.astype(float) - empty
+    out = []
+    for x, y in frame.truth:
+        x0, y0 = int(x) - 9, int(y) - 9
+        patch = layer[y0:y0 + 19, x0:x0 + 19]
+        yy, xx = np.mgrid[0:19, 0:19]
+        out.append(((patch * xx).sum() / patch.sum() + x0, (patch * yy).sum() / patch.sum() + y0))
+    return frame.truth, np.array(out)
+
+
+def test_pins_that_differ_keep_their_light_centred_on_the_truth(rng: np.random.Generator) -> None:
+    # size, brightness, ellipse, profile, defocus over the field: all point-symmetric about
+    # the true centre (the geometric centre of the projected disk)
+    p = TACTIP_640.replace(**QUIET, vignetting=0.0, **UNKIND)
+    assert p.pins_differ and not TACTIP_640.pins_differ
+    truth, light = _light_centres(FrameRenderer(p, seed=2), _scattered(rng, 40))
+    err = np.hypot(*(light - truth).T)
+    assert np.median(err) < 0.02 and err.max() < 0.08
+
+
+def test_shading_moves_the_light_off_the_true_centre(rng: np.random.Generator) -> None:
+    p = TACTIP_640.replace(**QUIET, vignetting=0.0, pin_shading=0.2)
+    truth, light = _light_centres(FrameRenderer(p, seed=2), _scattered(rng, 30))
+    cx, cy, _, _ = window_geometry(p)
+    radial = truth - [cx, cy]
+    radial /= np.linalg.norm(radial, axis=1, keepdims=True)
+    shift = ((light - truth) * radial).sum(axis=1)  # towards the rim's LEDs
+    assert np.median(shift) == pytest.approx(0.2 * 3.5 / 4, rel=0.5)
+
+
+def test_pins_that_differ_differ_and_stay_fixed_from_frame_to_frame() -> None:
+    pins, params = _tip_pins()
+    r = FrameRenderer(params.replace(**QUIET, **UNKIND), seed=4)
+    a, b = r.render(pins).image, r.render(pins).image
+    np.testing.assert_array_equal(a, b)  # a pin keeps its looks
+    peaks = [int(a[int(round(y)) - 1:int(round(y)) + 2, int(round(x)) - 1:int(round(x)) + 2].max()) for x, y in pins]
+    assert np.std(peaks) > 10  # and the pins differ from one another
+
+
+def test_shot_noise_grows_with_the_signal_and_jpeg_and_gamma_apply() -> None:
+    base = TACTIP_640.replace(**QUIET, surround=False, glints=0, vignetting=0.0)
+    noisy = FrameRenderer(base.replace(noise_sigma=1.0, shot_noise=0.5), seed=1)
+    quiet = FrameRenderer(base, seed=1).render(np.zeros((0, 2))).image.astype(float)
+    img = noisy.render(np.zeros((0, 2))).image.astype(float)
+    # variance 1 + 0.5 * signal (+ 1/12 from rounding to grey levels) wherever the light is
+    z = (img - quiet) / np.sqrt(1.0 + 0.5 * quiet + 1.0 / 12.0)
+    assert z.std() == pytest.approx(1.0, rel=0.1)
+    bright, dark = quiet > 18, quiet < 10
+    assert (img - quiet)[bright].std() > 1.5 * (img - quiet)[dark].std()
+    pins, params = _tip_pins()
+    lin = FrameRenderer(params.replace(**QUIET), seed=1).render(pins).image
+    gam = FrameRenderer(params.replace(**QUIET, gamma=0.5), seed=1).render(pins).image
+    assert gam.mean() > lin.mean() + 20  # the tone curve lifts the dark window
+    jpg = FrameRenderer(params.replace(**QUIET, jpeg_quality=60), seed=1).render(pins).image
+    assert 0 < np.abs(jpg.astype(int) - lin).mean() < 3
+
+
+@pytest.mark.parametrize(
+    ("change", "match"),
+    [
+        ({"pin_radius_spread": 0.8}, "pin_radius_spread"),
+        ({"pin_profile": -1.0}, "pin_profile"),
+        ({"gamma": 0.0}, "gamma"),
+        ({"jpeg_quality": 3}, "jpeg_quality"),
+        ({"jpeg_quality": 80.0}, "jpeg_quality"),
+        ({"glint_phase": 1.5}, "glint_phase"),
+    ],
+)
+def test_unkind_render_params_are_validated(change: dict, match: str) -> None:
+    with pytest.raises(ValueError, match=match):
+        RenderParams(**change)
