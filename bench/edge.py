@@ -49,8 +49,8 @@ from scipy.optimize import linear_sum_assignment
 from scipy.spatial import cKDTree
 
 from bench import edge_unkind
-from inhand.edge.detect import DetectParams, PinDetector
 from inhand.common.config import from_dict
+from inhand.edge.detect import DetectParams, PinDetector
 from inhand.edge.track import PinTracker, reference_from_frames
 from inhand.experiments.baseline_detector import BaselineDetector, BaselineParams, BaselineTracker
 from inhand.twin.contact import ContactState
@@ -213,7 +213,8 @@ def main() -> None:
         DETECT[0] = from_dict(DetectParams, {k: _value(v) for k, v in changes.items()})
     cv2.setNumThreads(1)
     repeats = 2 if args.quick else args.repeats
-    summary: dict = {"detect": args.detect or "defaults", "clock": "time.perf_counter, one thread (cv2.setNumThreads(1)), best of "
+    summary: dict = {"detect": args.detect or "defaults",
+                     "clock": "time.perf_counter, one thread (cv2.setNumThreads(1)), best of "
                               f"{repeats} interleaved repeats"}
     if args.only != "unkind":
         summary |= kind_part(repeats)

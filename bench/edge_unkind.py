@@ -70,7 +70,7 @@ def run_row(name: str, draws: int, frames: int, repeats: int, dev: bool = False,
         bdet = BaselineDetector(bparams)
         btrack = BaselineTracker(bdet.detect(rest[0]), bparams)
 
-        def ours(detector: PinDetector = detector, tracker: PinTracker = tracker) -> list:
+        def ours(detector: PinDetector = detector, tracker: PinTracker = tracker, images: list = images) -> list:
             tracker.reset()
             out = []
             for im in images:
@@ -79,7 +79,7 @@ def run_row(name: str, draws: int, frames: int, repeats: int, dev: bool = False,
                 out.append(det.centres)
             return out
 
-        def base(bdet: BaselineDetector = bdet, btrack: BaselineTracker = btrack) -> list:
+        def base(bdet: BaselineDetector = bdet, btrack: BaselineTracker = btrack, images: list = images) -> list:
             btrack.reset()
             out = []
             for im in images:

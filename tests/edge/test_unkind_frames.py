@@ -87,7 +87,8 @@ def test_refinement_finds_the_centre_of_a_symmetric_pin_from_a_poor_start() -> N
     img = np.zeros((40, 60))
     for (x, y), prof in zip(truth, (0.6, 0.0, -0.5), strict=True):  # dome, flat top, ring-lit
         u2 = ((xx - x) ** 2 + (yy - y) ** 2) / 3.0**2
-        img += 200 * np.clip(3.0 - 3.0 * np.sqrt(u2), 0, 1) * np.where(u2 < 1, 1 - prof * (u2 if prof > 0 else u2 - 1), 1)
+        inner = np.where(u2 < 1, 1 - prof * (u2 if prof > 0 else u2 - 1), 1)
+        img += 200 * np.clip(3.0 - 3.0 * np.sqrt(u2), 0, 1) * inner
     flat = np.clip(img + rng.normal(0, 0.5, img.shape), 0, 255).astype(np.uint8)
     start = (truth + [[0.3, -0.25], [-0.2, 0.3], [0.25, 0.25]]).astype(np.float32)
     out = refine_centres(flat, start, np.full(3, 28), steps=1)
