@@ -155,7 +155,8 @@ def finish(
     image: np.ndarray = (img + 0.5).astype(np.uint8)
     if jpeg_quality > 0:
         ok, buf = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)])
-        if not ok:  # pragma: no cover - OpenCV always encodes a grey uint8 image
+        decoded = cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE) if ok else None
+        if decoded is None:  # pragma: no cover - OpenCV always encodes a grey uint8 image
             raise RuntimeError("JPEG encoding failed")
-        image = cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE)
+        image = decoded
     return image
