@@ -24,9 +24,15 @@ Accuracy, against the renderer's ground truth: detection recall, precision and c
 pin-frames reported at their true pin (within 0.5 px: "right"), at another pin's or a
 wrong blob ("wrong": identity lost), or not seen.
 
-    .venv/bin/python -m bench.edge [--repeats 5]
+Then the unkind table (``bench.edge_unkind``): the same detector on seeded camera variations
+it was not tuned on (``inhand.twin.render_vary``: pin size and shape, defocus, vignetting and
+exposure, bright surround and glints, sensor noise, JPEG, small pins, a square layout, all at
+once), per row recall, precision, median and p95 centre error and the time ratio ours /
+papers'; held-out seeds unless ``--dev`` (the seeds to tune on). ``--quick``: fewer draws.
 
-Prints a table, then one JSON object on the last line.
+    .venv/bin/python -m bench.edge [--repeats 5] [--quick] [--dev] [--only kind|unkind] [--detect K=V,...]
+
+Prints the tables, then one JSON object on the last line.
 """
 
 from __future__ import annotations
@@ -42,7 +48,9 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 from scipy.spatial import cKDTree
 
-from inhand.edge.detect import PinDetector
+from bench import edge_unkind
+from inhand.common.config import from_dict
+from inhand.edge.detect import DetectParams, PinDetector
 from inhand.edge.track import PinTracker, reference_from_frames
 from inhand.experiments.baseline_detector import BaselineDetector, BaselineParams, BaselineTracker
 from inhand.twin.contact import ContactState
@@ -51,6 +59,8 @@ from inhand.twin.optics import tactip_model
 from inhand.twin.render import TACTIP331_640, TACTIP_640, FrameRenderer, RenderParams
 
 REPO = Path(__file__).resolve().parents[1]
+#: The detector's settings for "ours" (``--detect``: defaults changed, e.g. to compare).
+DETECT = [DetectParams()]
 
 SCENES = {
     "640x480, 127 pins": (127, 640, 480, TACTIP_640),
@@ -126,10 +136,10 @@ def run_scene(name: str, repeats: int) -> dict:
     rest_truth = truths[0]
 
     # ours: built once per camera (window search, masks, smoothing matrix), timed apart
-    ref = reference_from_frames([PinDetector().detect(im) for im in rest])
+    ref = reference_from_frames([PinDetector(DETECT[0]).detect(im) for im in rest])
     ours_order = cKDTree(rest_truth).query(ref)[1]
     t0 = time.perf_counter()
-    detector = PinDetector()
+    detector = PinDetector(DETECT[0])
     detector.detect(rest[0])
     tracker = PinTracker(ref)
     setup_ms = (time.perf_counter() - t0) * 1e3
@@ -192,9 +202,44 @@ def run_scene(name: str, repeats: int) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--quick", action="store_true", help="2 sensors x 8 frames per variation (not 6 x 20), 2 repeats")
+    ap.add_argument("--dev", action="store_true", help="the unkind rows on the dev seeds (to tune on)")
+    ap.add_argument("--only", choices=("kind", "unkind"), help="run one of the two parts")
+    ap.add_argument("--detect", default="", help="our detector's settings changed, e.g. "
+                    "'centre=threshold,otsu_scale=1' (the detector before the unkind frames)")
     args = ap.parse_args()
+    if args.detect:
+        changes = dict(kv.split("=", 1) for kv in args.detect.split(","))
+        DETECT[0] = from_dict(DetectParams, {k: _value(v) for k, v in changes.items()})
     cv2.setNumThreads(1)
-    results = {name: run_scene(name, args.repeats) for name in SCENES}
+    repeats = 2 if args.quick else args.repeats
+    summary: dict = {"detect": args.detect or "defaults",
+                     "clock": "time.perf_counter, one thread (cv2.setNumThreads(1)), best of "
+                              f"{repeats} interleaved repeats"}
+    if args.only != "unkind":
+        summary |= kind_part(repeats)
+    if args.only != "kind":
+        draws, frames = (2, 8) if args.quick else (6, 20)
+        rows = edge_unkind.run(draws, frames, min(repeats, 3), args.dev, DETECT[0])
+        summary["unkind_seeds"] = "dev" if args.dev else "held-out"
+        summary["unkind"] = {n: {k: (round(v, 4) if isinstance(v, float) else v) for k, v in r.items()
+                                 if k not in ("ours", "baseline")}
+                             | {w: {k: round(v, 4) for k, v in r[w].items()} for w in ("ours", "baseline")}
+                             for n, r in rows.items()}
+        summary["unkind_goal"] = edge_unkind.print_table(rows)
+    print(json.dumps(summary))
+
+
+def _value(text: str) -> object:
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
+
+def kind_part(repeats: int) -> dict:
+    """The twin's own frames: the time and accuracy table; its summary."""
+    results = {name: run_scene(name, repeats) for name in SCENES}
     print(f"{'scene':20s} {'pipeline':9s} {'ms/frame':>9s} {'fps':>7s} {'recall':>7s} {'prec':>7s} "
           f"{'med px':>7s} {'p95 px':>7s} {'right':>7s} {'wrong':>7s} {'unseen':>7s}")
     for name, r in results.items():
@@ -206,9 +251,7 @@ def main() -> None:
         print(f"{'':20s} ours / baseline time: {r['ratio']:.2f}; baseline cropped to the window "
               f"first: {r['baseline_cropped_ms']:.3f} ms/frame, ours / that: {r['ratio_cropped']:.2f}")
     big = [r for n, r in results.items() if n.startswith("640x480")]
-    summary = {
-        "clock": "time.perf_counter, one thread (cv2.setNumThreads(1)), best of "
-                 f"{args.repeats} interleaved repeats",
+    return {
         "scenes": {n: {k: (round(v, 4) if isinstance(v, float) else v) for k, v in r.items()
                        if k not in ("ours", "baseline")}
                    | {"ours": {k: round(v, 4) for k, v in r["ours"].items()},
@@ -221,7 +264,6 @@ def main() -> None:
             and r["ours"]["median_err_px"] <= r["baseline"]["median_err_px"] for r in results.values()
         ),
     }
-    print(json.dumps(summary))
 
 
 if __name__ == "__main__":
