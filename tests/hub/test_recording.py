@@ -221,6 +221,7 @@ def test_replay_of_a_foreign_or_damaged_file_is_one_line_and_exit_2(tmp_path: Pa
     data = bytearray(good.read_bytes())
     data[len(data) // 2: len(data) // 2 + 64] = os.urandom(64)
     damaged.write_bytes(bytes(data))
+    capsys.readouterr()  # what the set-up printed (a handler an earlier test left) is not the command's
     for path, why in ((text, "not an MCAP file"), (foreign, "not an inhand recording"), (damaged, "damaged"),
                       (good, "no manipulation to replay"), (tmp_path / "absent.mcap", "no such file")):
         assert hub_main(["replay", str(path)]) == 2, path
