@@ -65,7 +65,9 @@ def test_a_daemon_killed_mid_job_and_restarted_reattaches_to_sensors_and_bus(hub
     assert again.state == "queued", again.message
     done = wait_for(hub.session, RIG, again.job_id, timeout=60)
     assert done.state == "done", done.message + hub.tail()
-    assert done.files == ("run-a/set_01.npz",)
+    sets = [f for f in done.files if not f.startswith("recordings/")]
+    assert sets == ["run-a/set_01.npz"], done.files  # and the job's recording (docs/recording.md)
+    assert [f for f in done.files if f.endswith(".mcap")], done.files
     ds = load_dataset(out / "set_01.npz")
     assert ds.n_classes == 40 and ds.frames_per_move == 2 and ds.true_pose is not None
     assert np.corrcoef(ds.truth(), ds.classes)[0, 1] > 0.9  # the emulated servos rolled the object
