@@ -65,8 +65,10 @@ class DetectParams:
     less), the ratio of its minor to major second moment is at least ``min_inertia``, and
     (``reject_edge``) it does not touch the edge of the region of interest or of the frame.
     ``min_area_ratio``: a blob is a pin only if its area is at least this fraction of the
-    median area of the frame's other pins (the pins of one sensor are of a size; fragments of
-    glare on a rim are far smaller); 0: off.
+    median area of the frame's other pins (scale-free: the pins of one sensor are of a size,
+    within a factor of 2-3 across its window; fragments of glare on a rim and crumbs split off
+    a pin are far smaller: on the 331-pin TacTip's real frames pins are 0.6-2x their frame's
+    median, its glare fragments 0.02-0.3x); 0: off.
     """
 
     roi: Literal["auto", "circle", "none"] = "auto"
@@ -83,7 +85,7 @@ class DetectParams:
     max_area: int = setting(600, lo=1, hi=1000000)
     min_fill: float = setting(0.6, lo=0.0, hi=1.0)
     min_inertia: float = setting(0.3, lo=0.0, hi=1.0)
-    min_area_ratio: float = setting(0.0, lo=0.0, hi=1.0)
+    min_area_ratio: float = setting(0.3, lo=0.0, hi=1.0)
     reject_edge: bool = True
 
     def __post_init__(self) -> None:

@@ -16,7 +16,10 @@ to 7 degrees, spread by several per cent in a deep tap) gives it wrong first mat
    neighbours by more than ``consistency`` pitches is dropped, and every other pin is
    predicted from its nearest matched neighbours' displacements (so a hole in the matches
    fills from its edge, over iterations); finally a one-to-one assignment around the
-   prediction.
+   prediction;
+3. :func:`reference_from_taps`: the reference pins of a set of such frames when there is no
+   frame at rest: the fullest frames matched to one of them by (1) and (2), so a pin the seed
+   frame missed, or a slid frame, still lines up.
 
 Pixels as in :mod:`inhand.edge.detect`: x right, y down.
 """
@@ -29,9 +32,9 @@ import numpy as np
 from scipy.ndimage import uniform_filter
 from scipy.spatial import cKDTree
 
-from inhand.edge.track import assign
+from inhand.edge.track import ReferencePinsError, assign, canonical_order, pitch_of
 
-__all__ = ["align_similarity", "similarity", "track_free"]
+__all__ = ["align_similarity", "reference_from_taps", "similarity", "track_free"]
 
 
 def similarity(points: np.ndarray, centre: np.ndarray, angle: float, scale: float, shift: np.ndarray) -> np.ndarray:
@@ -155,3 +158,60 @@ def track_free(reference: np.ndarray, centres: np.ndarray, pitch: float, *, star
     seen = match >= 0
     pins[seen] = c[match[seen]]
     return match.astype(np.int64), pins
+
+
+def reference_from_taps(frames: list[np.ndarray], *, count: int = 30, fullest: float = 90.0,
+                        min_seen: float = 0.5) -> np.ndarray:
+    """Reference pins (N, 2) float32 px, in :func:`inhand.edge.track.canonical_order`, from the
+    blob centres [(M, 2) px] of independent taps, none of them at rest.
+
+    The frames holding the most blobs (at least the ``fullest`` percentile of the counts: the
+    shallow taps, which push no pin out of view) are the candidates; ``count`` of them, evenly
+    spaced in the given order, are used. The one whose count is nearest that percentile is
+    the seed layout; every other is matched to it by :func:`track_free` (a tap slides, turns
+    and spreads the whole skin, so matching straight to the seed would lose rows). A seed blob
+    matched in fewer than ``min_seen`` of the frames is dropped (glare, a crumb); a blob no
+    seed pin took that recurs at one place of the skin (moved back by its matched neighbours'
+    displacement) in at least ``min_seen`` of them is a pin the seed missed, and is added.
+    Each pin: its per-pin median over the frames used.
+    """
+    sets = [np.asarray(f, np.float64).reshape(-1, 2) for f in frames]
+    counts = np.array([len(c) for c in sets])
+    if not sets or counts.max() < 3:
+        raise ReferencePinsError("the frames hold fewer than 3 pins: is the camera seeing the sensor?")
+    top = float(np.percentile(counts, fullest))
+    full = np.flatnonzero(counts >= top)
+    if len(full) > count:
+        full = full[np.linspace(0, len(full) - 1, count).round().astype(int)]
+    seed = sets[int(full[np.argmin(np.abs(counts[full] - top))])]
+    pitch = pitch_of(seed)
+    stack = np.full((len(full), len(seed), 2), np.nan)
+    first = np.zeros((0, 2))  # blobs no seed pin took, moved back onto the seed's layout
+    members: list[list[np.ndarray]] = []
+    for row, f in enumerate(full):
+        c = sets[f]
+        match, where = track_free(seed, c, pitch)
+        ok = match >= 0
+        stack[row, ok] = c[match[ok]]
+        unused = np.ones(len(c), bool)
+        unused[match[ok]] = False
+        left = c[unused]
+        if len(left) == 0:
+            continue
+        _, j = cKDTree(where).query(left)
+        back = left - (where - seed)[j]
+        cand = assign(back, first, 0.35 * pitch) if len(first) else np.full(len(left), -1)
+        for blob, k in zip(left[cand >= 0], cand[cand >= 0], strict=True):
+            members[k].append(blob)
+        first = np.concatenate([first, back[cand < 0]])
+        members.extend([b] for b in left[cand < 0])
+    need = min_seen * len(full)
+    keep = np.isfinite(stack[:, :, 0]).sum(axis=0) >= need
+    pins = [np.nanmedian(stack[:, keep], axis=0).reshape(-1, 2)]
+    added = [np.median(np.array(m), axis=0) for m in members if len(m) >= need]
+    if added:
+        pins.append(np.array(added))
+    ref = np.concatenate(pins)
+    if len(ref) < 3:
+        raise ReferencePinsError("the frames do not agree on the pins (fewer than 3 seen in most of them)")
+    return ref[canonical_order(ref)].astype(np.float32)

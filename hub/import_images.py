@@ -11,12 +11,16 @@ centre); without it every distinct label value is a class. Every other numeric c
 per frame in the dataset's ``true_pose`` (so the same import can be relabelled with
 :func:`relabel`, e.g. by another pose component).
 
-Reference (rest) pins come from ``--reference IMAGE`` or, without one, the per-pin median of
-the whole set (:func:`inhand.edge.track.reference_from_frames`).
+Reference (rest) pins come from ``--reference IMAGE`` or, without one, from the frames
+themselves: the fullest taps matched to one of them by the skin's slide, turn and spread
+(:func:`inhand.edge.track_free.reference_from_taps`), each pin its median over them.
 
 Tracking: recorded taps are independent frames, and a strong tap moves pins by more than the
 tracker's gate from rest, so matching each frame straight to the rest pins loses or swaps pins.
-``--tracking chain`` (the default) instead links every frame to a similar one: a first pass
+``--tracking auto`` (the default) is ``chain`` and then, for every frame the chain did not see
+in full (under 99 % of the pins), ``aligned`` on that frame and a second tree of frames tracked
+with :func:`inhand.edge.track_free.track_free` from their parents; a frame keeps whichever
+tracking matched the most pins. ``chain`` links every frame to a similar one: a first pass
 matches each frame to the rest pins, the frames become nodes of a nearest-neighbour graph on
 those rough deflections (plus the rest layout itself), and each frame is then tracked from its
 parent in the graph's minimum spanning tree, so identities propagate through small steps.
@@ -24,6 +28,8 @@ parent in the graph's minimum spanning tree, so identities propagate through sma
 to frame in CSV order (a continuous recording); ``aligned`` takes every frame on its own too,
 but first lays the rest pins on it by the skin's slide, turn and spread and then grows the
 matches from the sure ones (:mod:`inhand.edge.track_free`: for taps that move the whole skin).
+These are import-time choices: the edge agent's live tracking (:class:`PinTracker`, frame to
+frame) is not changed by them.
 """
 
 from __future__ import annotations
@@ -42,14 +48,15 @@ from inhand.common.config import load
 from inhand.common.errors import InhandError, UsageError
 from inhand.edge.detect import DetectParams, PinDetector
 from inhand.edge.track import PinTracker, ReferencePinsError, TrackParams, pitch_of, reference_from_frames
-from inhand.edge.track_free import track_free
+from inhand.edge.track_free import reference_from_taps, track_free
 from inhand.hub.dataset import Dataset, DatasetError, Sensor, load_dataset, save_dataset
 
 log = logging.getLogger(__name__)
 
-Tracking = Literal["chain", "independent", "sequential", "aligned"]
+Tracking = Literal["auto", "chain", "independent", "sequential", "aligned"]
 NEIGHBOURS = 10
 CHAIN_PASSES = 2
+FULL = 0.99  # auto: a frame the chain saw at least this share of the pins of needs no more
 
 
 class ImageImportError(InhandError, ValueError):
@@ -152,7 +159,7 @@ def bin_into(labels: np.ndarray, class_values: np.ndarray, *, clip: bool = False
     return np.clip(np.searchsorted(inner, labels, side="right"), 0, v.size - 1).astype(np.int32), n_out
 
 
-def track_frames(centres: Sequence[np.ndarray], reference: np.ndarray, tracking: Tracking = "chain",
+def track_frames(centres: Sequence[np.ndarray], reference: np.ndarray, tracking: Tracking = "auto",
                  track_params: TrackParams | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Pins (S, N, 2) float32 px in reference order and seen (S, N) bool for detections
     ``centres`` [(M_s, 2) px] of S frames; ``tracking`` as the module docstring says."""
@@ -160,6 +167,9 @@ def track_frames(centres: Sequence[np.ndarray], reference: np.ndarray, tracking:
     n, s = ref.shape[0], len(centres)
     pins = np.zeros((s, n, 2), np.float32)
     seen = np.zeros((s, n), bool)
+    if tracking == "auto":
+        pins, seen = track_frames(centres, ref, "chain", track_params)
+        return _fill_in(centres, ref, pins, seen)
     if tracking == "aligned":  # every frame on its own, the skin's slide, turn and spread first
         pitch = pitch_of(ref)
         for i, c in enumerate(centres):
@@ -181,15 +191,40 @@ def track_frames(centres: Sequence[np.ndarray], reference: np.ndarray, tracking:
     return pins, seen
 
 
-def _chain_pass(centres: Sequence[np.ndarray], ref: np.ndarray, pins: np.ndarray,
-                track_params: TrackParams | None) -> tuple[np.ndarray, np.ndarray]:
-    """Track every frame from its parent in the minimum spanning tree of a nearest-neighbour
-    graph over the deflections ``pins - ref`` (rest layout = extra node at zero)."""
+def _fill_in(centres: Sequence[np.ndarray], ref: np.ndarray, pins: np.ndarray, seen: np.ndarray
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """``auto`` after the chain: every frame seen in less than :data:`FULL` is tracked on its
+    own by :func:`track_free` and then from its parent in a tree over the new deflections; a
+    frame keeps whichever matched the most pins."""
+    pitch = pitch_of(ref)
+    redo = seen.mean(axis=1) < FULL
+    if not redo.any():
+        return pins, seen
+    for i in np.flatnonzero(redo):
+        match, where = track_free(ref, centres[i], pitch)
+        if (match >= 0).sum() > seen[i].sum():
+            pins[i], seen[i] = where, match >= 0
+    if len(centres) < 2:
+        return pins, seen
+    order, parent = _tree(pins, ref)
+    state = {len(centres): ref}
+    for node in order[1:]:
+        if redo[node]:
+            match, where = track_free(ref, centres[node], pitch, start=state[parent[node]])
+            if (match >= 0).sum() > seen[node].sum():
+                pins[node], seen[node] = where, match >= 0
+        state[node] = pins[node].astype(np.float64)
+    return pins, seen
+
+
+def _tree(pins: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Breadth-first order from the rest layout (node S) and parents of the minimum spanning
+    tree of a nearest-neighbour graph over the deflections ``pins - ref`` (S frames)."""
     from scipy import sparse
     from scipy.sparse.csgraph import breadth_first_order, minimum_spanning_tree
     from scipy.spatial import cKDTree
 
-    s = len(centres)
+    s = len(pins)
     rough = (pins - ref.astype(np.float32)).reshape(s, -1)
     k = min(NEIGHBOURS, s - 1)
     dist, idx = cKDTree(rough).query(rough, k=k + 1)
@@ -201,6 +236,15 @@ def _chain_pass(centres: Sequence[np.ndarray], ref: np.ndarray, pins: np.ndarray
     graph = sparse.coo_matrix((w, (rows, cols)), shape=(s + 1, s + 1)).tocsr()
     tree = minimum_spanning_tree(graph.maximum(graph.T))
     order, parent = breadth_first_order(tree.maximum(tree.T), rest, directed=False)
+    return order, parent
+
+
+def _chain_pass(centres: Sequence[np.ndarray], ref: np.ndarray, pins: np.ndarray,
+                track_params: TrackParams | None) -> tuple[np.ndarray, np.ndarray]:
+    """Track every frame from its parent in the minimum spanning tree of a nearest-neighbour
+    graph over the deflections ``pins - ref`` (rest layout = extra node at zero)."""
+    order, parent = _tree(pins, ref)
+    rest = len(centres)
     out = np.zeros_like(pins)
     seen = np.zeros(pins.shape[:2], bool)
     state = {rest: ref}
@@ -220,7 +264,7 @@ def import_images(
     image_column: str | None = None,
     n_classes: int | None = None,
     reference_image: str | Path | None = None,
-    tracking: Tracking = "chain",
+    tracking: Tracking = "auto",
     detect_params: DetectParams | None = None,
     track_params: TrackParams | None = None,
     sensor: str = "tactip",
@@ -276,7 +320,7 @@ def import_images(
             rest = detector.detect(read(Path(reference_image), None))
             reference = reference_from_frames([rest], track_params)
         else:
-            reference = reference_from_frames(centres, track_params)
+            reference = reference_from_taps(centres)
     except ReferencePinsError as exc:
         raise ImageImportError(f"cannot find reference pins: {exc}") from exc
     if pins is not None and reference.shape[0] != pins:
@@ -300,7 +344,7 @@ def import_images(
 def _reference_note(classes_from: Dataset | None, reference_image: str | Path | None) -> str:
     if classes_from is not None:
         return f"the training set's ({classes_from.sha256[:12]})"
-    return f"image {reference_image}" if reference_image else "per-pin median of the set"
+    return f"image {reference_image}" if reference_image else "per-pin median of the set's fullest taps, aligned"
 
 
 def check_classes_from(train: Dataset, label_column: str, units: str, pins: int | None, where: str = "") -> None:
@@ -348,10 +392,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--pins", type=int, default=None, metavar="N",
                         help="the sensor's pin count: the reference (and a --classes-from set) must have N")
     parser.add_argument("--reference", type=Path, default=None, metavar="IMAGE",
-                        help="an image of the sensor at rest (default: per-pin median of the set)")
-    parser.add_argument("--tracking", choices=("chain", "independent", "sequential", "aligned"), default="chain",
-                        help="how pins get their identities (module docstring); aligned: for taps that slide, "
-                             "turn or spread the whole skin")
+                        help="an image of the sensor at rest (default: the pins of the set's fullest taps)")
+    parser.add_argument("--tracking", choices=("auto", "chain", "independent", "sequential", "aligned"),
+                        default="auto",
+                        help="how pins get their identities (module docstring); auto: the chain, then frames it "
+                             "did not see in full aligned by the skin's slide, turn and spread")
     parser.add_argument("--config", type=Path, default=None,
                         help="TOML file with [detect] and [track] sections (edge settings)")
     parser.add_argument("--sensor", default="tactip", help="sensor name stored in the dataset")
