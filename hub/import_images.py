@@ -200,7 +200,7 @@ def _fill_in(centres: Sequence[np.ndarray], ref: np.ndarray, pins: np.ndarray, s
     redo = seen.mean(axis=1) < FULL
     if not redo.any():
         return pins, seen
-    for i in np.flatnonzero(redo):
+    for i in np.flatnonzero(redo).tolist():
         match, where = track_free(ref, centres[i], pitch)
         if (match >= 0).sum() > seen[i].sum():
             pins[i], seen[i] = where, match >= 0
