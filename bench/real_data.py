@@ -9,13 +9,14 @@ one, train/val/test as published, one frame per decision.
   train / val / test split of its 1,000 frames (never by position: the rows sweep the angle);
   labels ``pose_2`` (mm), ``pose_6`` (deg), 40 classes over the training range.
 
-Imports use the default detection and tracking unless ``--tracking`` (and, for the 331-pin set,
-``--min-area-ratio``) say otherwise; each split is imported once and relabelled per label. Figures:
+Imports use the default detection and tracking (``--tracking auto``, ``[detect] min_area_ratio``
+0.3) unless ``--tracking`` (and, for the 331-pin set, ``--min-area-ratio``) say otherwise; each
+split is imported once and relabelled per label. Figures:
 the Monte Carlo mean error (``--iterations`` decisions per class, seed 1), the ratio improved /
 papers', and the improved method's calibration (ECE; NLL in nats) beside the papers'. Time:
 import and fit per set (clock: ``time.perf_counter``, this process).
 
-    .venv/bin/python -m bench.real_data [--iterations 300] [--tracking chain|aligned] [--sets 127,331]
+    .venv/bin/python -m bench.real_data [--iterations 300] [--tracking auto|chain|aligned] [--sets 127,331]
         [--min-area-ratio 0.3] [--variants lda+interp,gauss+interp]
 
 Prints one table, then one JSON object on the last line. The data: ../shared/data (or
@@ -136,10 +137,11 @@ def _surface(root: Path, iterations: int, tracking: str, detect: DetectParams) -
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--iterations", type=int, default=300)
-    ap.add_argument("--tracking", choices=("chain", "aligned"), default="chain")
+    ap.add_argument("--tracking", choices=("auto", "chain", "aligned"), default="auto")
     ap.add_argument("--sets", default="127,331", help="which sets: 127, 331 or both (default)")
-    ap.add_argument("--min-area-ratio", type=float, default=0.0,
-                    help="[detect] min_area_ratio for the 331-pin set (its rim's glare fragments; default 0: off)")
+    ap.add_argument("--min-area-ratio", type=float, default=DetectParams().min_area_ratio,
+                    help="[detect] min_area_ratio for the 331-pin set (its rim's glare fragments; default: the "
+                         "detector's, 0.3; 0: off)")
     ap.add_argument("--variants", default="",
                     help="also these research variants on the 331-pin pose_z, with its error by depth band, e.g. "
                          "lda+interp,gauss+interp (inhand.experiments.ablations)")
