@@ -11,12 +11,15 @@ to 7 degrees, spread by several per cent in a deep tap) gives it wrong first mat
    the blobs near it; the offset most of them agree on wins (a shift by one lattice pitch
    loses the rows that leave the layout); refined by a least-squares similarity
    (Umeyama/Procrustes) on the nearest blobs;
-2. :func:`track_free`: matching that grows from the sure matches: a pin whose nearest blob is
-   close and clearly nearer than the next is matched, a match that disagrees with its matched
-   neighbours by more than ``consistency`` pitches is dropped, and every other pin is
-   predicted from its nearest matched neighbours' displacements (so a hole in the matches
-   fills from its edge, over iterations); finally a one-to-one assignment around the
-   prediction;
+2. :func:`track_free`: matching that grows from the sure matches: the pins whose nearest blob
+   is within ``sure`` pitches of the alignment and clearly nearer than the next are matched;
+   of them only the largest piece whose neighbours agree (displacements within
+   ``consistency`` pitches) is kept, since a tilted deep tap strains one side of the skin by
+   more than half a pitch beyond the similarity and that side would otherwise be matched one
+   lattice step off, consistently with itself; then ring by ring from that piece's border,
+   every pin next to it is predicted by a locally affine fit of its matched neighbours'
+   displacements and matched when a free blob is clearly nearest; finally a one-to-one
+   assignment around the predictions, among the blobs not taken;
 3. :func:`reference_from_taps`: the reference pins of a set of such frames when there is no
    frame at rest: the fullest frames matched to one of them by (1) and (2), so a pin the seed
    frame missed, or a slid frame, still lines up.
@@ -30,6 +33,8 @@ import math
 
 import numpy as np
 from scipy.ndimage import uniform_filter
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from inhand.edge.track import ReferencePinsError, assign, canonical_order, pitch_of
@@ -106,8 +111,8 @@ def align_similarity(reference: np.ndarray, centres: np.ndarray, pitch: float, *
 
 
 def track_free(reference: np.ndarray, centres: np.ndarray, pitch: float, *, start: np.ndarray | None = None,
-               iterations: int = 20, gate: float = 0.5, consistency: float = 0.45, final_gate: float = 0.45,
-               neighbours: int = 6) -> tuple[np.ndarray, np.ndarray]:
+               sure: float = 0.25, consistency: float = 0.3, gate: float = 0.4, final_gate: float = 0.45,
+               neighbours: int = 6, rounds: int = 40) -> tuple[np.ndarray, np.ndarray]:
     """Identify an independent frame's blobs ``centres`` (M, 2) px with the ``reference`` pins
     (N, 2) px: the blob index of each pin (N,) (-1: unseen) and each pin's position (N, 2) px
     (its blob's, or predicted from its neighbours when unseen). ``start``: where the pins are
@@ -119,45 +124,76 @@ def track_free(reference: np.ndarray, centres: np.ndarray, pitch: float, *, star
         return np.full(n, -1, np.int64), ref.copy()
     pred = align_similarity(ref, c, pitch) if start is None else np.asarray(start, np.float64).copy()
     tree = cKDTree(c)
-    k = min(neighbours, n - 1)
-    match = np.full(n, -1, np.int64)
-    for _ in range(iterations):
-        d, j = tree.query(pred, k=2)
-        clear = (d[:, 0] < gate * pitch) & ((d[:, 1] > 2.0 * d[:, 0]) | (d[:, 1] > 0.75 * pitch))
-        # one blob per pin: a blob two pins claim goes to the nearer one
-        match = np.full(n, -1, np.int64)
-        cand = np.flatnonzero(clear)
-        cand = cand[np.argsort(d[cand, 0], kind="stable")]
-        _, first = np.unique(j[cand, 0], return_index=True)
-        match[cand[first]] = j[cand[first], 0]
+    match = _clear(tree, pred, np.flatnonzero(np.ones(n, bool)), sure * pitch, np.zeros(len(c), bool))
+    ok = match >= 0
+    if ok.sum() < 3:
+        return np.full(n, -1, np.int64), pred
+    # The sure matches that agree with their neighbours, in one piece: a region of the skin
+    # strained by more than half a pitch beyond the similarity is matched one lattice step off,
+    # consistently within itself but not across its border with the rest.
+    pairs = cKDTree(ref).query_pairs(1.5 * pitch, output_type="ndarray")
+    disp = np.where(ok[:, None], c[np.maximum(match, 0)] - ref, 0.0)
+    a, b = pairs[:, 0], pairs[:, 1]
+    agree = ok[a] & ok[b] & (np.linalg.norm(disp[a] - disp[b], axis=1) < consistency * pitch)
+    _, piece = connected_components(coo_matrix((np.ones(int(agree.sum())), (a[agree], b[agree])), shape=(n, n)),
+                                    directed=False)
+    largest = np.argmax(np.bincount(piece[ok]))
+    match[ok & (piece != largest)] = -1
+    used = np.zeros(len(c), bool)
+    used[match[match >= 0]] = True
+    for _ in range(rounds):  # grow ring by ring from the piece's border
         ok = match >= 0
-        if ok.sum() <= k:
+        todo = np.flatnonzero(~ok)
+        if todo.size == 0 or ok.sum() < 3:
             break
-        disp = c[np.maximum(match, 0)] - ref
-        matched = cKDTree(ref[ok])
-        # a match that disagrees with its matched neighbours is left out
-        _, nn = matched.query(ref[ok], k=k + 1)
-        neigh = disp[ok][nn[:, 1:]].mean(axis=1)
-        wrong = np.linalg.norm(disp[ok] - neigh, axis=1) > consistency * pitch
-        match[np.flatnonzero(ok)[wrong]] = -1
-        ok = match >= 0
-        if ok.sum() <= k:
+        have = np.flatnonzero(ok)
+        dd, nn = cKDTree(ref[have]).query(ref[todo], k=min(neighbours, have.size))
+        edge = dd[:, 0] < 1.5 * pitch
+        if not edge.any():
             break
-        matched = cKDTree(ref[ok])
-        dd, nn = matched.query(ref, k=k)
-        w = 1.0 / np.maximum(dd, 0.3 * pitch) ** 2
-        field = (disp[ok][nn] * w[..., None]).sum(axis=1) / w.sum(axis=1, keepdims=True)
-        new = ref + field
-        new[ok] = c[match[ok]]
-        done = np.allclose(new, pred, atol=1e-3)
-        pred = new
-        if done:
+        todo, dd, nn = todo[edge], dd[edge], nn[edge]
+        pred[todo] = ref[todo] + _affine(ref[todo], ref[have][nn], c[match[have]][nn] - ref[have][nn], dd, pitch)
+        got = _clear(tree, pred, todo, gate * pitch, used)
+        if not (got >= 0).any():
             break
-    match = assign(pred, c, final_gate * pitch, tree)
+        match[got >= 0] = got[got >= 0]
+        used[got[got >= 0]] = True
+    ok = match >= 0
+    pred[ok] = c[match[ok]]
+    todo, free = np.flatnonzero(~ok), np.flatnonzero(~used)
+    if todo.size and free.size:  # the rest: one-to-one around the prediction, blobs not yet taken
+        late = assign(pred[todo], c[free], final_gate * pitch)
+        match[todo[late >= 0]] = free[late[late >= 0]]
     pins = pred.copy()
     seen = match >= 0
     pins[seen] = c[match[seen]]
     return match.astype(np.int64), pins
+
+
+def _clear(tree: cKDTree, pred: np.ndarray, pins: np.ndarray, gate: float, used: np.ndarray) -> np.ndarray:
+    """(N,) the blob of each of ``pins`` whose nearest untaken blob lies within ``gate`` px of
+    its prediction and clearly nearer than the next; one pin per blob (the nearer); -1 else."""
+    d, j = tree.query(pred[pins], k=2)
+    clear = (d[:, 0] < gate) & ((d[:, 1] > 1.5 * d[:, 0]) | (d[:, 1] > 1.5 * gate)) & ~used[j[:, 0]]
+    out = np.full(len(pred), -1, np.int64)
+    cand = np.flatnonzero(clear)
+    cand = cand[np.argsort(d[cand, 0], kind="stable")]
+    _, first = np.unique(j[cand, 0], return_index=True)
+    out[pins[cand[first]]] = j[cand[first], 0]
+    return out
+
+
+def _affine(at: np.ndarray, where: np.ndarray, disp: np.ndarray, dist: np.ndarray, pitch: float) -> np.ndarray:
+    """(K, 2) displacements at ``at`` (K, 2) px from those ``disp`` (K, k, 2) of neighbours at
+    ``where`` (K, k, 2), ``dist`` (K, k) px away: a weighted locally affine fit (its slope
+    shrunk towards none, so that two neighbours in a row do not extrapolate wildly)."""
+    w = 1.0 / np.maximum(dist, 0.3 * pitch) ** 2
+    rel = (where - at[:, None, :]) / pitch
+    x = np.concatenate([np.ones(rel.shape[:2] + (1,)), rel], axis=2)
+    xtw = x.transpose(0, 2, 1) * w[:, None, :]
+    lhs = xtw @ x + np.diag([1e-9, 0.5, 0.5]) * w.sum(axis=1)[:, None, None]
+    coef: np.ndarray = np.linalg.solve(lhs, xtw @ disp)[:, 0, :]
+    return coef
 
 
 def reference_from_taps(frames: list[np.ndarray], *, count: int = 30, fullest: float = 90.0,
