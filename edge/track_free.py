@@ -41,6 +41,8 @@ from inhand.edge.track import ReferencePinsError, assign, canonical_order, pitch
 
 __all__ = ["align_similarity", "reference_from_taps", "similarity", "track_free"]
 
+GATES = (0.35, 0.45, 0.55, 0.65, 0.75)  # track_free: the growth's gates, pitches, each tried where the one before stalls
+
 
 def similarity(points: np.ndarray, centre: np.ndarray, angle: float, scale: float, shift: np.ndarray) -> np.ndarray:
     """``points`` (N, 2) turned by ``angle`` (radians, in image coordinates) and scaled by
@@ -111,8 +113,8 @@ def align_similarity(reference: np.ndarray, centres: np.ndarray, pitch: float, *
 
 
 def track_free(reference: np.ndarray, centres: np.ndarray, pitch: float, *, start: np.ndarray | None = None,
-               sure: float = 0.25, consistency: float = 0.3, gate: float = 0.4, final_gate: float = 0.45,
-               neighbours: int = 6, rounds: int = 40) -> tuple[np.ndarray, np.ndarray]:
+               sure: float = 0.25, consistency: float = 0.3, gates: tuple[float, ...] = GATES,
+               final_gate: float = 0.45, neighbours: int = 6, rounds: int = 40) -> tuple[np.ndarray, np.ndarray]:
     """Identify an independent frame's blobs ``centres`` (M, 2) px with the ``reference`` pins
     (N, 2) px: the blob index of each pin (N,) (-1: unseen) and each pin's position (N, 2) px
     (its blob's, or predicted from its neighbours when unseen). ``start``: where the pins are
@@ -123,8 +125,8 @@ def track_free(reference: np.ndarray, centres: np.ndarray, pitch: float, *, star
     if len(c) < 3:
         return np.full(n, -1, np.int64), ref.copy()
     pred = align_similarity(ref, c, pitch) if start is None else np.asarray(start, np.float64).copy()
-    tree = cKDTree(c)
-    match = _clear(tree, pred, np.flatnonzero(np.ones(n, bool)), sure * pitch, np.zeros(len(c), bool))
+    used = np.zeros(len(c), bool)
+    match = _clear(c, pred, np.arange(n), sure * pitch, used)
     ok = match >= 0
     if ok.sum() < 3:
         return np.full(n, -1, np.int64), pred
@@ -139,25 +141,25 @@ def track_free(reference: np.ndarray, centres: np.ndarray, pitch: float, *, star
                                     directed=False)
     largest = np.argmax(np.bincount(piece[ok]))
     match[ok & (piece != largest)] = -1
-    used = np.zeros(len(c), bool)
     used[match[match >= 0]] = True
-    for _ in range(rounds):  # grow ring by ring from the piece's border
-        ok = match >= 0
-        todo = np.flatnonzero(~ok)
-        if todo.size == 0 or ok.sum() < 3:
-            break
-        have = np.flatnonzero(ok)
-        dd, nn = cKDTree(ref[have]).query(ref[todo], k=min(neighbours, have.size))
-        edge = dd[:, 0] < 1.5 * pitch
-        if not edge.any():
-            break
-        todo, dd, nn = todo[edge], dd[edge], nn[edge]
-        pred[todo] = ref[todo] + _affine(ref[todo], ref[have][nn], c[match[have]][nn] - ref[have][nn], dd, pitch)
-        got = _clear(tree, pred, todo, gate * pitch, used)
-        if not (got >= 0).any():
-            break
-        match[got >= 0] = got[got >= 0]
-        used[got[got >= 0]] = True
+    for gate in gates:  # grow ring by ring from the piece's border; where it stalls, wider
+        for _ in range(rounds):
+            ok = match >= 0
+            todo = np.flatnonzero(~ok)
+            if todo.size == 0 or ok.sum() < 3 or used.all():
+                break
+            have = np.flatnonzero(ok)
+            dd, nn = cKDTree(ref[have]).query(ref[todo], k=min(neighbours, have.size))
+            edge = dd[:, 0] < 1.5 * pitch
+            if not edge.any():
+                break
+            todo, dd, nn = todo[edge], dd[edge], nn[edge]
+            pred[todo] = ref[todo] + _affine(ref[todo], ref[have][nn], c[match[have]][nn] - ref[have][nn], dd, pitch)
+            got = _clear(c, pred, todo, gate * pitch, used)
+            if not (got >= 0).any():
+                break
+            match[got >= 0] = got[got >= 0]
+            used[got[got >= 0]] = True
     ok = match >= 0
     pred[ok] = c[match[ok]]
     todo, free = np.flatnonzero(~ok), np.flatnonzero(~used)
@@ -170,16 +172,20 @@ def track_free(reference: np.ndarray, centres: np.ndarray, pitch: float, *, star
     return match.astype(np.int64), pins
 
 
-def _clear(tree: cKDTree, pred: np.ndarray, pins: np.ndarray, gate: float, used: np.ndarray) -> np.ndarray:
-    """(N,) the blob of each of ``pins`` whose nearest untaken blob lies within ``gate`` px of
-    its prediction and clearly nearer than the next; one pin per blob (the nearer); -1 else."""
-    d, j = tree.query(pred[pins], k=2)
-    clear = (d[:, 0] < gate) & ((d[:, 1] > 1.5 * d[:, 0]) | (d[:, 1] > 1.5 * gate)) & ~used[j[:, 0]]
+def _clear(c: np.ndarray, pred: np.ndarray, pins: np.ndarray, gate: float, used: np.ndarray) -> np.ndarray:
+    """(N,) the blob of each of ``pins`` whose nearest blob not yet ``used`` lies within ``gate`` px
+    of its prediction and clearly nearer than the next free one; one pin per blob (the
+    nearer); -1 else."""
     out = np.full(len(pred), -1, np.int64)
+    free = np.flatnonzero(~used)
+    if free.size < 2:
+        return out
+    d, j = cKDTree(c[free]).query(pred[pins], k=2)
+    clear = (d[:, 0] < gate) & ((d[:, 1] > 1.5 * d[:, 0]) | (d[:, 1] > 1.5 * gate))
     cand = np.flatnonzero(clear)
     cand = cand[np.argsort(d[cand, 0], kind="stable")]
     _, first = np.unique(j[cand, 0], return_index=True)
-    out[pins[cand[first]]] = j[cand[first], 0]
+    out[pins[cand[first]]] = free[j[cand[first], 0]]
     return out
 
 
