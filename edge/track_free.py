@@ -41,7 +41,8 @@ from inhand.edge.track import ReferencePinsError, assign, canonical_order, pitch
 
 __all__ = ["align_similarity", "reference_from_taps", "similarity", "track_free"]
 
-GATES = (0.35, 0.45, 0.55, 0.65, 0.75)  # track_free: the growth's gates, pitches, each tried where the one before stalls
+# track_free: the growth's gates, pitches, each tried where the one before stalls
+GATES = (0.35, 0.45, 0.55, 0.65, 0.75)
 
 
 def similarity(points: np.ndarray, centre: np.ndarray, angle: float, scale: float, shift: np.ndarray) -> np.ndarray:
