@@ -39,7 +39,7 @@ def test_the_331_pin_import_finds_every_pin_and_no_glare(franka_data: Path, tmp_
     seen = ds.seen.mean(axis=1)
     depth = ds.labels
     shallow = depth < 3.0
-    # Measured when written: 96.7 % over the sample; taps under 3 mm 99.35 %, the deeper ones 94.9 %
+    # Measured when written: 98.5 % over the sample; taps under 3 mm 99.7 %, the deeper ones 97.7 %
     # (pins pushed out of view or merged, and deep taps the tracking does not follow).
     assert seen[shallow].mean() >= 0.99, seen[shallow].mean()
-    assert seen.mean() >= 0.96, seen.mean()
+    assert seen.mean() >= 0.975, seen.mean()
