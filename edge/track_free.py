@@ -18,8 +18,10 @@ to 7 degrees, spread by several per cent in a deep tap) gives it wrong first mat
    more than half a pitch beyond the similarity and that side would otherwise be matched one
    lattice step off, consistently with itself; then ring by ring from that piece's border,
    every pin next to it is predicted by a locally affine fit of its matched neighbours'
-   displacements and matched when a free blob is clearly nearest; finally a one-to-one
-   assignment around the predictions, among the blobs not taken;
+   displacements and matched when a free blob is clearly nearest, within the first of
+   :data:`GATES`, then, where that stalls (a contact spreads the skin under it by more than a
+   locally affine field follows), within the next ones; finally a one-to-one assignment
+   around the predictions, among the blobs not taken;
 3. :func:`reference_from_taps`: the reference pins of a set of such frames when there is no
    frame at rest: the fullest frames matched to one of them by (1) and (2), so a pin the seed
    frame missed, or a slid frame, still lines up.
