@@ -74,11 +74,9 @@ def align_similarity(reference: np.ndarray, centres: np.ndarray, pitch: float, *
     for scale in scales:
         for deg in np.arange(-max_deg, max_deg + 1e-9, step_deg):
             moved = similarity(ref, centre, math.radians(deg), scale, np.zeros(2))
-            near = tree.query_ball_point(moved, reach)
-            offsets = [c[j] - moved[i] for i, j in enumerate(near) if j]
-            if not offsets:
+            o = _offsets(tree, c, moved, reach)
+            if len(o) == 0:
                 continue
-            o = np.concatenate(offsets)
             h, xe, ye = np.histogram2d(o[:, 0], o[:, 1], bins=bins, range=[[-reach, reach], [-reach, reach]])
             votes = uniform_filter(h, 3, mode="constant")  # a peak spread by strain counts whole
             for _ in range(3):  # the three highest peaks: the true shift and its lattice neighbours
@@ -113,6 +111,18 @@ def align_similarity(reference: np.ndarray, centres: np.ndarray, pitch: float, *
         scale = float(sv.sum() / ((a - am) ** 2).sum())
         shift = bm - similarity(am[None], centre, angle, scale, np.zeros(2))[0]
     return similarity(ref, centre, angle, scale, shift)
+
+
+def _offsets(tree: cKDTree, c: np.ndarray, moved: np.ndarray, reach: float, k: int = 16) -> np.ndarray:
+    """(K, 2) px: every offset from a point of ``moved`` to a blob of ``c`` within ``reach``."""
+    k = min(k, len(c))
+    d, j = tree.query(moved, k=k, distance_upper_bound=reach)
+    d, j = d.reshape(len(moved), k), j.reshape(len(moved), k)
+    if k < len(c) and np.isfinite(d[:, -1]).any():  # more than k within reach: all of them
+        near = tree.query_ball_point(moved, reach)
+        return np.array([c[b] - moved[a] for a, bs in enumerate(near) for b in bs]).reshape(-1, 2)
+    ok = np.isfinite(d)
+    return c[j[ok]] - moved[np.nonzero(ok)[0]]
 
 
 def track_free(reference: np.ndarray, centres: np.ndarray, pitch: float, *, start: np.ndarray | None = None,
