@@ -222,7 +222,8 @@ def reference_from_taps(frames: list[np.ndarray], *, count: int = 30, fullest: f
 
     The frames holding the most blobs (at least the ``fullest`` percentile of the counts: the
     shallow taps, which push no pin out of view) are the candidates; ``count`` of them, evenly
-    spaced in the given order, are used. The one whose count is nearest that percentile is
+    spaced in the given order, are used (when fewer reach that percentile, the ``count``
+    fullest). The one whose count is nearest that percentile is
     the seed layout; every other is matched to it by :func:`track_free` (a tap slides, turns
     and spreads the whole skin, so matching straight to the seed would lose rows). A seed blob
     matched in fewer than ``min_seen`` of the frames is dropped (glare, a crumb); a blob no
@@ -236,6 +237,8 @@ def reference_from_taps(frames: list[np.ndarray], *, count: int = 30, fullest: f
         raise ReferencePinsError("the frames hold fewer than 3 pins: is the camera seeing the sensor?")
     top = float(np.percentile(counts, fullest))
     full = np.flatnonzero(counts >= top)
+    if len(full) < count:  # too few at the top to outvote a glint: the fullest ``count``
+        full = np.sort(np.argsort(-counts, kind="stable")[:count])
     if len(full) > count:
         full = full[np.linspace(0, len(full) - 1, count).round().astype(int)]
     seed = sets[int(full[np.argmin(np.abs(counts[full] - top))])]

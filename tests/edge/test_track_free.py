@@ -12,10 +12,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 
 from inhand.edge.detect import DetectParams, PinDetector
 from inhand.edge.track import PinTracker, pitch_of, reference_from_frames
-from inhand.edge.track_free import align_similarity, similarity, track_free
+from inhand.edge.track_free import align_similarity, reference_from_taps, similarity, track_free
 
 
 def hex_lattice(rings: int, pitch: float, centre: tuple[float, float] = (320.0, 240.0)) -> np.ndarray:
@@ -109,3 +110,23 @@ def test_the_deepest_real_taps_are_tracked_better_than_from_the_reference(franka
     free = np.mean([(track_free(ref, c, pitch)[0] >= 0).mean() for c in deep])
     old = np.mean([PinTracker(ref).update(c).seen.mean() for c in deep])
     assert free > 0.85 and free > old + 0.05, (free, old)
+
+
+def test_the_reference_from_slid_taps_holds_every_pin_and_no_glare() -> None:
+    """Taps slid by up to a pitch, turned and spread, each missing a few pins and holding glare at
+    random places: every pin of the lattice once, at its place up to the frames' median slide."""
+    rng = np.random.default_rng(5)
+    pitch = 20.0
+    ref = hex_lattice(8, pitch)
+    frames = []
+    for _ in range(12):
+        moved = tapped(ref, rng, pitch, shift=tuple(rng.uniform(-1.0, 1.0, 2)), deg=float(rng.uniform(-5, 5)),
+                       scale=float(rng.uniform(0.98, 1.06)), bulge=float(rng.uniform(0.0, 0.5)))
+        keep = rng.random(len(ref)) > 0.02
+        glare = ref.mean(axis=0) + rng.uniform(-1, 1, (5, 2)) * 9.5 * pitch
+        frames.append(rng.permutation(np.concatenate([moved[keep], glare])))
+    found = reference_from_taps(frames)
+    assert len(found) == len(ref)
+    # one reference pin to each lattice site, once the median slide is taken out
+    d, j = cKDTree(found).query(ref)
+    assert len(set(j.tolist())) == len(ref)
