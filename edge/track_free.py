@@ -11,12 +11,20 @@ to 7 degrees, spread by several per cent in a deep tap) gives it wrong first mat
    the blobs near it; the offset most of them agree on wins (a shift by one lattice pitch
    loses the rows that leave the layout); refined by a least-squares similarity
    (Umeyama/Procrustes) on the nearest blobs;
-2. :func:`track_free`: matching that grows from the sure matches: a pin whose nearest blob is
-   close and clearly nearer than the next is matched, a match that disagrees with its matched
-   neighbours by more than ``consistency`` pitches is dropped, and every other pin is
-   predicted from its nearest matched neighbours' displacements (so a hole in the matches
-   fills from its edge, over iterations); finally a one-to-one assignment around the
-   prediction.
+2. :func:`track_free`: matching that grows from the sure matches: the pins whose nearest blob
+   is within ``sure`` pitches of the alignment and clearly nearer than the next are matched;
+   of them only the largest piece whose neighbours agree (displacements within
+   ``consistency`` pitches) is kept, since a tilted deep tap strains one side of the skin by
+   more than half a pitch beyond the similarity and that side would otherwise be matched one
+   lattice step off, consistently with itself; then ring by ring from that piece's border,
+   every pin next to it is predicted by a locally affine fit of its matched neighbours'
+   displacements and matched when a free blob is clearly nearest, within the first of
+   :data:`GATES`, then, where that stalls (a contact spreads the skin under it by more than a
+   locally affine field follows), within the next ones; finally a one-to-one assignment
+   around the predictions, among the blobs not taken;
+3. :func:`reference_from_taps`: the reference pins of a set of such frames when there is no
+   frame at rest: the fullest frames matched to one of them by (1) and (2), so a pin the seed
+   frame missed, or a slid frame, still lines up.
 
 Pixels as in :mod:`inhand.edge.detect`: x right, y down.
 """
@@ -27,11 +35,16 @@ import math
 
 import numpy as np
 from scipy.ndimage import uniform_filter
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from inhand.edge.track import assign
+from inhand.edge.track import ReferencePinsError, assign, canonical_order, pitch_of
 
-__all__ = ["align_similarity", "similarity", "track_free"]
+__all__ = ["align_similarity", "reference_from_taps", "similarity", "track_free"]
+
+# track_free: the growth's gates, pitches, each tried where the one before stalls
+GATES = (0.35, 0.45, 0.55, 0.65, 0.75)
 
 
 def similarity(points: np.ndarray, centre: np.ndarray, angle: float, scale: float, shift: np.ndarray) -> np.ndarray:
@@ -61,11 +74,9 @@ def align_similarity(reference: np.ndarray, centres: np.ndarray, pitch: float, *
     for scale in scales:
         for deg in np.arange(-max_deg, max_deg + 1e-9, step_deg):
             moved = similarity(ref, centre, math.radians(deg), scale, np.zeros(2))
-            near = tree.query_ball_point(moved, reach)
-            offsets = [c[j] - moved[i] for i, j in enumerate(near) if j]
-            if not offsets:
+            o = _offsets(tree, c, moved, reach)
+            if len(o) == 0:
                 continue
-            o = np.concatenate(offsets)
             h, xe, ye = np.histogram2d(o[:, 0], o[:, 1], bins=bins, range=[[-reach, reach], [-reach, reach]])
             votes = uniform_filter(h, 3, mode="constant")  # a peak spread by strain counts whole
             for _ in range(3):  # the three highest peaks: the true shift and its lattice neighbours
@@ -102,9 +113,21 @@ def align_similarity(reference: np.ndarray, centres: np.ndarray, pitch: float, *
     return similarity(ref, centre, angle, scale, shift)
 
 
+def _offsets(tree: cKDTree, c: np.ndarray, moved: np.ndarray, reach: float, k: int = 16) -> np.ndarray:
+    """(K, 2) px: every offset from a point of ``moved`` to a blob of ``c`` within ``reach``."""
+    k = min(k, len(c))
+    d, j = tree.query(moved, k=k, distance_upper_bound=reach)
+    d, j = d.reshape(len(moved), k), j.reshape(len(moved), k)
+    if k < len(c) and np.isfinite(d[:, -1]).any():  # more than k within reach: all of them
+        near = tree.query_ball_point(moved, reach)
+        return np.array([c[b] - moved[a] for a, bs in enumerate(near) for b in bs]).reshape(-1, 2)
+    ok = np.isfinite(d)
+    return c[j[ok]] - moved[np.nonzero(ok)[0]]
+
+
 def track_free(reference: np.ndarray, centres: np.ndarray, pitch: float, *, start: np.ndarray | None = None,
-               iterations: int = 20, gate: float = 0.5, consistency: float = 0.45, final_gate: float = 0.45,
-               neighbours: int = 6) -> tuple[np.ndarray, np.ndarray]:
+               sure: float = 0.25, consistency: float = 0.3, gates: tuple[float, ...] = GATES,
+               final_gate: float = 0.45, neighbours: int = 6, rounds: int = 40) -> tuple[np.ndarray, np.ndarray]:
     """Identify an independent frame's blobs ``centres`` (M, 2) px with the ``reference`` pins
     (N, 2) px: the blob index of each pin (N,) (-1: unseen) and each pin's position (N, 2) px
     (its blob's, or predicted from its neighbours when unseen). ``start``: where the pins are
@@ -115,43 +138,138 @@ def track_free(reference: np.ndarray, centres: np.ndarray, pitch: float, *, star
     if len(c) < 3:
         return np.full(n, -1, np.int64), ref.copy()
     pred = align_similarity(ref, c, pitch) if start is None else np.asarray(start, np.float64).copy()
-    tree = cKDTree(c)
-    k = min(neighbours, n - 1)
-    match = np.full(n, -1, np.int64)
-    for _ in range(iterations):
-        d, j = tree.query(pred, k=2)
-        clear = (d[:, 0] < gate * pitch) & ((d[:, 1] > 2.0 * d[:, 0]) | (d[:, 1] > 0.75 * pitch))
-        # one blob per pin: a blob two pins claim goes to the nearer one
-        match = np.full(n, -1, np.int64)
-        cand = np.flatnonzero(clear)
-        cand = cand[np.argsort(d[cand, 0], kind="stable")]
-        _, first = np.unique(j[cand, 0], return_index=True)
-        match[cand[first]] = j[cand[first], 0]
-        ok = match >= 0
-        if ok.sum() <= k:
-            break
-        disp = c[np.maximum(match, 0)] - ref
-        matched = cKDTree(ref[ok])
-        # a match that disagrees with its matched neighbours is left out
-        _, nn = matched.query(ref[ok], k=k + 1)
-        neigh = disp[ok][nn[:, 1:]].mean(axis=1)
-        wrong = np.linalg.norm(disp[ok] - neigh, axis=1) > consistency * pitch
-        match[np.flatnonzero(ok)[wrong]] = -1
-        ok = match >= 0
-        if ok.sum() <= k:
-            break
-        matched = cKDTree(ref[ok])
-        dd, nn = matched.query(ref, k=k)
-        w = 1.0 / np.maximum(dd, 0.3 * pitch) ** 2
-        field = (disp[ok][nn] * w[..., None]).sum(axis=1) / w.sum(axis=1, keepdims=True)
-        new = ref + field
-        new[ok] = c[match[ok]]
-        done = np.allclose(new, pred, atol=1e-3)
-        pred = new
-        if done:
-            break
-    match = assign(pred, c, final_gate * pitch, tree)
+    used = np.zeros(len(c), bool)
+    match = _clear(c, pred, np.arange(n), sure * pitch, used)
+    ok = match >= 0
+    if ok.sum() < 3:
+        return np.full(n, -1, np.int64), pred
+    # The sure matches that agree with their neighbours, in one piece: a region of the skin
+    # strained by more than half a pitch beyond the similarity is matched one lattice step off,
+    # consistently within itself but not across its border with the rest.
+    pairs = cKDTree(ref).query_pairs(1.5 * pitch, output_type="ndarray")
+    disp = np.where(ok[:, None], c[np.maximum(match, 0)] - ref, 0.0)
+    a, b = pairs[:, 0], pairs[:, 1]
+    agree = ok[a] & ok[b] & (np.linalg.norm(disp[a] - disp[b], axis=1) < consistency * pitch)
+    _, piece = connected_components(coo_matrix((np.ones(int(agree.sum())), (a[agree], b[agree])), shape=(n, n)),
+                                    directed=False)
+    largest = np.argmax(np.bincount(piece[ok]))
+    match[ok & (piece != largest)] = -1
+    used[match[match >= 0]] = True
+    for gate in gates:  # grow ring by ring from the piece's border; where it stalls, wider
+        for _ in range(rounds):
+            ok = match >= 0
+            todo = np.flatnonzero(~ok)
+            if todo.size == 0 or ok.sum() < 3 or used.all():
+                break
+            have = np.flatnonzero(ok)
+            dd, nn = cKDTree(ref[have]).query(ref[todo], k=min(neighbours, have.size))
+            edge = dd[:, 0] < 1.5 * pitch
+            if not edge.any():
+                break
+            todo, dd, nn = todo[edge], dd[edge], nn[edge]
+            pred[todo] = ref[todo] + _affine(ref[todo], ref[have][nn], c[match[have]][nn] - ref[have][nn], dd, pitch)
+            got = _clear(c, pred, todo, gate * pitch, used)
+            if not (got >= 0).any():
+                break
+            match[got >= 0] = got[got >= 0]
+            used[got[got >= 0]] = True
+    ok = match >= 0
+    pred[ok] = c[match[ok]]
+    todo, free = np.flatnonzero(~ok), np.flatnonzero(~used)
+    if todo.size and free.size:  # the rest: one-to-one around the prediction, blobs not yet taken
+        late = assign(pred[todo], c[free], final_gate * pitch)
+        match[todo[late >= 0]] = free[late[late >= 0]]
     pins = pred.copy()
     seen = match >= 0
     pins[seen] = c[match[seen]]
     return match.astype(np.int64), pins
+
+
+def _clear(c: np.ndarray, pred: np.ndarray, pins: np.ndarray, gate: float, used: np.ndarray) -> np.ndarray:
+    """(N,) the blob of each of ``pins`` whose nearest blob not yet ``used`` lies within ``gate`` px
+    of its prediction and clearly nearer than the next free one; one pin per blob (the
+    nearer); -1 else."""
+    out = np.full(len(pred), -1, np.int64)
+    free = np.flatnonzero(~used)
+    if free.size < 2:
+        return out
+    d, j = cKDTree(c[free]).query(pred[pins], k=2)
+    clear = (d[:, 0] < gate) & ((d[:, 1] > 1.5 * d[:, 0]) | (d[:, 1] > 1.5 * gate))
+    cand = np.flatnonzero(clear)
+    cand = cand[np.argsort(d[cand, 0], kind="stable")]
+    _, first = np.unique(j[cand, 0], return_index=True)
+    out[pins[cand[first]]] = free[j[cand[first], 0]]
+    return out
+
+
+def _affine(at: np.ndarray, where: np.ndarray, disp: np.ndarray, dist: np.ndarray, pitch: float) -> np.ndarray:
+    """(K, 2) displacements at ``at`` (K, 2) px from those ``disp`` (K, k, 2) of neighbours at
+    ``where`` (K, k, 2), ``dist`` (K, k) px away: a weighted locally affine fit (its slope
+    shrunk towards none, so that two neighbours in a row do not extrapolate wildly)."""
+    w = 1.0 / np.maximum(dist, 0.3 * pitch) ** 2
+    rel = (where - at[:, None, :]) / pitch
+    x = np.concatenate([np.ones(rel.shape[:2] + (1,)), rel], axis=2)
+    xtw = x.transpose(0, 2, 1) * w[:, None, :]
+    lhs = xtw @ x + np.diag([1e-9, 0.5, 0.5]) * w.sum(axis=1)[:, None, None]
+    coef: np.ndarray = np.linalg.solve(lhs, xtw @ disp)[:, 0, :]
+    return coef
+
+
+def reference_from_taps(frames: list[np.ndarray], *, count: int = 30, fullest: float = 90.0,
+                        min_seen: float = 0.5) -> np.ndarray:
+    """Reference pins (N, 2) float32 px, in :func:`inhand.edge.track.canonical_order`, from the
+    blob centres [(M, 2) px] of independent taps, none of them at rest.
+
+    The frames holding the most blobs (at least the ``fullest`` percentile of the counts: the
+    shallow taps, which push no pin out of view) are the candidates; ``count`` of them, evenly
+    spaced in the given order, are used (when fewer reach that percentile, the ``count``
+    fullest). The one whose count is nearest that percentile is
+    the seed layout; every other is matched to it by :func:`track_free` (a tap slides, turns
+    and spreads the whole skin, so matching straight to the seed would lose rows). A seed blob
+    matched in fewer than ``min_seen`` of the frames is dropped (glare, a crumb); a blob no
+    seed pin took that recurs at one place of the skin (moved back by its matched neighbours'
+    displacement) in at least ``min_seen`` of them is a pin the seed missed, and is added.
+    Each pin: its per-pin median over the frames used.
+    """
+    sets = [np.asarray(f, np.float64).reshape(-1, 2) for f in frames]
+    counts = np.array([len(c) for c in sets])
+    if not sets or counts.max() < 3:
+        raise ReferencePinsError("the frames hold fewer than 3 pins: is the camera seeing the sensor?")
+    top = float(np.percentile(counts, fullest))
+    full = np.flatnonzero(counts >= top)
+    if len(full) < count:  # too few at the top to outvote a glint: the fullest ``count``
+        full = np.sort(np.argsort(-counts, kind="stable")[:count])
+    if len(full) > count:
+        full = full[np.linspace(0, len(full) - 1, count).round().astype(int)]
+    seed = sets[int(full[np.argmin(np.abs(counts[full] - top))])]
+    pitch = pitch_of(seed)
+    stack = np.full((len(full), len(seed), 2), np.nan)
+    first = np.zeros((0, 2))  # blobs no seed pin took, moved back onto the seed's layout
+    members: list[list[np.ndarray]] = []
+    for row, f in enumerate(full):
+        c = sets[f]
+        match, where = track_free(seed, c, pitch)
+        ok = match >= 0
+        stack[row, ok] = c[match[ok]]
+        unused = np.ones(len(c), bool)
+        unused[match[ok]] = False
+        left = c[unused]
+        if len(left) == 0:
+            continue
+        _, j = cKDTree(where).query(left)
+        back = left - (where - seed)[j]
+        cand = assign(back, first, 0.35 * pitch) if len(first) else np.full(len(left), -1)
+        for blob, k in zip(left[cand >= 0], cand[cand >= 0], strict=True):
+            members[k].append(blob)
+        first = np.concatenate([first, back[cand < 0]])
+        members.extend([b] for b in left[cand < 0])
+    need = min_seen * len(full)
+    keep = np.isfinite(stack[:, :, 0]).sum(axis=0) >= need
+    pins = [np.nanmedian(stack[:, keep], axis=0).reshape(-1, 2)]
+    added = [np.median(np.array(m), axis=0) for m in members if len(m) >= need]
+    if added:
+        pins.append(np.array(added))
+    ref = np.concatenate(pins)
+    if len(ref) < 3:
+        raise ReferencePinsError("the frames do not agree on the pins (fewer than 3 seen in most of them)")
+    return ref[canonical_order(ref)].astype(np.float32)
