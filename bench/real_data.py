@@ -10,7 +10,7 @@ one, train/val/test as published, one frame per decision.
   labels ``pose_2`` (mm), ``pose_6`` (deg), 40 classes over the training range.
 
 Imports use the default detection and tracking (``--tracking auto``, ``[detect] min_area_ratio``
-0.3) unless ``--tracking`` (and, for the 331-pin set, ``--min-area-ratio``) say otherwise; each
+0.25) unless ``--tracking`` (and, for the 331-pin set, ``--min-area-ratio``) say otherwise; each
 split is imported once and relabelled per label. Figures:
 the Monte Carlo mean error (``--iterations`` decisions per class, seed 1), the ratio improved /
 papers', and the methods' calibration (ECE) beside the papers'. ``improved-knn`` is the improved
@@ -110,6 +110,10 @@ def _franka(root: Path, iterations: int, tracking: str, detect: DetectParams,
         scores = _score(train.feature_set(), {s: ds.feature_set() for s, ds in splits.items()}, iterations,
                         METHODS + (variants if depth else ()), DEPTH_BANDS if depth else None)
         res[label] = {"units": units, "pins": int(train.pin_counts[0]), "seen": float(train.seen.mean()),
+                      "seen_by_split": {"train": float(train.seen.mean()),
+                                        **{s: float(ds.seen.mean()) for s, ds in splits.items()}},
+                      "pins_by_split": {"train": int(train.pin_counts[0]),
+                                        **{s: int(ds.pin_counts[0]) for s, ds in splits.items()}},
                       "clipped": {s: int(ds.extra.get("clipped_labels", 0)) for s, ds in splits.items()},
                       "import_s": import_s, "scores": scores}
     return res

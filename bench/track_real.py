@@ -2,7 +2,7 @@
 frame, by tap depth, and what the detector's blobs look like.
 
 A seeded random sample of ``train/`` (``--frames``, seed ``--seed``); detection with
-``[detect] min_area_ratio`` ``--min-area-ratio`` (default: the detector's own, 0.3); the
+``[detect] min_area_ratio`` ``--min-area-ratio`` (default: the detector's own, 0.25); the
 reference: the import's (:func:`inhand.edge.track_free.reference_from_taps` on the sample).
 Each frame is tracked by
 

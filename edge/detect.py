@@ -104,7 +104,7 @@ class DetectParams:
     max_area: int = setting(600, lo=1, hi=1000000)
     min_fill: float = setting(0.6, lo=0.0, hi=1.0)
     min_inertia: float = setting(0.3, lo=0.0, hi=1.0)
-    min_area_ratio: float = setting(0.3, lo=0.0, hi=1.0)
+    min_area_ratio: float = setting(0.25, lo=0.0, hi=1.0)
     reject_edge: bool = True
     centre: Literal["refine", "threshold"] = "threshold"
     centre_margin: float = setting(1.5, lo=0.0, hi=20.0)

@@ -285,7 +285,7 @@ def test_min_area_ratio_drops_blobs_far_smaller_than_the_frames_pins() -> None:
     for x, y in ((12, 100), (100, 190), (190, 12)):
         cv2.circle(img, (x, y), 1, 255, -1)  # ~5 px2 fragments
     params = DetectParams(roi="none", flatten="none", threshold="fixed", level=100, reject_edge=False)
-    assert params.min_area_ratio == 0.3  # on by default
+    assert params.min_area_ratio == 0.25  # on by default
     kept = PinDetector(params).detect(img)
     assert len(kept) == len(pins) and np.all(kept.areas > 50)
     assert len(PinDetector(dataclasses.replace(params, min_area_ratio=0.0)).detect(img)) == len(pins) + 3
