@@ -63,6 +63,9 @@ TORQUE_REGISTER = {1: ("Torque Limit", 1023), 2: ("Goal PWM", 885)}
 # How old (s) the last poll of the positions may be to serve as a move's jump-guard reference.
 _REFERENCE_AGE_S = 0.25
 _POLL = ("Present Position", "Present Load", "Moving")
+# The speed register of each protocol (1.0, 2.0); it lies inside the span the poll reads already,
+# so reading it costs no byte on the bus.
+_SPEED = ("Present Speed", "Present Velocity")
 _SNAP = 0.25  # classes: a hold this close to the commanded pose keeps the commanded pose
 
 
@@ -94,11 +97,13 @@ class Plan:
 
 @dataclass(frozen=True)
 class Reading:
-    """One servo polled: ``position`` ticks, ``load`` signed fraction, ``moving``."""
+    """One servo polled: ``position`` ticks, ``load`` signed fraction, ``moving``, ``velocity``
+    rad/s (None: the servo's table has no speed register)."""
 
     position: int
     load: float
     moving: bool
+    velocity: float | None = None
 
 
 class PlanEngine(abc.ABC):
@@ -312,11 +317,16 @@ class PlanEngine(abc.ABC):
 
     def _poll(self) -> dict[str, Reading]:
         assert self._bus is not None
-        regs = self._bus.sync_read(list(self._ids.values()), *_POLL)
+        table = self._bus.table
+        speed = next((n for n in _SPEED if n in table), None)
+        regs = self._bus.sync_read(list(self._ids.values()), *_POLL, *((speed,) if speed else ()))
+        # rad/s per unit: the register's unit is "<k> rpm"
+        per_unit = float(table[speed].unit.split()[0]) * 2 * math.pi / 60.0 if speed else 0.0
         out = {}
         for role, sid in self._ids.items():
             r = regs[sid]
-            out[role] = Reading(r["Present Position"], r["Present Load"] / 1000.0, bool(r["Moving"]))
+            out[role] = Reading(r["Present Position"], r["Present Load"] / 1000.0, bool(r["Moving"]),
+                                r[speed] * per_unit if speed else None)
             self._present[role] = r["Present Position"]
         self._polled_at = time.monotonic()
         # kept for status displays, which must not wait for the move's lock (last_servos)

@@ -226,18 +226,22 @@ class Recorder:
 
     def joints(self, state: GripperState, stamp_ns: int) -> None:
         """The servos as read at ``stamp_ns``: position (rad), load as effort (signed fraction
-        of full torque); velocity is left empty (the driver does not read it)."""
-        self.servo_readings(state.hand, {r: (s.position, s.load) for r, s in state.servos.items()}, stamp_ns)
+        of full torque); no velocity (a status read has none: see :meth:`servo_readings`)."""
+        self.servo_readings(state.hand, {r: (s.position, s.load, None) for r, s in state.servos.items()}, stamp_ns)
 
-    def servo_readings(self, hand: str, readings: Mapping[str, tuple[int | None, float | None]],
+    def servo_readings(self, hand: str, readings: Mapping[str, tuple[int | None, float | None, float | None]],
                        stamp_ns: int) -> None:
-        """``{role: (position ticks, load)}`` read at ``stamp_ns`` as a ``JointState``."""
+        """``{role: (position ticks, load, velocity rad/s)}`` read at ``stamp_ns`` as a
+        ``JointState``; ``velocity`` is left empty unless every servo has one (the message's rule:
+        an array is empty or has a value per joint)."""
         roles = sorted(readings)
         nan = float("nan")
         pos = [readings[r][0] for r in roles]
         load = [readings[r][1] for r in roles]
+        vel = [readings[r][2] for r in roles]
         msg = {"header": schemas.header(stamp_ns, hand), "name": roles,
-               "position": [nan if v is None else v * RAD_PER_TICK for v in pos], "velocity": [],
+               "position": [nan if v is None else v * RAD_PER_TICK for v in pos],
+               "velocity": [] if any(v is None for v in vel) else [float(v) for v in vel],  # type: ignore[arg-type]
                "effort": [nan if v is None else float(v) for v in load]}
         self._guard("the servos", lambda: self._write(schemas.JOINTS_TOPIC, "sensor_msgs/msg/JointState",
                                                       msg, stamp_ns))
@@ -339,8 +343,8 @@ def record_rig(rig: Rig, recorder: Recorder | None) -> Iterator[Recorder | None]
             if polled is not None:
                 stamp, readings = polled
                 if stamp > last_stamp[0]:  # not again after a gather redone without a move
-                    rec.servo_readings(rig.gripper.hand, {r: (v.position, v.load) for r, v in readings.items()},
-                                       stamp)
+                    rec.servo_readings(rig.gripper.hand,
+                                       {r: (v.position, v.load, v.velocity) for r, v in readings.items()}, stamp)
             else:
                 stamp, t0 = time.time_ns(), time.perf_counter()
                 state = rig.gripper.state()

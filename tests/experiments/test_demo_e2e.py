@@ -87,10 +87,15 @@ def check_recordings(out: Path, moves: dict[str, int]) -> None:
         for method in ("paper", "improved"):
             path = out / hand / f"online-{method}.mcap"
             types: dict[str, str] = {}
+            joints = []
             with path.open("rb") as f:
-                for schema, channel, _, _ in make_reader(f, decoder_factories=[DecoderFactory()]
-                                                         ).iter_decoded_messages():
+                for schema, channel, _, msg in make_reader(f, decoder_factories=[DecoderFactory()]
+                                                           ).iter_decoded_messages():
                     types[channel.topic] = schema.name
+                    if channel.topic == "/joint_states":
+                        joints.append(msg)
+            # position, velocity (the servos' own speed register) and load for every servo
+            assert joints and all(len(j.velocity) == len(j.name) == len(j.effort) for j in joints), path
             expected = {"/joint_states": "sensor_msgs/msg/JointState", "/manipulation/move": "inhand_msgs/msg/Move"}
             for s in sensors:
                 expected |= {f"/{s}/pins": "inhand_msgs/msg/PinFrame", f"/{s}/reference": "inhand_msgs/msg/Reference",

@@ -85,7 +85,7 @@ def test_every_channel_decodes_with_mcap_ros2_support_stamped_when_taken(tmp_pat
     (_, t, js), = got["/joint_states"]
     assert t == 3_000_000_000 and list(js.name) == ["agonist", "antagonist"]
     assert list(js.position) == pytest.approx([2048 * RAD_PER_TICK, 1024 * RAD_PER_TICK])
-    assert list(js.effort) == pytest.approx([-0.25, 0.1]) and list(js.velocity) == []
+    assert list(js.effort) == pytest.approx([-0.25, 0.1]) and list(js.velocity) == []  # a status read: no speed
     (_, _, img), = got["/thumb/preview"]
     assert img.format == "jpeg" and bytes(img.data) == b"\xff\xd8jpeg"
     (_, t, mv), = got["/manipulation/move"]
