@@ -87,7 +87,7 @@ def test_the_product_offers_the_papers_method_and_the_improved_one(tmp_path: Pat
         print(len(METHODS))
     """, tmp_path)
     product, with_ablations = out.splitlines()
-    assert product == "['improved', 'paper']"
+    assert product == "['improved', 'improved-knn', 'paper']"
     assert int(with_ablations) > 2
 
 
