@@ -6,7 +6,8 @@
 #
 #   deploy/make-certs.sh [--out DIR] [--san SAN]... [--days N] [--force] [--new-ca] DEVICE...
 #
-#   DEVICE      `hub`, or `RIG/SENSOR` for an edge agent (e.g. gr2/left gr2/right m2/thumb)
+#   DEVICE      `hub`, `viewer` (a read-only watcher: inhand-hub view, monitor), or
+#               `RIG/SENSOR` for an edge agent (e.g. gr2/left gr2/right m2/thumb)
 #   --out DIR   where the files go (default ./inhand-tls; created 0700)
 #   --san SAN   an extra subjectAltName of the hub's certificate, the address the Pis use to
 #               reach it: IP:192.168.1.10 or DNS:hub.lab (repeatable; localhost and
@@ -20,7 +21,7 @@
 # Files in DIR (keys 0600): ca.pem ca.key; hub.pem hub.key hub.password;
 # edge-RIG-SENSOR.pem .key .password; usrpwd.txt (`user:password` lines, for the router's
 # transport/auth/usrpwd/dictionary_file). Certificate subjects (what the router's access
-# control matches): CN=hub, CN=edge:RIG:SENSOR. Usernames: hub, edge-RIG-SENSOR.
+# control matches): CN=hub, CN=viewer, CN=edge:RIG:SENSOR. Usernames: hub, viewer, edge-RIG-SENSOR.
 #
 # Idempotent: what exists and is consistent is kept; a missing certificate, one expiring
 # within 30 days, one not signed by the current CA or with other SANs is re-issued from
@@ -58,7 +59,7 @@ done
 
 command -v openssl >/dev/null 2>&1 \
     || die "openssl is not installed (Debian/Raspberry Pi OS: sudo apt-get install -y openssl)"
-[ "${#devices[@]}" -gt 0 ] || die "name at least one device: hub and/or RIG/SENSOR (see --help)"
+[ "${#devices[@]}" -gt 0 ] || die "name at least one device: hub, viewer and/or RIG/SENSOR (see --help)"
 [[ "$days" =~ ^[1-9][0-9]{0,4}$ ]] || die "--days must be a whole number of days, got '$days'"
 [ "$new_ca" -eq 0 ] || [ "$force" -eq 1 ] || die "--new-ca replaces the CA's key: add --force to confirm"
 for san in "${sans[@]+"${sans[@]}"}"; do
@@ -176,8 +177,11 @@ for dev in "${devices[@]}"; do
         fi
         san="DNS:localhost,IP:127.0.0.1"
         for s in "${sans[@]+"${sans[@]}"}"; do san="$san,$s"; done
+    elif [ "$dev" = viewer ]; then
+        # inhand-hub view on another machine: may watch, never publish (the router's ACL)
+        stem=viewer cn=viewer eku="clientAuth" san=""
     else
-        [[ "$dev" == */* ]] || die "device '$dev' must be 'hub' or RIG/SENSOR, e.g. gr2/left"
+        [[ "$dev" == */* ]] || die "device '$dev' must be 'hub', 'viewer' or RIG/SENSOR, e.g. gr2/left"
         rig="${dev%%/*}" sensor="${dev#*/}"
         [[ "$rig" =~ $name_re ]] || die "rig name '$rig' of '$dev': use 1-64 letters, digits, '_', '.', '-'"
         [[ "$sensor" =~ $name_re ]] || die "sensor name '$sensor' of '$dev': use 1-64 letters, digits, '_', '.', '-'"

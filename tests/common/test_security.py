@@ -34,7 +34,7 @@ pytestmark = pytest.mark.system  # processes, Zenoh sessions or a pty: not in ma
 SCRIPT = REPO / "deploy" / "make-certs.sh"
 TLS_CONF = REPO / "deploy" / "zenoh" / "tls"
 RIG = "gr2"
-DEVICES = ("hub", "gr2/left", "gr2/right", "gr2/overhead")
+DEVICES = ("hub", "viewer", "gr2/left", "gr2/right", "gr2/overhead")
 # Nothing may be lost on the way, or "nothing arrived" would prove nothing (bursts overflow a
 # DROP queue over TLS).
 BLOCK = zenoh.CongestionControl.BLOCK
@@ -96,7 +96,7 @@ def client_config(pki: Pki, port: int, stem: str, *, certs: Path | None = None, 
     """deploy/zenoh/tls/edge-client.json5 (hub-client.json5 for the hub's own tools) as
     device ``stem`` (e.g. edge-gr2-left) would have it: its certificate from ``certs``
     (default: the lab's), its user name and password unless told otherwise."""
-    template = "hub-client.json5" if stem == "hub" else "edge-client.json5"
+    template = {"hub": "hub-client.json5", "viewer": "viewer-client.json5"}.get(stem, "edge-client.json5")
     conf = zenoh.Config.from_file(str(TLS_CONF / template))
     _set(conf, "connect/endpoints", [f"tls/127.0.0.1:{port}"])
     _set(conf, "transport/link/tls/root_ca_certificate", str(pki.lab / "ca.pem"))
@@ -195,7 +195,8 @@ def wait(cond: Callable[[], bool], timeout: float, what: str) -> None:
 def test_make_certs_is_bash_n_clean_and_makes_a_ca_and_device_certificates(pki: Pki) -> None:
     assert subprocess.run(["bash", "-n", str(SCRIPT)], capture_output=True, timeout=10).returncode == 0
     ca = str(pki.lab / "ca.pem")
-    for stem, cn in (("hub", "hub"), ("edge-gr2-left", "edge:gr2:left"), ("edge-gr2-right", "edge:gr2:right")):
+    for stem, cn in (("hub", "hub"), ("viewer", "viewer"), ("edge-gr2-left", "edge:gr2:left"),
+                     ("edge-gr2-right", "edge:gr2:right")):
         assert openssl("verify", "-CAfile", ca, str(pki.lab / f"{stem}.pem")).strip().endswith("OK")
         assert f"CN = {cn}" in openssl("x509", "-in", str(pki.lab / f"{stem}.pem"), "-noout", "-subject")
         assert (pki.lab / f"{stem}.key").stat().st_mode & 0o077 == 0  # keys and passwords 0600
@@ -203,8 +204,9 @@ def test_make_certs_is_bash_n_clean_and_makes_a_ca_and_device_certificates(pki: 
     sans = openssl("x509", "-in", str(pki.lab / "hub.pem"), "-noout", "-ext", "subjectAltName")
     assert "DNS:localhost" in sans and "IP Address:127.0.0.1" in sans
     users = dict(line.split(":", 1) for line in (pki.lab / "usrpwd.txt").read_text().split())
-    assert users == {s: pki.password(s) for s in ("hub", "edge-gr2-left", "edge-gr2-right", "edge-gr2-overhead")}
-    assert len(set(users.values())) == 4 and all(len(p) == 48 for p in users.values())
+    assert users == {s: pki.password(s) for s in ("hub", "viewer", "edge-gr2-left", "edge-gr2-right",
+                                                  "edge-gr2-overhead")}
+    assert len(set(users.values())) == 5 and all(len(p) == 48 for p in users.values())
     # another run's CA signs nothing of this one
     rogue = subprocess.run(["openssl", "verify", "-CAfile", ca, str(pki.rogue / "edge-gr2-left.pem")],
                            capture_output=True, text=True, timeout=30)
@@ -407,6 +409,49 @@ def test_the_truth_camera_may_publish_its_truth_and_nothing_else(
         seen.close()
 
 
+def test_the_viewer_may_watch_and_ask_the_sensors_but_never_publish_nor_ask_for_jobs(
+    router: tuple[zenoh.Session, int], connect: Callable[..., zenoh.Session],
+) -> None:
+    """viewer-client.json5 (CN=viewer, inhand-hub view off the hub machine): pins, liveliness
+    and a sensor's reference reach it; its puts and tokens reach nobody, and the hub's jobs
+    queryable (where a request would move the hand) does not answer it."""
+    hub, port = router
+    seen = Seen(hub)
+    decls: list[Any] = []
+    try:
+        left = connect(port, "edge-gr2-left")
+        viewer = connect(port, "viewer")
+        got: list[bytes] = []
+        tokens: list[str] = []
+        decls.append(viewer.declare_subscriber(keys.all_pins(RIG), lambda s: got.append(s.payload.to_bytes())))
+        decls.append(viewer.liveliness().declare_subscriber(
+            keys.all_sensor_tokens(RIG), lambda s: tokens.append(str(s.key_expr)), history=True))
+        decls.append(left.liveliness().declare_token(keys.sensor_token(RIG, "left")))
+        decls.append(left.declare_queryable(keys.reference(RIG, "left"),
+                                            lambda q: q.reply(keys.reference(RIG, "left"), b"rest pins")))
+        decls.append(hub.declare_queryable(keys.hub_jobs(RIG), lambda q: q.reply(keys.hub_jobs(RIG), b"job")))
+        time.sleep(0.3)
+        left.put(keys.pins(RIG, "left"), frame("left", 1), congestion_control=BLOCK)
+        wait(lambda: len(got) == 1, 3.0, "the edge's frame at the viewer")
+        wait(lambda: keys.sensor_token(RIG, "left") in tokens, 3.0, "the edge's token at the viewer")
+        assert [r.ok.payload.to_bytes() for r in viewer.get(keys.reference(RIG, "left"), timeout=2.0)
+                if r.ok] == [b"rest pins"]
+        assert [r for r in viewer.get(keys.hub_jobs(RIG), timeout=1.0) if r.ok] == []
+        for i in range(5):
+            viewer.put(keys.hub_epoch(RIG), b"from the viewer", congestion_control=BLOCK)
+            viewer.put(keys.pins(RIG, "right"), frame("right", i), congestion_control=BLOCK)
+        decls.append(viewer.liveliness().declare_token(keys.sensor_token(RIG, "ghost")))
+        left.put(keys.pins(RIG, "left"), b"marker", congestion_control=BLOCK)
+        seen.wait_for(keys.pins(RIG, "left"), b"marker")
+        time.sleep(0.3)
+        assert seen.received_keys() == [keys.pins(RIG, "left")] * 2  # the edge's two, none of the viewer's
+        assert not [k for k, _ in seen.tokens if "ghost" in k]
+    finally:
+        for d in reversed(decls):
+            d.undeclare()
+        seen.close()
+
+
 def test_one_devices_certificate_with_anothers_password_may_do_nothing(
     pki: Pki, router: tuple[zenoh.Session, int], connect: Callable[..., zenoh.Session],
 ) -> None:
@@ -488,6 +533,16 @@ def test_every_edge_policy_of_the_shipped_acl_is_confined_to_its_own_sensor() ->
         if subject == "hub":
             hub = {k: v for k, v in subjects["hub"].items() if v is not None}
             assert hub == {"id": "hub", "cert_common_names": ["hub"], "usernames": ["hub"]}
+            continue
+        if subject == "viewer":  # watches: no put, token or queryable of its own; queries the sensors only
+            viewer = {k: v for k, v in subjects["viewer"].items() if v is not None}
+            assert viewer == {"id": "viewer", "cert_common_names": ["viewer"], "usernames": ["viewer"]}
+            for rule in (rules[r] for r in policy["rules"]):
+                if "ingress" in rule["flows"]:
+                    assert rule["flows"] == ["ingress"] and not {"put", "delete", "reply", "liveliness_token",
+                                                                 "declare_queryable"} & set(rule["messages"]), rule
+                    if "query" in rule["messages"]:
+                        assert rule["messages"] == ["query"] and all("/sensor/" in k for k in rule["key_exprs"])
             continue
         rig, sensor = subject.removeprefix("edge ").split("/")
         assert {k: v for k, v in subjects[subject].items() if v is not None} == {
