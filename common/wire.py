@@ -69,8 +69,10 @@ __all__ = [
     "TruthPose",
     "WireError",
     "WorldState",
+    "capture_stamp",
     "decode",
     "encode",
+    "stamp_of",
     "problem_kind",
 ]
 
@@ -502,3 +504,18 @@ def decode(data: bytes | bytearray | memoryview, expect: type[M] | None = None) 
         raise
     except Exception as exc:  # defensive: a validator must never leak another type
         raise WireError(f"{kind}: {type(exc).__name__}: {exc}") from None
+
+
+def capture_stamp(capture_ns: int) -> bytes:
+    """The attachment a raw payload (a camera preview's JPEG) carries its capture time in:
+    wall clock ns, 8 bytes little-endian (:func:`stamp_of` reads it)."""
+    return int(capture_ns).to_bytes(8, "little", signed=True)
+
+
+def stamp_of(attachment: bytes | None) -> int | None:
+    """The capture time :func:`capture_stamp` wrote, or None for no, a malformed or an
+    implausible attachment (before 2001 or after 2100: a foreign or damaged one)."""
+    if attachment is None or len(attachment) != 8:
+        return None
+    ns = int.from_bytes(attachment, "little", signed=True)
+    return ns if 978_307_200 * 10**9 <= ns < 4_102_444_800 * 10**9 else None

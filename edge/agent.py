@@ -51,7 +51,7 @@ from inhand.common.session import (
     make_config,
     open_session,
 )
-from inhand.common.wire import Epoch, PinFrame, Reference, SensorHealth, decode, encode
+from inhand.common.wire import Epoch, PinFrame, Reference, SensorHealth, capture_stamp, decode, encode
 from inhand.edge.calibrate import read_reference_file
 from inhand.edge.config import EdgeConfig, load_edge_config
 from inhand.edge.detect import PinDetector
@@ -171,7 +171,7 @@ class PreviewPublisher:
         self._next = 0.0
         self._image: np.ndarray | None = None
         self._pins = np.zeros((0, 2), np.float32)
-        self._seen = np.zeros(0, bool)
+        self._seen, self._capture_ns = np.zeros(0, bool), 0
         self._ready = threading.Event()
         self._busy = False
         self._stop = False
@@ -179,14 +179,14 @@ class PreviewPublisher:
         self._thread = threading.Thread(target=self._run, name="preview", daemon=True)
         self._thread.start()
 
-    def offer(self, now: float, image: np.ndarray, pins: np.ndarray, seen: np.ndarray) -> None:
+    def offer(self, now: float, image: np.ndarray, pins: np.ndarray, seen: np.ndarray, capture_ns: int = 0) -> None:
         if now < self._next or self._busy:
             return
         self._next = now + self.period
         if self._image is None or self._image.shape != image.shape:
             self._image = np.empty_like(image)
         np.copyto(self._image, image)
-        self._pins, self._seen = pins.copy(), seen.copy()
+        self._pins, self._seen, self._capture_ns = pins.copy(), seen.copy(), capture_ns
         self._busy = True
         self._ready.set()
 
@@ -198,7 +198,8 @@ class PreviewPublisher:
                 return
             try:
                 if self._image is not None:
-                    self._pub.put(self.render(self._image, self._pins, self._seen, self.quality))
+                    self._pub.put(self.render(self._image, self._pins, self._seen, self.quality),
+                                  attachment=capture_stamp(self._capture_ns or time.time_ns()))
                     self.sent += 1
             except Exception as exc:  # a preview must never take the agent down
                 log.debug("preview failed: %s", exc)
@@ -434,7 +435,7 @@ class EdgeAgent:
         self._last_pub_t = now
         self.stats.record(now, proc_ns * 1e-6, res.matched)
         if self._preview is not None:
-            self._preview.offer(now, image, res.pins, res.seen)
+            self._preview.offer(now, image, res.pins, res.seen, frame.capture_ns)
         if log.isEnabledFor(logging.DEBUG):
             log.debug("frame %d: %d blobs, %d/%d pins, %.2f ms", self._seq - 1, len(det),
                       res.matched, len(res.pins), proc_ns * 1e-6)

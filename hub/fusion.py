@@ -236,11 +236,15 @@ class SensorFusion:
 
     def watch_previews(self, on_preview: Callable[[str, bytes, int], None]) -> Callable[[], None]:
         """Subscribe to every sensor's camera preview (JPEG bytes, ``keys.preview``) on this
-        fusion's session: ``on_preview(sensor, jpeg, received_ns)`` from a Zenoh thread (keep it
-        short). Returns the function that undeclares the subscribers."""
+        fusion's session: ``on_preview(sensor, jpeg, stamp_ns)`` from a Zenoh thread (keep it
+        short); ``stamp_ns`` is the frame's capture time the agent attached
+        (:func:`inhand.common.wire.capture_stamp`), else the time it arrived here. Returns the
+        function that undeclares the subscribers."""
         def make(sensor: str) -> Callable[[zenoh.Sample], None]:
             def cb(sample: zenoh.Sample) -> None:
-                on_preview(sensor, sample.payload.to_bytes(), time.time_ns())
+                att = sample.attachment
+                stamp = wire.stamp_of(None if att is None else att.to_bytes())
+                on_preview(sensor, sample.payload.to_bytes(), time.time_ns() if stamp is None else stamp)
             return cb
 
         subs = [self._session.declare_subscriber(keys.preview(self.rig, s), make(s)) for s in self.sensors]

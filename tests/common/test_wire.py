@@ -213,3 +213,12 @@ def test_random_msgpack_structures_only_raise_wire_error(obj) -> None:
         body = {"k": kind, "v": 1, "rig": obj, "pins": obj, "seq": obj}
         with contextlib.suppress(WireError):
             wire.decode(msgpack.packb(body, use_bin_type=True))
+
+
+def test_a_capture_stamp_round_trips_and_a_foreign_attachment_is_no_stamp() -> None:
+    t = 1_766_400_000_123_456_789
+    assert wire.stamp_of(wire.capture_stamp(t)) == t
+    assert wire.stamp_of(None) is None
+    assert wire.stamp_of(b"1234567") is None and wire.stamp_of(b"123456789") is None  # wrong length
+    assert wire.stamp_of(wire.capture_stamp(5)) is None  # 1970: not a capture time of ours
+    assert wire.stamp_of(wire.capture_stamp(-1)) is None

@@ -121,14 +121,14 @@ class Hub:
         self.frames: list[wire.PinFrame] = []
         self.health: list[wire.SensorHealth] = []
         self.previews: list[bytes] = []
+        self.preview_stamps: list[int | None] = []
         self.alive: list[str] = []
         self._decls = [
             session.declare_subscriber(keys.pins(RIG, SENSOR), lambda s: self.frames.append(
                 wire.decode(s.payload.to_bytes(), wire.PinFrame))),
             session.declare_subscriber(keys.health(RIG, SENSOR), lambda s: self.health.append(
                 wire.decode(s.payload.to_bytes(), wire.SensorHealth))),
-            session.declare_subscriber(keys.preview(RIG, SENSOR), lambda s: self.previews.append(
-                s.payload.to_bytes())),
+            session.declare_subscriber(keys.preview(RIG, SENSOR), self._preview),
             session.liveliness().declare_subscriber(keys.sensor_token(RIG, SENSOR), lambda s: self.alive.append(
                 str(s.kind)), history=True),
         ]
@@ -136,6 +136,10 @@ class Hub:
         self._stop = threading.Event()
         self._world = threading.Thread(target=self._publish_contacts, daemon=True)
         self._world.start()
+
+    def _preview(self, s: zenoh.Sample) -> None:
+        self.preview_stamps.append(wire.stamp_of(None if s.attachment is None else s.attachment.to_bytes()))
+        self.previews.append(s.payload.to_bytes())
 
     def _publish_contacts(self) -> None:
         pub = self.s.declare_publisher(keys.sim_contact(RIG, SENSOR))
@@ -219,6 +223,7 @@ def test_agent_process_publishes_tracked_pins_stamped_with_epochs_and_stops_on_s
     assert h.health and h.health[-1].camera == "stopped"  # the last word before leaving
     jpeg = cv2.imdecode(np.frombuffer(h.previews[-1], np.uint8), cv2.IMREAD_COLOR)
     assert jpeg is not None and jpeg.shape == (240, 320, 3)
+    assert h.preview_stamps and all(t in caps for t in h.preview_stamps)  # each with its frame's capture time
 
 
 @pytest.mark.parametrize(("extra", "words"), [
