@@ -165,6 +165,7 @@ class HubDaemon:
             if changed or now >= next_put:
                 self.publish_state()
             if now >= next_put:
+                job = self.queue.current  # again: a job that started meanwhile owns the bus now
                 self.publish_servos(read=job is None or not moves_hand(job))
                 next_put = now + period
 

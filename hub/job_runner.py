@@ -85,8 +85,12 @@ def _recording(job: Job, site: JobSite) -> Path | None:
     if not (site.record and rec.enabled):
         return None
     folder = site.root.path / RECORDINGS
-    folder.mkdir(exist_ok=True)
-    rotate(folder, rec.max_files, rec.max_bytes, room=1)
+    try:
+        folder.mkdir(exist_ok=True)
+        rotate(folder, rec.max_files, rec.max_bytes, room=1)
+    except OSError as exc:  # the job goes on unrecorded rather than fail for its recording
+        log.error("job %s: cannot make room for its recording in %s (%s): not recorded", job.id, folder, exc)
+        return None
     path = folder / f"{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}-{job.id}-{job.kind}.mcap"
     job.recording = path
     return path

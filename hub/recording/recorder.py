@@ -355,19 +355,27 @@ def record_rig(rig: Rig, recorder: Recorder | None) -> Iterator[Recorder | None]
             log.debug("recording: no servo state after the gather: %s", exc)
 
     remove = rig.fusion.add_gather_tap(on_gather)
-    unwatch = rig.fusion.watch_previews(rec.preview)
     try:
-        yield rec
+        unwatch = rig.fusion.watch_previews(rec.preview)
+        try:
+            yield rec
+        finally:
+            unwatch()
     finally:
-        unwatch()
-        remove()
+        remove()  # even when the preview subscribers could not be declared or undeclared
 
 
 def open_recording(path: str | Path | None, kind: str, cfg: HubConfig) -> Recorder | None:
-    """A recorder for ``path`` unless ``path`` is None or ``[record] enabled`` is false."""
+    """A recorder for ``path`` unless ``path`` is None or ``[record] enabled`` is false. A file
+    that cannot be opened (disk full, no permission) is logged and the run goes on unrecorded:
+    a recording never takes its run down, least of all with the object in the hand."""
     if path is None or not cfg.record.enabled:
         return None
-    return Recorder(path, kind, cfg=cfg)
+    try:
+        return Recorder(path, kind, cfg=cfg)
+    except OSError as exc:
+        log.error("cannot record to %s (%s): the run goes on without a recording", path, exc)
+        return None
 
 
 def recording_path(folder: str | Path, stem: str) -> Path:

@@ -121,6 +121,8 @@ def main(args: argparse.Namespace) -> int:
             raise
     if not is_loopback(host):
         log.warning("serving on %s: anyone who can reach this port can read the view (read-only)", host)
+    if fox_addr is not None and not is_loopback(fox_addr[0]):
+        log.warning("foxglove websocket on %s: anyone who can reach this port can read every channel", fox_addr[0])
     t_end = None if args.duration is None else time.monotonic() + args.duration
     http_thread = threading.Thread(target=server.serve_forever, kwargs={"poll_interval": 0.2},
                                    name="view-http", daemon=True)

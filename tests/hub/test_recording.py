@@ -24,7 +24,7 @@ from inhand.hub.dataset import Dataset, Sensor, save_dataset
 from inhand.hub.gripper.base import GripperState, ServoState
 from inhand.hub.manipulation.loop import FilterConfig, Step
 from inhand.hub.recording import schemas
-from inhand.hub.recording.recorder import RAD_PER_TICK, Recorder
+from inhand.hub.recording.recorder import RAD_PER_TICK, Recorder, open_recording
 from inhand.hub.recording.replay import ReplayError, read_recording, replay
 from inhand.hub.recording.rotation import rotate
 from inhand.hub.tasks import load_offline, manipulate_offline_task
@@ -248,3 +248,13 @@ def test_the_record_table_is_validated() -> None:
     assert from_dict(RecordSection, {"max_files": 5}, source="hub.toml", prefix="record.").max_files == 5
     with pytest.raises(ConfigError, match="record.chunk_kib"):
         from_dict(RecordSection, {"chunk_kib": 1}, source="hub.toml", prefix="record.")
+
+
+def test_a_recording_that_cannot_be_opened_leaves_the_run_unrecorded(tmp_path: Path, caplog) -> None:  # type: ignore[no-untyped-def]
+    cfg = load_hub_config(REPO / "deploy" / "rigs" / "m2" / "hub.toml")
+    blocked = tmp_path / "a-file"
+    blocked.write_text("not a folder")
+    with caplog.at_level(logging.ERROR):
+        assert open_recording(blocked / "run.mcap", "online", cfg) is None  # the run goes on
+    assert "cannot record to" in caplog.text and "without a recording" in caplog.text
+    assert open_recording(None, "online", cfg) is None
