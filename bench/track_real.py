@@ -19,7 +19,7 @@ Each frame is tracked by
 frame, and with the ratio off, the blobs smaller than 0.3 of their frame's median area and how
 far they lie from the array's centre beside the outermost pins.
 
-    .venv/bin/python -m bench.track_real [--frames 300] [--seed 3] [--min-area-ratio 0.3]
+    .venv/bin/python -m bench.track_real [--frames 300] [--seed 3] [--min-area-ratio 0.25]
 
 Prints a table, then one JSON object on the last line. Time per frame of each (clock:
 ``time.perf_counter``, this process).

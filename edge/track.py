@@ -326,6 +326,38 @@ def canonical_order(points: np.ndarray, pitch: float | None = None) -> np.ndarra
     return np.lexsort((pts[:, 0], rows))
 
 
+class Candidates:
+    """Blobs no seed pin took, grouped by where they stand (a pin the seed layout missed
+    recurs at one place in many frames; a glint does not)."""
+
+    def __init__(self, gate: float) -> None:
+        self.gate = gate
+        self.first = np.zeros((0, 2))  # where each group was first seen
+        self.members: list[list[np.ndarray]] = []
+
+    def add(self, blobs: np.ndarray, where: np.ndarray) -> None:
+        """Blobs (K, 2) px of one frame, matched to the groups by ``where`` (K, 2): their
+        positions, or those positions moved back onto the seed's layout."""
+        if len(blobs) == 0:
+            return
+        match = assign(where, self.first, self.gate) if len(self.first) else np.full(len(blobs), -1)
+        for blob, g in zip(blobs[match >= 0], match[match >= 0], strict=True):
+            self.members[g].append(blob)
+        self.first = np.concatenate([self.first, where[match < 0]])
+        self.members.extend([b] for b in blobs[match < 0])
+
+    def consensus(self, stack: np.ndarray, need: float) -> tuple[np.ndarray, int, int]:
+        """Pins (P, 2) px: each seed pin's median over the frames ``stack`` (F, N, 2), NaN where
+        unmatched, kept when matched in at least ``need`` frames, then each group of at least
+        ``need`` blobs as its median; and how many seed pins were dropped, how many added."""
+        keep = np.isfinite(stack[:, :, 0]).sum(axis=0) >= need
+        pins = [np.nanmedian(stack[:, keep], axis=0).reshape(-1, 2)]
+        added = [np.median(np.array(m), axis=0) for m in self.members if len(m) >= need]
+        if added:
+            pins.append(np.array(added))
+        return np.concatenate(pins), int((~keep).sum()), len(added)
+
+
 def reference_from_frames(
     frames: Sequence[Detection | np.ndarray], params: TrackParams | None = None,
     min_seen: float = 0.5,
@@ -351,36 +383,20 @@ def reference_from_frames(
     tracker = PinTracker(seed, params)
     gate = min(float(tracker.gates[-1]), 0.35 * tracker.pitch)
     stack = np.full((len(sets), len(seed), 2), np.nan)
-    # Blobs no seed pin took: candidates, by the position they were first seen at.
-    first = np.zeros((0, 2))
-    members: list[list[np.ndarray]] = []
+    candidates = Candidates(gate)
     for k, s in enumerate(sets):
         tracker.reset()
         r = tracker.update(s)
         stack[k, r.seen] = s[r.detection[r.seen]]
         unused = np.ones(len(s), bool)
         unused[r.detection[r.seen]] = False
-        left = s[unused]
-        if len(left) == 0:
-            continue
-        match = assign(left, first, gate) if len(first) else np.full(len(left), -1)
-        for blob, cand in zip(left[match >= 0], match[match >= 0], strict=True):
-            members[cand].append(blob)
-        first = np.concatenate([first, left[match < 0]])
-        members.extend([b] for b in left[match < 0])
-    need = min_seen * len(sets)
-    keep = np.isfinite(stack[:, :, 0]).sum(axis=0) >= need
-    pins = [np.nanmedian(stack[:, keep], axis=0).reshape(-1, 2)]
-    added = [np.median(np.array(c), axis=0) for c in members if len(c) >= need]
-    if added:
-        pins.append(np.array(added))
-    ref = np.concatenate(pins)
+        candidates.add(s[unused], s[unused])
+    ref, dropped, added = candidates.consensus(stack, min_seen * len(sets))
     if len(ref) < 2:
         raise ReferencePinsError("the rest frames do not agree on the pins (fewer than 2 pins seen in most frames)")
-    if (~keep).any() or added:
+    if dropped or added:
         log.info("reference from %d frames: %d pins; dropped %d blobs seen in fewer than %.0f%% "
-                 "of them, added %d the seed frame missed", len(sets), len(ref), int((~keep).sum()),
-                 100 * min_seen, len(added))
+                 "of them, added %d the seed frame missed", len(sets), len(ref), dropped, 100 * min_seen, added)
     return ref[canonical_order(ref)].astype(np.float32)
 
 

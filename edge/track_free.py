@@ -39,7 +39,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from inhand.edge.track import ReferencePinsError, assign, canonical_order, pitch_of
+from inhand.edge.track import Candidates, ReferencePinsError, assign, canonical_order, pitch_of
 
 __all__ = ["align_similarity", "reference_from_taps", "similarity", "track_free"]
 
@@ -244,8 +244,7 @@ def reference_from_taps(frames: list[np.ndarray], *, count: int = 30, fullest: f
     seed = sets[int(full[np.argmin(np.abs(counts[full] - top))])]
     pitch = pitch_of(seed)
     stack = np.full((len(full), len(seed), 2), np.nan)
-    first = np.zeros((0, 2))  # blobs no seed pin took, moved back onto the seed's layout
-    members: list[list[np.ndarray]] = []
+    candidates = Candidates(0.35 * pitch)  # grouped where they stand moved back onto the seed's layout
     for row, f in enumerate(full):
         c = sets[f]
         match, where = track_free(seed, c, pitch)
@@ -257,19 +256,8 @@ def reference_from_taps(frames: list[np.ndarray], *, count: int = 30, fullest: f
         if len(left) == 0:
             continue
         _, j = cKDTree(where).query(left)
-        back = left - (where - seed)[j]
-        cand = assign(back, first, 0.35 * pitch) if len(first) else np.full(len(left), -1)
-        for blob, k in zip(left[cand >= 0], cand[cand >= 0], strict=True):
-            members[k].append(blob)
-        first = np.concatenate([first, back[cand < 0]])
-        members.extend([b] for b in left[cand < 0])
-    need = min_seen * len(full)
-    keep = np.isfinite(stack[:, :, 0]).sum(axis=0) >= need
-    pins = [np.nanmedian(stack[:, keep], axis=0).reshape(-1, 2)]
-    added = [np.median(np.array(m), axis=0) for m in members if len(m) >= need]
-    if added:
-        pins.append(np.array(added))
-    ref = np.concatenate(pins)
+        candidates.add(left, left - (where - seed)[j])
+    ref, _, _ = candidates.consensus(stack, min_seen * len(full))
     if len(ref) < 3:
         raise ReferencePinsError("the frames do not agree on the pins (fewer than 3 seen in most of them)")
     return ref[canonical_order(ref)].astype(np.float32)

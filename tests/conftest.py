@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import os
+import signal
+import subprocess
 import sys
 from pathlib import Path
 
@@ -79,3 +81,16 @@ def franka_data() -> Path:
 @pytest.fixture(scope="session")
 def python() -> str:
     return sys.executable
+
+
+def stop_process(p: subprocess.Popen, timeout: float = 20.0) -> int | None:  # type: ignore[type-arg]
+    """SIGTERM (the programs close their session and exit 0), then SIGKILL if it hangs; the
+    exit status, None when it had to be killed."""
+    if p.poll() is None:
+        p.send_signal(signal.SIGTERM)
+    try:
+        return p.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        p.kill()
+        p.wait(timeout=5)
+        return None

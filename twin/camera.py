@@ -17,6 +17,7 @@ jitter; ``last_contact``: the world's message) is kept for tests and recorders.
 
 from __future__ import annotations
 
+import abc
 import logging
 import time
 from collections.abc import Mapping
@@ -84,9 +85,9 @@ class WorldFedCamera(FrameSource):
         self._next_t = time.monotonic()
         self._index = 0
 
+    @abc.abstractmethod
     def _newest(self) -> Any:
         """The newest message received (or the last one kept), None before any."""
-        raise NotImplementedError
 
     def _next_scene(self, timeout: float, waiting_for: str) -> tuple[Any, int]:
         """Wait for the next frame's slot and return the scene to draw and its capture time

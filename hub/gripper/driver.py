@@ -85,7 +85,7 @@ class ServoGripper(PlanEngine, Gripper):
         self._nominal: dict[str, float] | None = None
         self._present: dict[str, int] = {}
         self._polled_at = -math.inf  # monotonic s of the last sync read of every servo's position
-        self._last_servos: tuple[int, dict[str, ServoState]] | None = None  # see last_servos()
+        self._last_servos: tuple[int, dict[str, ServoState]] | None = None  # the last state() read
         self._last_poll = None  # (wall clock ns, readings) of that read: what a recording writes
         # the torque register as this driver last wrote or read it (raw), by role; forgotten
         # whenever it may have changed behind the driver's back (connect, a reboot, a bus error)
@@ -424,7 +424,15 @@ class ServoGripper(PlanEngine, Gripper):
             return self._snapshot(True, servos)
 
     def last_servos(self) -> tuple[int, dict[str, ServoState]] | None:
-        return self._last_servos  # one reference read: consistent without the lock
+        # The newer of the last status read and the last settle poll (each one reference read:
+        # consistent without the lock); a poll becomes ServoStates only when someone asks.
+        status, poll = self._last_servos, self._last_poll
+        if poll is None or (status is not None and status[0] >= poll[0]):
+            return status
+        stamp, readings = poll
+        return stamp, {role: ServoState(role, self._ids[role], rd.position, None,
+                                        self._servo(role).to_norm(rd.position), rd.load, None, rd.moving)
+                       for role, rd in readings.items()}
 
     def _snapshot(self, connected: bool, servos: dict[str, ServoState]) -> GripperState:
         measured = None

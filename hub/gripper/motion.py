@@ -49,7 +49,6 @@ from inhand.hub.gripper.base import (
     GripperLimitError,
     GripperMotionError,
     GripperStateError,
-    ServoState,
 )
 from inhand.hub.gripper.calibration import Calibration, ServoCalibration
 from inhand.hub.gripper.safety import GoalGuard
@@ -124,7 +123,6 @@ class PlanEngine(abc.ABC):
     _nominal: dict[str, float] | None
     _present: dict[str, int]
     _polled_at: float
-    _last_servos: tuple[int, dict[str, ServoState]] | None
     _last_poll: tuple[int, dict[str, Reading]] | None
     _torque_set: dict[str, int]
     _events: collections.deque[str]
@@ -329,10 +327,7 @@ class PlanEngine(abc.ABC):
                                 r[speed] * per_unit if speed else None)
             self._present[role] = r["Present Position"]
         self._polled_at = time.monotonic()
-        # kept for status displays, which must not wait for the move's lock (last_servos)
-        self._last_servos = (time.time_ns(), {
-            role: ServoState(role, self._ids[role], rd.position, None, self._servo(role).to_norm(rd.position),
-                             rd.load, None, rd.moving) for role, rd in out.items()})
+        # kept for a recording and for status displays, which must not wait for the move's lock
         self._last_poll = (time.time_ns(), out)
         return out
 

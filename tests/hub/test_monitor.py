@@ -11,7 +11,6 @@ from __future__ import annotations
 import argparse
 import json
 import queue
-import signal
 import subprocess
 import sys
 import threading
@@ -26,6 +25,7 @@ from inhand.common.session import loopback_config, open_session
 from inhand.edge.fake import run_fake
 from inhand.hub import monitor
 from inhand.hub.monitor import Monitor
+from tests.conftest import stop_process
 from tests.gripper_rig import wait_for
 
 pytestmark = pytest.mark.system  # processes, Zenoh sessions or a pty: not in make test-fast
@@ -42,17 +42,6 @@ def _rows(mon: Monitor) -> dict[tuple[str, str], dict[str, object]]:
 def _program(tool: str, *args: str, **kw: object) -> subprocess.Popen[str]:
     return subprocess.Popen([sys.executable, "-m", tool, *args], cwd=REPO, env=ENV, text=True, **kw)
 
-
-def _stop(p: subprocess.Popen[str], timeout: float = 20.0) -> int | None:
-    """SIGTERM (the programs close their session and exit 0), then SIGKILL if it hangs."""
-    if p.poll() is None:
-        p.send_signal(signal.SIGTERM)
-    try:
-        return p.wait(timeout=timeout)
-    except subprocess.TimeoutExpired:
-        p.kill()
-        p.wait(timeout=5)
-        return None
 
 
 # ----------------------------------------------------------------------------- the real programs
@@ -99,8 +88,8 @@ def test_monitor_cli_without_rig_lists_every_rig_of_real_fake_edges(port: int, t
                 latest[(parts[0], parts[1])] = parts
         assert seen(), (latest, (tmp_path / "monitor.err").read_text())
     finally:
-        rcs = [_stop(f) for f in fakes]
-        rc = _stop(mon)
+        rcs = [stop_process(f) for f in fakes]
+        rc = stop_process(mon)
         err.close()
     log_text = (tmp_path / "monitor.err").read_text()
     assert rc == 0 and rcs == [0, 0], (rc, rcs, log_text)

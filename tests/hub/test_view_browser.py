@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import os
 import shutil
-import signal
 import subprocess
 import sys
 import tempfile
@@ -29,6 +28,7 @@ import pytest
 
 from inhand.common import keys, wire
 from inhand.common.session import free_loopback_port, loopback_config, open_session
+from tests.conftest import stop_process
 from tests.hub.browser import CHROMIUM, LAUNCH_ARGS
 
 if not (os.path.exists(CHROMIUM) and shutil.which(CHROMIUM)):
@@ -59,16 +59,6 @@ def _program(logs: Path, name: str, *args: str, stdout: int | None = None) -> su
     return subprocess.Popen([sys.executable, "-m", *args], cwd=REPO, env=ENV, text=True, stdout=stdout,
                             stderr=(logs / f"{name}.err").open("w"))
 
-
-def _stop(p: subprocess.Popen[str], timeout: float = 15.0) -> int | None:
-    if p.poll() is None:
-        p.send_signal(signal.SIGTERM)
-    try:
-        return p.wait(timeout=timeout)
-    except subprocess.TimeoutExpired:
-        p.kill()
-        p.wait(5)
-        return None
 
 
 @pytest.fixture(scope="module")
@@ -106,8 +96,8 @@ def site(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Site]:
                 ctx.close()
     finally:
         for p in fakes.values():
-            _stop(p)
-        _stop(view)
+            stop_process(p)
+        stop_process(view)
 
 
 def _status(page: Any, sensor: str) -> str:
@@ -203,7 +193,7 @@ def test_the_hub_panels_show_the_daemons_state_job_and_servos(site: Site) -> Non
 def test_a_stopped_sensor_shows_as_stopped_and_the_other_stays_live(site: Site) -> None:
     page = site.page
     page.wait_for_selector('[data-sensor="right"][data-status="live"]', timeout=20_000)
-    assert _stop(site.fakes["right"]) == 0
+    assert stop_process(site.fakes["right"]) == 0
     page.wait_for_selector('[data-sensor="right"][data-status="stopped"]', timeout=10_000)
     assert (page.text_content('[data-sensor="right"] .badge') or "") == "stopped"
     assert _status(page, "left") == "live"
@@ -217,7 +207,7 @@ def test_no_script_error_and_the_view_exits_0_on_sigterm(site: Site) -> None:
     # reached after every other test of the module: the page ran them all without an error
     assert site.errors == [], site.errors
     assert int(site.page.get_attribute('[data-sensor="left"]', "data-drawn") or 0) > 20
-    rc = _stop(site.view)
+    rc = stop_process(site.view)
     text = (site.logs / "view.err").read_text()
     assert rc == 0 and "Traceback" not in text and "view stopped" in text, text
     site.page.wait_for_selector("#link.stopped", timeout=10_000)  # the page says it lost the stream

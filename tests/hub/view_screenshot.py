@@ -12,7 +12,6 @@ headless chromium (tests/hub/browser.py). Every process is started before this o
 from __future__ import annotations
 
 import argparse
-import signal
 import subprocess
 import sys
 import tempfile
@@ -25,6 +24,7 @@ from inhand.common import wire
 from inhand.common.session import open_session
 from inhand.hub.client import request, wait_for
 from inhand.twin.rig import TwinRig
+from tests.conftest import stop_process
 from tests.hub.browser import CHROMIUM, LAUNCH_ARGS
 
 REPO = Path(__file__).resolve().parents[2]
@@ -43,15 +43,6 @@ def hub_config(tmp: Path) -> Path:
     (tmp / "hub.toml").write_text(h)
     return tmp / "hub.toml"
 
-
-def stop(p: subprocess.Popen[bytes]) -> None:
-    if p.poll() is None:
-        p.send_signal(signal.SIGTERM)
-        try:
-            p.wait(20)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait(5)
 
 
 def main() -> int:
@@ -109,8 +100,8 @@ def main() -> int:
                         request(session, wire.JobRequest(rig="gr2", kind="cancel", client="shot", job_id=m.job_id))
                     ctx.close()
             finally:
-                stop(view)
-                stop(daemon)
+                stop_process(view)
+                stop_process(daemon)
     return 0
 
 
